@@ -1,0 +1,31 @@
+"""ament_python package setup for vehicle_sysid (also installable with plain pip)."""
+
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = 'vehicle_sysid'
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(exclude=['tests', 'tests.*', 'benchmarks']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+        ('share/' + package_name, ['package.xml']),
+        ('share/' + package_name + '/config', glob('config/*.yaml')),
+        ('share/' + package_name + '/launch', glob('launch/*.py')),
+    ],
+    install_requires=['setuptools', 'numpy', 'scipy', 'pyyaml', 'matplotlib'],
+    zip_safe=True,
+    maintainer='vehicle_sysid developers',
+    maintainer_email='dev@vehicle-sysid.invalid',
+    description='Pitch-plane hydrodynamic coefficient identification for underwater vehicles.',
+    license='Apache-2.0',
+    python_requires='>=3.10',
+    entry_points={
+        'console_scripts': [
+            'vehicle-sysid = vehicle_sysid.cli:main',
+        ],
+    },
+)

@@ -1,0 +1,1 @@
+"""Identification core: pure NumPy/SciPy, never imports rclpy."""

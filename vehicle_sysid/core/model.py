@@ -1,0 +1,457 @@
+"""The seed paper's pitch-plane model, Eq. (4a-c), with analytic Jacobians and effects.
+
+State ``x = [chi, theta, q, xi]`` (chi = w/l in 1/s, theta rad nose-up positive,
+q = dtheta/dt rad/s, xi = z/l depth over length, positive down), followed by any
+states added by effects.  Input: elevator command (rad).  Outputs: pitch (rad) and
+depth (m).
+
+Eq. (4a-b) are linear in the accelerations, ``M [chidot, qdot] = C [chi, q] + D delta + h(x)``
+with ``M`` depending only on the parameters, so every evaluation reduces to
+
+    [chidot, qdot] = G [chi, q] + g delta + N (h(x) + F(x))
+
+with ``G = M^-1 C``, ``g = M^-1 D``, ``N = M^-1`` computed once per parameter vector
+(:meth:`PitchPlaneModel.at`).  ``F`` are the forces added by effects.  The two
+parametrisations differ only in how ``G, g, N`` follow from the parameters:
+
+``coefficients``
+    the 10 hydrodynamic coefficients ``Z_wdot ... M_de`` (the paper's eta);
+``eq17``
+    the paper's Eq. (17): ``G = C'`` (C11, C13, C31, C33), ``g = D'`` (D11, D33),
+    ``N = M'`` (M11, M13, M31, M33) directly.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Iterable, Mapping, Sequence
+
+import numpy as np
+
+from .coefficients import COEFFICIENT_NAMES, EQ17_NAMES, INERTIA_NAMES, SEED_TRUE
+from .effect_base import Effect
+from .errors import ModelError
+from .vehicle import SEED_TORPEDO, Vehicle
+
+__all__ = ['PitchPlaneModel', 'ModelAtParameters', 'PARAMETRISATIONS', 'BASE_STATE_NAMES', 'OUTPUT_NAMES']
+
+PARAMETRISATIONS = ('coefficients', 'eq17')
+BASE_STATE_NAMES = ('chi', 'theta', 'q', 'xi')
+OUTPUT_NAMES = ('pitch', 'depth')
+#: A mass matrix whose determinant (relative to its diagonal product) falls below this is singular.
+SINGULAR_MASS_TOLERANCE = 1e-9
+
+
+class PitchPlaneModel:
+    """Pitch-plane model of a torpedo-like vehicle, extensible by effects.
+
+    Parameters
+    ----------
+    vehicle : Vehicle
+        Known mass properties and speed; default the seed torpedo.
+    effects : sequence of Effect
+        Model extensions (see :mod:`vehicle_sysid.core.effect_base`).
+    parametrisation : {'coefficients', 'eq17'}
+        How the base dynamics are parametrised (module docstring).
+    """
+
+    def __init__(
+        self,
+        vehicle: Vehicle = SEED_TORPEDO,
+        effects: Sequence[Effect] = (),
+        parametrisation: str = 'coefficients',
+    ) -> None:
+        if not isinstance(vehicle, Vehicle):
+            msg = f'vehicle must be a Vehicle, got {type(vehicle).__name__}'
+            raise ModelError(msg)
+        if parametrisation not in PARAMETRISATIONS:
+            msg = f'parametrisation must be one of {", ".join(PARAMETRISATIONS)}, got {parametrisation!r}'
+            raise ModelError(msg)
+        self.vehicle = vehicle
+        self.parametrisation = parametrisation
+        self.effects: tuple[Effect, ...] = tuple(effects)
+        base_names = COEFFICIENT_NAMES if parametrisation == 'coefficients' else EQ17_NAMES
+        names = list(base_names)
+        states = list(BASE_STATE_NAMES)
+        self._effect_slices: list[slice] = []
+        self._effect_hooks: list[frozenset[str]] = []
+        self._servo_index: int | None = None
+        for effect in self.effects:
+            if not isinstance(effect, Effect):
+                msg = f'effects must be Effect instances, got {type(effect).__name__}'
+                raise ModelError(msg)
+            if len(effect.parameter_names) != len(effect.default_parameters):
+                msg = f'effect {effect.name!r}: {len(effect.parameter_names)} parameter names but {len(effect.default_parameters)} defaults'
+                raise ModelError(msg)
+            clash = set(effect.parameter_names) & set(names)
+            if clash:
+                msg = f'effect {effect.name!r} reuses parameter name(s) {", ".join(sorted(clash))}'
+                raise ModelError(msg)
+            hooks = effect.hooks()
+            if 'servo' in hooks:
+                if self._servo_index is not None:
+                    msg = f'effect {effect.name!r}: only one effect may add a servo state'
+                    raise ModelError(msg)
+                if len(effect.state_names) != 1:
+                    msg = f'effect {effect.name!r}: a servo effect must declare exactly one state name'
+                    raise ModelError(msg)
+                self._servo_index = len(states)
+                states.extend(effect.state_names)
+            if 'command' in hooks and any('command' in h for h in self._effect_hooks):
+                msg = f'effect {effect.name!r}: only one effect may reshape the command'
+                raise ModelError(msg)
+            self._effect_slices.append(slice(len(names), len(names) + len(effect.parameter_names)))
+            self._effect_hooks.append(hooks)
+            names.extend(effect.parameter_names)
+        self.parameter_names: tuple[str, ...] = tuple(names)
+        self.state_names: tuple[str, ...] = tuple(states)
+        self.output_names = OUTPUT_NAMES
+        self.n_base_parameters = len(base_names)
+
+    # ------------------------------------------------------------------ parameters
+    @property
+    def n_parameters(self) -> int:
+        return len(self.parameter_names)
+
+    @property
+    def n_states(self) -> int:
+        return len(self.state_names)
+
+    def index(self, name: str) -> int:
+        """Position of parameter ``name``; ``ModelError`` naming the known ones otherwise."""
+        try:
+            return self.parameter_names.index(name)
+        except ValueError:
+            msg = f'unknown parameter {name!r}; this model has {", ".join(self.parameter_names)}'
+            raise ModelError(msg) from None
+
+    def parameter_vector(self, values: Mapping[str, float] | None = None, **overrides: float) -> np.ndarray:
+        """Full parameter vector: defaults (seed true set, effects absent), then ``values``.
+
+        In the ``eq17`` parametrisation the defaults are the seed true set mapped by
+        :meth:`eq17_from_coefficients`.
+        """
+        p = np.empty(self.n_parameters)
+        if self.parametrisation == 'coefficients':
+            p[: self.n_base_parameters] = [SEED_TRUE[n] for n in COEFFICIENT_NAMES]
+        else:
+            p[: self.n_base_parameters] = self.eq17_from_coefficients(SEED_TRUE)
+        for effect, sl in zip(self.effects, self._effect_slices):
+            p[sl] = effect.default_parameters
+        for name, value in {**dict(values or {}), **overrides}.items():
+            p[self.index(name)] = float(value)
+        return p
+
+    def as_dict(self, p: np.ndarray) -> dict[str, float]:
+        return {n: float(v) for n, v in zip(self.parameter_names, p)}
+
+    def with_effects(self, effects: Iterable[Effect]) -> 'PitchPlaneModel':
+        """A copy of this model with ``effects`` appended."""
+        return PitchPlaneModel(self.vehicle, (*self.effects, *effects), self.parametrisation)
+
+    # ------------------------------------------------------------------ eq. 17 mapping
+    def mass_matrix(self, coefficients: Mapping[str, float]) -> np.ndarray:
+        """Left-hand 2x2 matrix ``M`` of Eq. (4a-b) for the given inertia coefficients."""
+        v = self.vehicle
+        return np.array([
+            [v.m - coefficients['Z_wdot'] / 2, -(v.m * v.xg + coefficients['Z_qdot'] / 2)],
+            [-(v.m * v.xg + coefficients['M_wdot'] / 2), v.Iy - coefficients['M_qdot'] / 2],
+        ])
+
+    def eq17_from_coefficients(self, coefficients: Mapping[str, float]) -> np.ndarray:
+        """Map the 10 coefficients to (C11, C13, C31, C33, D11, D33, M11, M13, M31, M33)."""
+        v = self.vehicle
+        c = coefficients
+        mass = self.mass_matrix(c)
+        n = _inverse_2x2(mass, 'coefficients')
+        damping = np.array([
+            [c['Z_w'] * v.Gamma / 2, (v.m + c['Z_q'] / 2) * v.Gamma],
+            [c['M_w'] * v.Gamma / 2, (-v.m * v.xg + c['M_q'] / 2) * v.Gamma],
+        ])
+        control = v.Gamma**2 / 2 * np.array([c['Z_de'], c['M_de']])
+        g_mat = n @ damping
+        g_vec = n @ control
+        return np.array([g_mat[0, 0], g_mat[0, 1], g_mat[1, 0], g_mat[1, 1], g_vec[0], g_vec[1], n[0, 0], n[0, 1], n[1, 0], n[1, 1]])
+
+    def physical_violation(self, p: np.ndarray) -> str | None:
+        """Why ``p`` cannot describe a real vehicle, or None.
+
+        The mass matrix (rigid body plus added mass) of Eq. (4a-b) must be symmetric
+        positive definite in reality; the model does not force symmetry (the paper fits
+        Z_qdot and M_wdot separately), so only positive definiteness of its symmetric
+        part and a positive determinant are required.
+        """
+        if self.parametrisation == 'coefficients':
+            mass = self.mass_matrix(dict(zip(COEFFICIENT_NAMES, p[: self.n_base_parameters])))
+        else:
+            n = np.array([[p[6], p[7]], [p[8], p[9]]])
+            det = n[0, 0] * n[1, 1] - n[0, 1] * n[1, 0]
+            if det == 0 or not np.isfinite(det):
+                return "M' is singular"
+            mass = np.linalg.inv(n)
+        sym = (mass + mass.T) / 2
+        if not (sym[0, 0] > 0 and np.linalg.det(sym) > 0 and np.linalg.det(mass) > 0):
+            return 'mass matrix not positive definite'
+        return None
+
+    def coefficients_from_eq17(self, eq17: Sequence[float]) -> dict[str, float]:
+        """Inverse of :meth:`eq17_from_coefficients`."""
+        v = self.vehicle
+        e = np.asarray(eq17, dtype=float)
+        n = np.array([[e[6], e[7]], [e[8], e[9]]])
+        mass = _inverse_2x2(n, "M'")
+        damping = mass @ np.array([[e[0], e[1]], [e[2], e[3]]])
+        control = mass @ np.array([e[4], e[5]])
+        return {
+            'Z_wdot': 2 * (v.m - mass[0, 0]),
+            'Z_qdot': -2 * (mass[0, 1] + v.m * v.xg),
+            'M_wdot': -2 * (mass[1, 0] + v.m * v.xg),
+            'M_qdot': 2 * (v.Iy - mass[1, 1]),
+            'Z_w': 2 * damping[0, 0] / v.Gamma,
+            'Z_q': 2 * (damping[0, 1] / v.Gamma - v.m),
+            'M_w': 2 * damping[1, 0] / v.Gamma,
+            'M_q': 2 * (damping[1, 1] / v.Gamma + v.m * v.xg),
+            'Z_de': 2 * control[0] / v.Gamma**2,
+            'M_de': 2 * control[1] / v.Gamma**2,
+        }
+
+    # ------------------------------------------------------------------ evaluation
+    def at(self, p: np.ndarray) -> 'ModelAtParameters':
+        """The dynamics at parameter vector ``p`` (constants precomputed once)."""
+        p = np.asarray(p, dtype=float)
+        if p.shape != (self.n_parameters,):
+            msg = f'parameter vector has shape {p.shape}, expected ({self.n_parameters},)'
+            raise ModelError(msg)
+        return ModelAtParameters(self, p)
+
+    def initial_state(self, base_state: Sequence[float], first_command: float = 0.0) -> np.ndarray:
+        """Full initial state from [chi, theta, q, xi]; a servo starts at the first command."""
+        x0 = np.zeros(self.n_states)
+        x0[:4] = base_state
+        if self._servo_index is not None:
+            x0[self._servo_index] = first_command
+        return x0
+
+    def outputs(self, states: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """Pitch (rad) and depth (m) for states (..., n_states); shape (..., 2)."""
+        y = np.stack([states[..., 1], states[..., 3] * self.vehicle.length], axis=-1)
+        offset, _ = self.output_offset(p)
+        return y + offset
+
+    def output_offset(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Constant output offset (2,) and its derivative w.r.t. all parameters (2, n_p)."""
+        offset = np.zeros(2)
+        d_offset = np.zeros((2, self.n_parameters))
+        for effect, sl, hooks in zip(self.effects, self._effect_slices, self._effect_hooks):
+            if 'output_offset' in hooks:
+                o, do = effect.output_offset(p[sl])
+                offset += o
+                d_offset[:, sl] += do
+        return offset, d_offset
+
+    def output_state_jacobian(self) -> np.ndarray:
+        """d[pitch, depth]/dx, shape (2, n_states)."""
+        c = np.zeros((2, self.n_states))
+        c[0, 1] = 1.0
+        c[1, 3] = self.vehicle.length
+        return c
+
+    def __repr__(self) -> str:
+        names = ', '.join(e.name for e in self.effects) or 'none'
+        return f'PitchPlaneModel(vehicle={self.vehicle.name!r}, parametrisation={self.parametrisation!r}, effects: {names})'
+
+
+def _inverse_2x2(a: np.ndarray, what: str) -> np.ndarray:
+    det = a[0, 0] * a[1, 1] - a[0, 1] * a[1, 0]
+    scale = abs(a[0, 0] * a[1, 1]) + abs(a[0, 1] * a[1, 0])
+    if not math.isfinite(det) or scale == 0 or abs(det) <= SINGULAR_MASS_TOLERANCE * scale:
+        msg = f'the mass matrix from these {what} is singular (det = {det:.3g}): the heave and pitch accelerations cannot be solved'
+        raise ModelError(msg)
+    return np.array([[a[1, 1], -a[0, 1]], [-a[1, 0], a[0, 0]]]) / det
+
+
+class ModelAtParameters:
+    """The model's dynamics at one parameter vector; built by :meth:`PitchPlaneModel.at`.
+
+    ``derivative`` returns dx/dt only; ``derivative_and_jacobians`` also returns
+    df/dx (n_x, n_x), df/dp (n_x, n_p) and df/du (n_x,), u being the elevator command.
+    """
+
+    def __init__(self, model: PitchPlaneModel, p: np.ndarray) -> None:
+        self.model = model
+        self.p = p
+        v = model.vehicle
+        self._v = v
+        self._gamma = v.Gamma
+        base = p[: model.n_base_parameters]
+        if model.parametrisation == 'coefficients':
+            c = dict(zip(COEFFICIENT_NAMES, base))
+            n = _inverse_2x2(model.mass_matrix(c), 'coefficients (' + ', '.join(f'{k}={c[k]:.6g}' for k in INERTIA_NAMES) + ')')
+            damping = np.array([
+                [c['Z_w'] * v.Gamma / 2, (v.m + c['Z_q'] / 2) * v.Gamma],
+                [c['M_w'] * v.Gamma / 2, (-v.m * v.xg + c['M_q'] / 2) * v.Gamma],
+            ])
+            control = v.Gamma**2 / 2 * np.array([c['Z_de'], c['M_de']])
+            g_mat, g_vec = n @ damping, n @ control
+        else:
+            g_mat = np.array([[base[0], base[1]], [base[2], base[3]]])
+            g_vec = np.array([base[4], base[5]])
+            n = np.array([[base[6], base[7]], [base[8], base[9]]])
+        # Scalars: Python float arithmetic beats NumPy on 2x2 data inside the RK4 loop.
+        self._g = tuple(float(a) for a in g_mat.ravel())
+        self._gd = (float(g_vec[0]), float(g_vec[1]))
+        self._n = tuple(float(a) for a in n.ravel())
+        self._n_matrix = n
+        self._n_x = model.n_states
+        self._n_p = model.n_parameters
+        self._effects = [
+            (e, p[sl], sl, hooks) for e, sl, hooks in zip(model.effects, model._effect_slices, model._effect_hooks)
+        ]
+        self._servo = model._servo_index
+        # Fin offsets are constant: sum them once.
+        self._fin_offset = 0.0
+        self._d_fin_offset = np.zeros(self._n_p)
+        for e, pe, sl, hooks in self._effects:
+            if 'fin_offset' in hooks:
+                o, do = e.fin_offset(pe)
+                self._fin_offset += float(o)
+                self._d_fin_offset[sl] += do
+        self._force_effects = [(e, pe, sl) for e, pe, sl, h in self._effects if 'forces' in h]
+        self._command_effect = next(((e, pe, sl) for e, pe, sl, h in self._effects if 'command' in h), None)
+        self._servo_effect = next(((e, pe, sl) for e, pe, sl, h in self._effects if 'servo' in h), None)
+
+    @property
+    def has_effects(self) -> bool:
+        return bool(self._effects)
+
+    def base_constants(self) -> tuple[tuple[float, ...], tuple[float, float], tuple[float, ...]]:
+        """(G row-major, g, N row-major) as floats, for the unrolled RK4 of the base model."""
+        return self._g, self._gd, self._n
+
+    def derivative(self, t: float, x: np.ndarray, u: float, signal: object = None) -> np.ndarray:
+        """dx/dt (n_x,) at time ``t`` (s), state ``x``, held elevator command ``u`` (rad)."""
+        f = self.evaluate(np.array([t]), x[None, :], np.array([u]), signal, jacobians=False)[0]
+        return f[0]
+
+    def evaluate(
+        self, t: np.ndarray, x: np.ndarray, u: np.ndarray, signal: object = None, jacobians: bool = True,
+    ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None, np.ndarray | None]:
+        """Vectorised over K points: dx/dt (K, n_x), df/dx (K, n_x, n_x), df/dp (K, n_x, n_p), df/du (K, n_x).
+
+        ``u`` is the held elevator command (rad); effects that reshape the command read
+        ``signal`` (an :class:`~vehicle_sysid.core.simulation.InputSignal`) instead.
+        """
+        v, gamma = self._v, self._gamma
+        n_pts = x.shape[0]
+        chi, theta, q = x[:, 0], x[:, 1], x[:, 2]
+        st, ct = np.sin(theta), np.cos(theta)
+        g, gd, n = self._g, self._gd, self._n
+        n_x, n_p = self._n_x, self._n_p
+        mzg = v.m * v.zg
+        fz = mzg * q * q + (v.W - v.B) * ct
+        fm = -mzg * chi * q - v.W * v.zg * st - v.W * v.xg * ct
+
+        # fin angle: command (maybe delayed) -> servo (maybe) -> constant offsets
+        du_dp = None
+        if self._command_effect is not None:
+            e, pe, sl = self._command_effect
+            u, du_dpe = e.command(t, signal, pe)
+            du_dp = np.zeros((n_pts, n_p))
+            du_dp[:, sl] = du_dpe
+        if self._servo is not None:
+            e, pe, sl_servo = self._servo_effect
+            s = x[:, self._servo]
+            servo_dot, dsd_du, dsd_ds, dsd_dpe = e.servo(u, s, pe)
+            delta = s + self._fin_offset
+        else:
+            delta = u + self._fin_offset
+
+        if self._force_effects:
+            dF_dx = np.zeros((n_pts, 2, 4))
+            dF_dd = np.zeros((n_pts, 2))
+            dF_dp = np.zeros((n_pts, 2, n_p))
+            for e, pe, sl in self._force_effects:
+                fe, dfe_dx, dfe_dd, dfe_dp = e.forces(t, x[:, :4], delta, pe, v)
+                fz = fz + fe[:, 0]
+                fm = fm + fe[:, 1]
+                dF_dx += dfe_dx
+                dF_dd += dfe_dd
+                dF_dp[:, :, sl] += dfe_dp
+        a1 = g[0] * chi + g[1] * q + gd[0] * delta + n[0] * fz + n[1] * fm
+        a2 = g[2] * chi + g[3] * q + gd[1] * delta + n[2] * fz + n[3] * fm
+        f = np.zeros((n_pts, n_x))
+        f[:, 0], f[:, 1], f[:, 2], f[:, 3] = a1, q, a2, -gamma * st + chi * ct
+        if self._servo is not None:
+            f[:, self._servo] = servo_dot
+        if not jacobians:
+            return f, None, None, None
+
+        # df/dx: d(h + F)/dx for the base states, then through N and G
+        dh = np.zeros((n_pts, 2, 4))
+        dh[:, 0, 1] = -(v.W - v.B) * st
+        dh[:, 0, 2] = 2 * mzg * q
+        dh[:, 1, 0] = -mzg * q
+        dh[:, 1, 1] = -v.W * v.zg * ct + v.W * v.xg * st
+        dh[:, 1, 2] = -mzg * chi
+        if self._force_effects:
+            dh += dF_dx
+        dfdx = np.zeros((n_pts, n_x, n_x))
+        dfdx[:, 0, :4] = n[0] * dh[:, 0] + n[1] * dh[:, 1]
+        dfdx[:, 2, :4] = n[2] * dh[:, 0] + n[3] * dh[:, 1]
+        dfdx[:, 0, 0] += g[0]
+        dfdx[:, 0, 2] += g[1]
+        dfdx[:, 2, 0] += g[2]
+        dfdx[:, 2, 2] += g[3]
+        dfdx[:, 1, 2] = 1.0
+        dfdx[:, 3, 0] = ct
+        dfdx[:, 3, 1] = -gamma * ct - chi * st
+        # acceleration per unit fin angle (control derivative incl. effects' dF/ddelta)
+        ad1 = np.full(n_pts, gd[0])
+        ad2 = np.full(n_pts, gd[1])
+        if self._force_effects:
+            ad1 = ad1 + n[0] * dF_dd[:, 0] + n[1] * dF_dd[:, 1]
+            ad2 = ad2 + n[2] * dF_dd[:, 0] + n[3] * dF_dd[:, 1]
+        if self._servo is not None:
+            k = self._servo
+            dfdx[:, 0, k] = ad1
+            dfdx[:, 2, k] = ad2
+            dfdx[:, k, k] = dsd_ds
+
+        # df/dp
+        dfdp = np.zeros((n_pts, n_x, n_p))
+        if self.model.parametrisation == 'coefficients':
+            # da/dp = N (dr/dp - dM/dp a): N's columns times the generalised force of each coefficient
+            gz = np.stack([a1 / 2, a2 / 2, gamma * chi / 2, gamma * q / 2, gamma * gamma * delta / 2], axis=1)
+            z_cols, m_cols = [0, 1, 4, 5, 8], [2, 3, 6, 7, 9]
+            dfdp[:, 0, z_cols] = n[0] * gz
+            dfdp[:, 2, z_cols] = n[2] * gz
+            dfdp[:, 0, m_cols] = n[1] * gz
+            dfdp[:, 2, m_cols] = n[3] * gz
+        else:
+            dfdp[:, 0, 0], dfdp[:, 0, 1], dfdp[:, 2, 2], dfdp[:, 2, 3] = chi, q, chi, q
+            dfdp[:, 0, 4], dfdp[:, 2, 5] = delta, delta
+            dfdp[:, 0, 6], dfdp[:, 0, 7], dfdp[:, 2, 8], dfdp[:, 2, 9] = fz, fm, fz, fm
+        if self._force_effects:
+            dfdp[:, 0] += n[0] * dF_dp[:, 0] + n[1] * dF_dp[:, 1]
+            dfdp[:, 2] += n[2] * dF_dp[:, 0] + n[3] * dF_dp[:, 1]
+        # parameters acting through the fin angle (offsets; a delay when no servo sits between)
+        ddelta_dp = np.broadcast_to(self._d_fin_offset, (n_pts, n_p))
+        if du_dp is not None and self._servo is None:
+            ddelta_dp = ddelta_dp + du_dp
+        if ddelta_dp.any():
+            dfdp[:, 0] += ad1[:, None] * ddelta_dp
+            dfdp[:, 2] += ad2[:, None] * ddelta_dp
+        if self._servo is not None:
+            k = self._servo
+            dfdp[:, k, sl_servo] += dsd_dpe
+            if du_dp is not None:
+                dfdp[:, k] += dsd_du[:, None] * du_dp
+
+        # df/du for the held command (zero when the command is read from the signal)
+        dfdu = np.zeros((n_pts, n_x))
+        if self._command_effect is None:
+            if self._servo is not None:
+                dfdu[:, self._servo] = dsd_du
+            else:
+                dfdu[:, 0], dfdu[:, 2] = ad1, ad2
+        return f, dfdx, dfdp, dfdu

@@ -1,0 +1,90 @@
+"""A measured record: elevator command and pitch/depth measurements on common rows."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import DataError
+
+__all__ = ['Record']
+
+
+@dataclass
+class Record:
+    """One manoeuvre's log, on rows of strictly increasing time.
+
+    Attributes
+    ----------
+    time : ndarray (N,)
+        Seconds.
+    elevator : ndarray (N,)
+        Elevator command (rad), known on every row.
+    pitch : ndarray (N,)
+        Measured pitch (rad, nose-up positive); NaN where not measured.
+    depth : ndarray (N,)
+        Measured depth (m, positive down); NaN where not measured.
+    initial_state : ndarray (4,) or None
+        Known [chi0, theta0, q0, xi0] at ``time[0]``, if any; otherwise the estimator
+        starts from the first measurements and estimates what is unknown.
+    name : str
+        Where the record came from (file name), for messages.
+    """
+
+    time: np.ndarray
+    elevator: np.ndarray
+    pitch: np.ndarray
+    depth: np.ndarray
+    initial_state: np.ndarray | None = None
+    name: str = 'record'
+    extra: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.time = np.asarray(self.time, dtype=float)
+        self.elevator = np.asarray(self.elevator, dtype=float)
+        self.pitch = np.asarray(self.pitch, dtype=float)
+        self.depth = np.asarray(self.depth, dtype=float)
+        n = self.time.shape
+        if self.time.ndim != 1 or self.time.size < 2:
+            msg = f'{self.name}: need at least 2 rows, got {self.time.size}'
+            raise DataError(msg)
+        for label, arr in (('elevator', self.elevator), ('pitch', self.pitch), ('depth', self.depth)):
+            if arr.shape != n:
+                msg = f'{self.name}: {label} has {arr.size} values for {self.time.size} times'
+                raise DataError(msg)
+        if not np.all(np.isfinite(self.time)):
+            msg = f'{self.name}: time contains NaN or inf'
+            raise DataError(msg)
+        steps = np.diff(self.time)
+        if np.any(steps <= 0):
+            i = int(np.flatnonzero(steps <= 0)[0]) + 1
+            msg = f'{self.name}: time is not strictly increasing at row {i + 1} ({self.time[i - 1]:g} s then {self.time[i]:g} s)'
+            raise DataError(msg)
+        if not np.all(np.isfinite(self.elevator)):
+            i = int(np.flatnonzero(~np.isfinite(self.elevator))[0])
+            msg = f'{self.name}: elevator is missing or not finite at row {i + 1} (t = {self.time[i]:g} s); the command must be known on every row'
+            raise DataError(msg)
+        for label, arr in (('pitch', self.pitch), ('depth', self.depth)):
+            if np.any(np.isinf(arr)):
+                i = int(np.flatnonzero(np.isinf(arr))[0])
+                msg = f'{self.name}: {label} is infinite at row {i + 1} (t = {self.time[i]:g} s)'
+                raise DataError(msg)
+        if self.initial_state is not None:
+            self.initial_state = np.asarray(self.initial_state, dtype=float)
+            if self.initial_state.shape != (4,) or not np.all(np.isfinite(self.initial_state)):
+                msg = f'{self.name}: initial_state must be 4 finite numbers [chi0, theta0, q0, xi0]'
+                raise DataError(msg)
+
+    @property
+    def n_measurements(self) -> int:
+        """Number of measured values (pitch and depth cells that are not missing)."""
+        return int(np.isfinite(self.pitch).sum() + np.isfinite(self.depth).sum())
+
+    @property
+    def measurements(self) -> np.ndarray:
+        """(N, 2) array [pitch, depth] with NaN where missing."""
+        return np.stack([self.pitch, self.depth], axis=1)
+
+    def __len__(self) -> int:
+        return int(self.time.size)

@@ -1,0 +1,355 @@
+"""Fixed-step RK4 simulation of a model, with forward sensitivities (seed Eqs. 5, 11-12).
+
+The integration grid is aligned with the log rows: each interval between two rows is cut
+into equal steps no longer than ``max_step`` (the paper: 0.05 s), so samples fall on grid
+points and the held elevator changes only at grid points.
+
+Sensitivities ``S = dx/d(eta, x0)`` obey ``dS/dt = (df/dx) S + df/d(eta)`` with
+``S(0) = [0 | I]`` and are integrated with the same RK4 stages as the state, using the
+Jacobians at each stage's state; this is the discrete sensitivity of the RK4 scheme to
+O(h^4) and matches finite differences of the simulator closely.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from .errors import DataError, SimulationDiverged
+from .model import PitchPlaneModel
+
+__all__ = ['InputSignal', 'Trajectory', 'simulate', 'simulate_with_sensitivities', 'DEFAULT_STATE_LIMITS', 'HOLDS']
+
+HOLDS = ('zoh', 'linear')
+
+#: A trajectory leaving these bounds is declared divergent.  theta beyond 80 degrees or a
+#: heave speed above the forward speed breaks the model's small-angle-of-attack premise.
+DEFAULT_STATE_LIMITS = {'chi': 1.0, 'theta': math.radians(80.0), 'q': 3.0}
+
+
+class InputSignal:
+    """Elevator command between log rows: zero-order hold (``zoh``) or ``linear``.
+
+    Parameters
+    ----------
+    times : ndarray (N,)
+        Strictly increasing row times (s).
+    values : ndarray (N,)
+        Elevator command (rad) at those times.
+    hold : {'zoh', 'linear'}
+    """
+
+    def __init__(self, times: np.ndarray, values: np.ndarray, hold: str = 'zoh') -> None:
+        if hold not in HOLDS:
+            msg = f'hold must be one of {", ".join(HOLDS)}, got {hold!r}'
+            raise DataError(msg)
+        self.times = np.asarray(times, dtype=float)
+        self.values = np.asarray(values, dtype=float)
+        self.hold = hold
+
+    def value(self, t: float) -> float:
+        """Command at ``t`` with this signal's hold; constant beyond the ends."""
+        ts, vs = self.times, self.values
+        if t <= ts[0]:
+            return float(vs[0])
+        if t >= ts[-1]:
+            return float(vs[-1])
+        i = int(np.searchsorted(ts, t, side='right')) - 1
+        if self.hold == 'zoh':
+            return float(vs[i])
+        w = (t - ts[i]) / (ts[i + 1] - ts[i])
+        return float(vs[i] + w * (vs[i + 1] - vs[i]))
+
+    def linear_value_and_slope(self, t: float) -> tuple[float, float]:
+        """Linearly interpolated command and its time derivative (rad/s) at ``t``.
+
+        Used by effects that read the command at shifted times (transport delay), where
+        a derivative with respect to the shift must exist.
+        """
+        ts, vs = self.times, self.values
+        if t <= ts[0] or t >= ts[-1] or len(ts) < 2:
+            return (float(vs[0]) if t <= ts[0] else float(vs[-1])), 0.0
+        i = int(np.searchsorted(ts, t, side='right')) - 1
+        slope = (vs[i + 1] - vs[i]) / (ts[i + 1] - ts[i])
+        return float(vs[i] + (t - ts[i]) * slope), float(slope)
+
+
+@dataclass
+class Trajectory:
+    """Result of a simulation at the log rows.
+
+    Attributes
+    ----------
+    times : ndarray (N,)
+    states : ndarray (N, n_states)
+    outputs : ndarray (N, 2)
+        Pitch (rad), depth (m).
+    output_sensitivities : ndarray (N, 2, n_columns) or None
+        d outputs / d columns; columns are the model parameters followed, when requested,
+        by the four base initial states [chi0, theta0, q0, xi0].
+    """
+
+    times: np.ndarray
+    states: np.ndarray
+    outputs: np.ndarray
+    output_sensitivities: np.ndarray | None = None
+
+
+def _grid_steps(times: np.ndarray, max_step: float) -> np.ndarray:
+    spans = np.diff(times)
+    return np.maximum(1, np.ceil(spans / max_step - 1e-9)).astype(int)
+
+
+def _check_inputs(model: PitchPlaneModel, times: np.ndarray, elevator: np.ndarray, x0: np.ndarray, max_step: float) -> None:
+    if times.ndim != 1 or times.size < 2:
+        msg = f'need at least 2 sample times, got {times.size}'
+        raise DataError(msg)
+    if elevator.shape != times.shape:
+        msg = f'elevator has shape {elevator.shape}, times have {times.shape}'
+        raise DataError(msg)
+    if not (np.all(np.isfinite(times)) and np.all(np.isfinite(elevator))):
+        msg = 'times and elevator must be finite'
+        raise DataError(msg)
+    if np.any(np.diff(times) <= 0):
+        msg = 'times must be strictly increasing'
+        raise DataError(msg)
+    if x0.shape != (model.n_states,):
+        msg = f'initial state has shape {x0.shape}, model has {model.n_states} states'
+        raise DataError(msg)
+    if not (max_step > 0 and math.isfinite(max_step)):
+        msg = f'max_step must be a positive number of seconds, got {max_step!r}'
+        raise DataError(msg)
+
+
+def _check_limits(x: np.ndarray, t: float, limits: dict[str, float], names: Sequence[str]) -> None:
+    # chi, theta, q are x[0..2]; only non-finite values are checked elsewhere.
+    for i, key in enumerate(('chi', 'theta', 'q')):
+        if not abs(x[i]) <= limits[key]:  # also catches NaN
+            msg = f'simulation diverged at t = {t:.3f} s: {names[i]} = {x[i]:.4g} beyond {limits[key]:.4g}'
+            raise SimulationDiverged(msg, t, names[i])
+    if not np.all(np.isfinite(x)):
+        bad = names[int(np.flatnonzero(~np.isfinite(x))[0])]
+        msg = f'simulation diverged at t = {t:.3f} s: {bad} is not finite'
+        raise SimulationDiverged(msg, t, bad)
+
+
+def simulate(
+    model: PitchPlaneModel,
+    p: np.ndarray,
+    times: np.ndarray,
+    elevator: np.ndarray,
+    x0: np.ndarray,
+    *,
+    max_step: float = 0.05,
+    hold: str = 'zoh',
+    limits: dict[str, float] | None = None,
+) -> Trajectory:
+    """Simulate ``model`` at parameters ``p`` over the log rows ``times``.
+
+    Parameters
+    ----------
+    p : ndarray (n_parameters,)
+    times, elevator : ndarray (N,)
+        Row times (s) and elevator command (rad).
+    x0 : ndarray (n_states,)
+        State at ``times[0]`` (see :meth:`PitchPlaneModel.initial_state`).
+
+    Raises
+    ------
+    SimulationDiverged
+        When the state leaves ``limits`` (default :data:`DEFAULT_STATE_LIMITS`).
+    """
+    return _integrate(model, p, times, elevator, x0, max_step, hold, limits, sensitivities=False, initial_state_columns=False)
+
+
+def simulate_with_sensitivities(
+    model: PitchPlaneModel,
+    p: np.ndarray,
+    times: np.ndarray,
+    elevator: np.ndarray,
+    x0: np.ndarray,
+    *,
+    max_step: float = 0.05,
+    hold: str = 'zoh',
+    limits: dict[str, float] | None = None,
+    initial_state_columns: bool = False,
+) -> Trajectory:
+    """As :func:`simulate`, also integrating the forward sensitivity equations (Eq. 11).
+
+    ``initial_state_columns`` appends the sensitivities to [chi0, theta0, q0, xi0].
+    """
+    return _integrate(model, p, times, elevator, x0, max_step, hold, limits, sensitivities=True, initial_state_columns=initial_state_columns)
+
+
+def _stage_inputs(elevator: np.ndarray, steps: np.ndarray, linear: bool) -> np.ndarray:
+    """Held command at the 3 distinct RK4 stage times (start, middle, end) of every step; (n_steps, 3)."""
+    rows = np.repeat(np.arange(steps.size), steps)
+    if not linear:
+        return np.repeat(elevator[rows][:, None], 3, axis=1)
+    k = np.concatenate([np.arange(n) for n in steps]).astype(float)
+    n_sub = steps[rows].astype(float)
+    u0, du = elevator[rows], (elevator[rows + 1] - elevator[rows])
+    frac = np.stack([k / n_sub, (k + 0.5) / n_sub, (k + 1) / n_sub], axis=1)
+    return u0[:, None] + du[:, None] * frac
+
+
+def _integrate_states(
+    dyn: object, times: np.ndarray, steps: np.ndarray, u_stage: np.ndarray, x0: np.ndarray,
+    lim: dict[str, float], names: Sequence[str], signal: InputSignal, keep_stages: bool,
+) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None, np.ndarray]:
+    """RK4 of the state alone.  Returns states at rows, and, when asked, the stage states
+    (n_steps, 4, n_x) and stage times (n_steps, 4) the sensitivity pass re-uses; also the step sizes."""
+    n_rows, n_x = times.size, x0.size
+    n_steps = int(steps.sum())
+    h_step = np.repeat(np.diff(times) / steps, steps)
+    t_step = np.repeat(times[:-1], steps) + h_step * np.concatenate([np.arange(n) for n in steps])
+    states = np.empty((n_rows, n_x))
+    states[0] = x0
+    stage_x = np.empty((n_steps, 4, n_x)) if keep_stages else None
+    stage_t = np.stack([t_step, t_step + h_step / 2, t_step + h_step / 2, t_step + h_step], axis=1) if keep_stages else None
+    row_end = np.cumsum(steps)
+    if not dyn.has_effects and n_x == 4:
+        # Unrolled scalar RK4 of Eq. (4): about 10x faster than NumPy on 4-element arrays.
+        (g0, g1, g2, g3), (d0, d1), (n0, n1, n2, n3) = dyn.base_constants()
+        v = dyn.model.vehicle
+        mzg, wb, wzg, wxg, gam = v.m * v.zg, v.W - v.B, v.W * v.zg, v.W * v.xg, v.Gamma
+        sin, cos = math.sin, math.cos
+
+        def f(c: float, th: float, q: float, u: float) -> tuple[float, float, float, float]:
+            st, ct = sin(th), cos(th)
+            h1 = mzg * q * q + wb * ct
+            h2 = -mzg * c * q - wzg * st - wxg * ct
+            return (g0 * c + g1 * q + d0 * u + n0 * h1 + n1 * h2, q,
+                    g2 * c + g3 * q + d1 * u + n2 * h1 + n3 * h2, -gam * st + c * ct)
+
+        c, th, q, xi = (float(a) for a in x0)
+        chi_lim, th_lim, q_lim = lim['chi'], lim['theta'], lim['q']
+        row_end_list = row_end.tolist()
+        stage_list: list = []
+        row = 0
+        hs, us = h_step.tolist(), u_stage.tolist()
+        for j in range(n_steps):
+            h = hs[j]
+            ua, um, ub = us[j]
+            k1 = f(c, th, q, ua)
+            x2 = (c + h / 2 * k1[0], th + h / 2 * k1[1], q + h / 2 * k1[2], xi + h / 2 * k1[3])
+            k2 = f(x2[0], x2[1], x2[2], um)
+            x3 = (c + h / 2 * k2[0], th + h / 2 * k2[1], q + h / 2 * k2[2], xi + h / 2 * k2[3])
+            k3 = f(x3[0], x3[1], x3[2], um)
+            x4 = (c + h * k3[0], th + h * k3[1], q + h * k3[2], xi + h * k3[3])
+            k4 = f(x4[0], x4[1], x4[2], ub)
+            if keep_stages:
+                stage_list.append(((c, th, q, xi), x2, x3, x4))
+            w = h / 6
+            c += w * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
+            th += w * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
+            q += w * (k1[2] + 2 * k2[2] + 2 * k3[2] + k4[2])
+            xi += w * (k1[3] + 2 * k2[3] + 2 * k3[3] + k4[3])
+            if j + 1 == row_end_list[row]:
+                row += 1
+                states[row] = (c, th, q, xi)
+                # "not <=" also catches NaN; the full check names the culprit
+                if not (abs(c) <= chi_lim and abs(th) <= th_lim and abs(q) <= q_lim and abs(xi) < math.inf):
+                    _check_limits(states[row], float(times[row]), lim, names)
+        if keep_stages:
+            stage_x = np.array(stage_list)
+        return states, stage_x, stage_t, h_step
+
+    fd = dyn.derivative
+    x = np.array(x0, dtype=float)
+    row = 0
+    for j in range(n_steps):
+        h, t = float(h_step[j]), float(t_step[j])
+        ua, um, ub = u_stage[j]
+        k1 = fd(t, x, ua, signal)
+        x2 = x + (h / 2) * k1
+        k2 = fd(t + h / 2, x2, um, signal)
+        x3 = x + (h / 2) * k2
+        k3 = fd(t + h / 2, x3, um, signal)
+        x4 = x + h * k3
+        k4 = fd(t + h, x4, ub, signal)
+        if keep_stages:
+            stage_x[j] = (x, x2, x3, x4)
+        x = x + (h / 6) * (k1 + 2 * k2 + 2 * k3 + k4)
+        if j + 1 == row_end[row]:
+            row += 1
+            states[row] = x
+            _check_limits(x, float(times[row]), lim, names)
+    return states, stage_x, stage_t, h_step
+
+
+def _integrate(
+    model: PitchPlaneModel,
+    p: np.ndarray,
+    times: np.ndarray,
+    elevator: np.ndarray,
+    x0: np.ndarray,
+    max_step: float,
+    hold: str,
+    limits: dict[str, float] | None,
+    *,
+    sensitivities: bool,
+    initial_state_columns: bool,
+) -> Trajectory:
+    times = np.asarray(times, dtype=float)
+    elevator = np.asarray(elevator, dtype=float)
+    x0 = np.array(x0, dtype=float)
+    _check_inputs(model, times, elevator, x0, max_step)
+    lim = {**DEFAULT_STATE_LIMITS, **(limits or {})}
+    signal = InputSignal(times, elevator, hold)
+    dyn = model.at(p)
+    names = model.state_names
+    _check_limits(x0, float(times[0]), lim, names)
+    steps = _grid_steps(times, max_step)
+    u_stage = _stage_inputs(elevator, steps, hold == 'linear')
+    states, stage_x, stage_t, h_step = _integrate_states(dyn, times, steps, u_stage, x0, lim, names, signal, sensitivities)
+    outputs = model.outputs(states, p)
+    if not sensitivities:
+        return Trajectory(times, states, outputs)
+
+    # Sensitivities: the exact derivative of the RK4 map, step n: S+ = Phi_n S + Psi_n.
+    # Jacobians at all 4 stages of all steps are evaluated in one vectorised call, the
+    # per-step Phi, Psi composed with batched matmuls; only S+ = Phi S + Psi is sequential.
+    n_steps, n_x, n_p = h_step.size, model.n_states, model.n_parameters
+    u4 = u_stage[:, [0, 1, 1, 2]]
+    _, a, b, _ = dyn.evaluate(stage_t.ravel(), stage_x.reshape(-1, n_x), u4.ravel(), signal)
+    a = a.reshape(n_steps, 4, n_x, n_x)
+    b = b.reshape(n_steps, 4, n_x, n_p)
+    h = h_step[:, None, None]
+    eye = np.eye(n_x)
+    a1, a2, a3, a4 = a[:, 0], a[:, 1], a[:, 2], a[:, 3]
+    p1, q1 = a1, b[:, 0]
+    p2 = a2 @ (eye + h / 2 * p1)
+    q2 = a2 @ (h / 2 * q1) + b[:, 1]
+    p3 = a3 @ (eye + h / 2 * p2)
+    q3 = a3 @ (h / 2 * q2) + b[:, 2]
+    p4 = a4 @ (eye + h * p3)
+    q4 = a4 @ (h * q3) + b[:, 3]
+    phi = eye + h / 6 * (p1 + 2 * p2 + 2 * p3 + p4)
+    psi = h / 6 * (q1 + 2 * q2 + 2 * q3 + q4)
+
+    # Prefix-compose the affine step maps (Hillis-Steele scan, log2(n_steps) batched
+    # matmuls instead of n_steps small ones): after the scan, S_after_step_j = P_j S_0 + Q_j.
+    big_p, big_q = phi, psi
+    d = 1
+    while d < n_steps:
+        new_q = big_q.copy()
+        new_q[d:] = big_p[d:] @ big_q[:-d] + big_q[d:]
+        big_p = np.concatenate([big_p[:d], big_p[d:] @ big_p[:-d]])
+        big_q = new_q
+        d *= 2
+    at_rows = np.cumsum(steps) - 1
+    n_cols = n_p + (4 if initial_state_columns else 0)
+    sens = np.zeros((times.size, n_x, n_cols))
+    sens[1:, :, :n_p] = big_q[at_rows]
+    if initial_state_columns:
+        sens[0, :4, n_p:] = np.eye(4)
+        sens[1:, :, n_p:] = big_p[at_rows][:, :, :4]
+    c = model.output_state_jacobian()
+    _, d_offset = model.output_offset(p)
+    out_sens = np.einsum('ij,njk->nik', c, sens)
+    out_sens[:, :, :n_p] += d_offset
+    return Trajectory(times, states, outputs, out_sens)
