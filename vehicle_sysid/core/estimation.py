@@ -190,7 +190,7 @@ class OutputErrorEstimator:
         weights: tuple[float, float] | str = 'paper',
         step_rule: str = 'lm',
         max_iterations: int = 200,
-        ftol: float = 1e-9,
+        ftol: float = 1e-6,
         xtol: float = 1e-10,
         gtol: float = 1e-12,
         paper_gtol: float = 1e-3,
@@ -472,6 +472,8 @@ class OutputErrorEstimator:
             r = np.concatenate(res_parts)
             return r, (np.concatenate(jac_parts) if jacobian else None), trajs
 
+        # weighted sum of squared measurements: residuals below 1e-12 of it are round-off
+        evaluate.data_energy = float(sum(np.sum((np.nan_to_num(r.measurements) * sqrt_w) ** 2) for r in recs))
         try:
             r, jac, trajs = evaluate(theta0, True)
         except SimulationDiverged as err:
@@ -551,8 +553,13 @@ class OutputErrorEstimator:
                 if rho > 0 and math.isfinite(cost_new):
                     break
                 if small_step:
-                    # no tiny step lowers the cost although the gradient is not small:
-                    # a stall (e.g. against the physical boundary), not convergence
+                    # Nothing lowers the cost.  If even the undamped Gauss-Newton step
+                    # promises nothing measurable, this is the optimum at working precision;
+                    # otherwise it is a stall (e.g. against the physical boundary).
+                    gn = np.linalg.lstsq(jac, -r, rcond=None)[0]
+                    promised = cost - float(np.sum((r + jac @ gn) ** 2))
+                    if promised <= 1e-10 * cost or cost <= 1e-24 * evaluate.data_energy:
+                        return theta, r, jac, trajs, history, iteration - 1, True, 'optimum reached at working precision'
                     return theta, r, jac, trajs, history, iteration - 1, False, 'stalled: no step of any size lowers the cost'
                 lam *= nu
                 nu *= 2

@@ -1,0 +1,113 @@
+import numpy as np
+import pytest
+
+from vehicle_sysid.core.autopilot import simulate_closed_loop
+from vehicle_sysid.core.coefficients import COEFFICIENT_NAMES, SEED_INITIAL, SEED_TRUE
+from vehicle_sysid.core.errors import DataError, ModelError, SimulationDiverged
+from vehicle_sysid.core.estimation import OutputErrorEstimator
+from vehicle_sysid.core.record import Record
+from vehicle_sysid.core.table1 import cost_at
+
+
+def _rel_error(result, names=COEFFICIENT_NAMES):
+    return max(abs(result.value(n) / SEED_TRUE[n] - 1) for n in names)
+
+
+@pytest.mark.parametrize('step_rule', ['lm', 'paper'])
+def test_noise_free_table1_data_give_the_true_set_to_1e_6(table1_exact, step_rule):
+    est = OutputErrorEstimator(step_rule=step_rule, max_iterations=500, paper_gtol=1e-9)
+    result = est.fit(table1_exact, SEED_INITIAL)
+    assert result.converged, result.message
+    assert _rel_error(result) < 1e-6
+    assert result.cost < 1e-18
+
+
+def test_lm_on_rounded_data_beats_the_cost_at_the_true_set_within_25_iterations(table1_rounded):
+    est = OutputErrorEstimator()
+    result = est.fit(table1_rounded, SEED_INITIAL)
+    target = cost_at(est, table1_rounded, dict(SEED_TRUE))
+    assert result.converged
+    assert result.cost <= target
+    assert result.iterations <= 25
+    assert result.cost_initial == pytest.approx(124.3, rel=0.01)  # the paper's 1.3e2
+
+
+def test_paper_rule_history_is_monotone(table1_rounded):
+    result = OutputErrorEstimator(step_rule='paper', max_iterations=500).fit(table1_rounded, SEED_INITIAL)
+    assert result.converged and 'paper criterion' in result.message
+    assert all(b <= a for a, b in zip(result.cost_history, result.cost_history[1:]))
+
+
+def test_initial_states_are_estimated_when_not_known(table1_exact):
+    rec = table1_exact
+    unknown = Record(rec.time, rec.elevator, rec.pitch, rec.depth, name='no x0')
+    est = OutputErrorEstimator(estimate_initial_state=['chi0', 'q0'])
+    result = est.fit(unknown, SEED_INITIAL)
+    assert result.converged
+    assert _rel_error(result) < 1e-6
+    np.testing.assert_allclose(result.initial_states[0], rec.initial_state, atol=1e-9)
+
+
+def test_fixed_parameters_stay_at_their_values(table1_exact):
+    free = [n for n in COEFFICIENT_NAMES if n not in ('Z_wdot', 'M_qdot')]
+    start = {**SEED_INITIAL, 'Z_wdot': SEED_TRUE['Z_wdot'], 'M_qdot': SEED_TRUE['M_qdot']}
+    result = OutputErrorEstimator(free=free).fit(table1_exact, start)
+    assert result.value('Z_wdot') == SEED_TRUE['Z_wdot']
+    assert result.std[0] == 0.0
+    assert _rel_error(result) < 1e-6
+
+
+def test_bounds_are_respected(table1_rounded):
+    result = OutputErrorEstimator(bounds={'M_wdot': (-0.0005, 0.0005)}).fit(table1_rounded, SEED_INITIAL)
+    assert -0.0005 <= result.value('M_wdot') <= 0.0005
+
+
+def test_several_records_fitted_jointly(model, p_true, autopilot):
+    runs = [simulate_closed_loop(model, p_true, autopilot, 5.0, depth_change=d, sample_every=2) for d in (3.0, -4.0)]
+    result = OutputErrorEstimator().fit([r.record for r in runs], SEED_INITIAL)
+    assert result.converged
+    assert _rel_error(result) < 1e-6
+    assert result.n_cells == sum(r.record.n_measurements for r in runs)
+
+
+def test_standard_errors_cover_the_truth_in_most_seeded_trials(model, p_true, autopilot):
+    # 10 noisy runs; each coefficient's 2-sigma interval should contain the truth ~95 % of the time
+    covered, total = 0, 0
+    for seed in range(10):
+        rec = simulate_closed_loop(model, p_true, autopilot, 5.0, sample_every=2, noise_std=(2e-4, 2e-3), seed=seed).record
+        result = OutputErrorEstimator(weights=(1 / 2e-4**2, 1 / 2e-3**2)).fit(rec, SEED_TRUE)
+        assert np.all(np.isfinite(result.values))
+        for n in COEFFICIENT_NAMES:
+            k = result.parameter_names.index(n)
+            covered += abs(result.values[k] - SEED_TRUE[n]) <= 2 * result.std[k]
+            total += 1
+    assert covered / total >= 0.85
+
+
+def test_non_convergence_is_a_result_not_an_exception(table1_rounded):
+    result = OutputErrorEstimator(max_iterations=2, horizons=None).fit(table1_rounded, SEED_INITIAL)
+    assert not result.converged
+    assert result.message == 'maximum of 2 iterations reached'
+    assert np.all(np.isfinite(result.values)) and np.all(np.isfinite(result.cost_history))
+
+
+def test_divergent_initial_guess_names_the_set_and_the_time(table1_rounded):
+    with pytest.raises(SimulationDiverged, match=r'initial parameter set diverges \(simulation diverged at t = .*initial set: Z_wdot='):
+        OutputErrorEstimator().fit(table1_rounded, {**SEED_INITIAL, 'M_w': 0.2})
+
+
+def test_too_few_samples_for_the_parameters():
+    rec = Record(np.arange(3) * 0.2, np.zeros(3), np.zeros(3), np.zeros(3))
+    with pytest.raises(DataError, match='6 measured values for 10 free parameters'):
+        OutputErrorEstimator().fit(rec)
+
+
+def test_estimator_arguments_are_validated_up_front():
+    with pytest.raises(ModelError, match='step_rule must be one of'):
+        OutputErrorEstimator(step_rule='newton')
+    with pytest.raises(ModelError, match="bounds: 'Z_w' needs low < high"):
+        OutputErrorEstimator(bounds={'Z_w': (1, 0)})
+    with pytest.raises(ModelError, match='estimate_initial_state: unknown state'):
+        OutputErrorEstimator(estimate_initial_state=['w0'])
+    with pytest.raises(ModelError, match='weights must be two positive'):
+        OutputErrorEstimator(weights=(1.0, -1.0))

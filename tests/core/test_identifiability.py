@@ -1,0 +1,36 @@
+from vehicle_sysid.core.coefficients import COEFFICIENT_NAMES, SEED_INITIAL, SEED_PAPER_OPTIMUM, SEED_TRUE
+from vehicle_sysid.core.estimation import OutputErrorEstimator
+from vehicle_sysid.core.identifiability import analyse_identifiability, fit_eq17
+
+
+def test_table1_case_cannot_pin_down_m_wdot_and_z_q(table1_rounded):
+    result = OutputErrorEstimator().fit(table1_rounded, SEED_INITIAL)
+    report = analyse_identifiability(result)
+    # the paper names Z_q and M_wdot; they are the two worst determined here too
+    assert set(report.poorly_determined[:2]) == {'M_wdot', 'Z_q'}
+    assert report.condition_number > 1e6
+    assert report.weak_directions, 'an ill-conditioned fit must show weak directions'
+
+
+def test_eq17_converges_in_fewer_iterations_near_the_minimum(table1_rounded):
+    # the paper's complaint: slow convergence near the minimum; start both at its eta*
+    coefficient_fit = OutputErrorEstimator().fit(table1_rounded, SEED_PAPER_OPTIMUM)
+    eq17 = fit_eq17(table1_rounded, inertia=SEED_TRUE, initial=SEED_PAPER_OPTIMUM)
+    assert coefficient_fit.converged and eq17.result.converged
+    assert eq17.result.iterations < coefficient_fit.iterations
+
+
+def test_eq17_without_continuation_finds_the_minimum_the_coefficient_form_misses(table1_rounded):
+    coefficient_fit = OutputErrorEstimator(horizons=None).fit(table1_rounded, SEED_INITIAL)
+    eq17 = fit_eq17(table1_rounded, inertia=SEED_TRUE, initial=SEED_INITIAL, horizons=None)
+    assert eq17.result.cost < 1e-6 < 1e-3 < coefficient_fit.cost
+
+
+def test_eq17_recovers_damping_and_control(table1_rounded):
+    eq17 = fit_eq17(table1_rounded, inertia=SEED_TRUE, initial=SEED_INITIAL)
+    assert eq17.result.converged
+    for name in ('Z_w', 'Z_q', 'M_w', 'M_q', 'Z_de', 'M_de'):
+        assert abs(eq17.coefficients[name] - SEED_TRUE[name]) <= 4 * eq17.coefficient_std[name] + 1e-9
+    for name in ('Z_wdot', 'Z_qdot', 'M_wdot', 'M_qdot'):
+        assert eq17.coefficients[name] == SEED_TRUE[name] or abs(eq17.coefficients[name] / SEED_TRUE[name] - 1) < 1e-12
+    assert set(eq17.coefficients) == set(COEFFICIENT_NAMES)

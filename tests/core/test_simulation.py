@@ -1,0 +1,70 @@
+import numpy as np
+import pytest
+
+from vehicle_sysid.core.errors import DataError, SimulationDiverged
+from vehicle_sysid.core.linear import trim
+from vehicle_sysid.core.model import PitchPlaneModel
+from vehicle_sysid.core.simulation import simulate, simulate_with_sensitivities
+
+TIMES = np.arange(0, 5.0001, 0.05)
+ELEVATOR = 0.0305 + 0.005 * np.sin(2 * TIMES)
+
+
+def _finite_difference(model, p, x0, j, hold):
+    n_p = model.n_parameters
+    step = 1e-6 * max(abs(p[j]) if j < n_p else 1.0, 1e-3)
+    pp, pm, xp, xm = p.copy(), p.copy(), x0.copy(), x0.copy()
+    if j < n_p:
+        pp[j] += step
+        pm[j] -= step
+    else:
+        xp[j - n_p] += step
+        xm[j - n_p] -= step
+    up = simulate(model, pp, TIMES, ELEVATOR, xp, hold=hold).outputs
+    down = simulate(model, pm, TIMES, ELEVATOR, xm, hold=hold).outputs
+    return (up - down) / (2 * step)
+
+
+@pytest.mark.parametrize('parametrisation', ['coefficients', 'eq17'])
+@pytest.mark.parametrize('hold', ['zoh', 'linear'])
+def test_sensitivities_match_central_differences(parametrisation, hold):
+    model = PitchPlaneModel(parametrisation=parametrisation)
+    p = model.parameter_vector()
+    x0 = trim(model, p).state
+    tr = simulate_with_sensitivities(model, p, TIMES, ELEVATOR, x0, hold=hold, initial_state_columns=True)
+    assert tr.output_sensitivities.shape == (TIMES.size, 2, model.n_parameters + 4)
+    for j in range(model.n_parameters + 4):
+        fd = _finite_difference(model, p, x0, j, hold)
+        scale = np.max(np.abs(fd))
+        assert np.max(np.abs(tr.output_sensitivities[:, :, j] - fd)) <= 1e-6 * scale, model.parameter_names[j] if j < 10 else j
+
+
+def test_simulation_with_and_without_sensitivities_agree(model, p_true):
+    x0 = trim(model, p_true).state
+    a = simulate(model, p_true, TIMES, ELEVATOR, x0)
+    b = simulate_with_sensitivities(model, p_true, TIMES, ELEVATOR, x0)
+    np.testing.assert_array_equal(a.outputs, b.outputs)
+
+
+def test_rk4_converges_at_fourth_order(model, p_true):
+    x0 = trim(model, p_true).state
+    times = np.array([0.0, 2.0])
+    u = np.array([0.04, 0.04])
+    ref = simulate(model, p_true, times, u, x0, max_step=0.001).outputs[-1]
+    e1 = np.abs(simulate(model, p_true, times, u, x0, max_step=0.1).outputs[-1] - ref).max()
+    e2 = np.abs(simulate(model, p_true, times, u, x0, max_step=0.05).outputs[-1] - ref).max()
+    assert 12 < e1 / e2 < 20  # 2^4 = 16
+
+
+def test_divergence_is_reported_with_time_and_state(model, p_true):
+    times = np.arange(0, 20.0001, 0.05)
+    with pytest.raises(SimulationDiverged, match=r'diverged at t = \d+\.\d+ s: (theta|chi|q) = ') as info:
+        simulate(model, p_true, times, np.full(times.size, 0.3), np.zeros(4))
+    assert 0 < info.value.time < 20
+
+
+def test_bad_inputs_are_named(model, p_true):
+    with pytest.raises(DataError, match='strictly increasing'):
+        simulate(model, p_true, np.array([0.0, 1.0, 1.0]), np.zeros(3), np.zeros(4))
+    with pytest.raises(DataError, match='hold must be one of'):
+        simulate(model, p_true, TIMES, ELEVATOR, np.zeros(4), hold='cubic')

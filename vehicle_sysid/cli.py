@@ -1,0 +1,260 @@
+"""Command line: ``vehicle-sysid fit | reproduce | simulate``.
+
+Only this layer turns the product's errors into one ``ERROR: ...`` line and an exit code.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from . import __version__
+from .core.coefficients import COEFFICIENT_NAMES, SEED_INITIAL, SEED_TRUE
+from .core.errors import SysidError
+from .core.estimation import INITIAL_STATE_NAMES, STEP_RULES, FitResult, OutputErrorEstimator
+from .core.model import PitchPlaneModel
+from .core.vehicle import SEED_TORPEDO, Vehicle
+
+__all__ = ['main']
+
+EXIT_OK, EXIT_ERROR, EXIT_NOT_CONVERGED = 0, 1, 3
+
+
+def _finite_or_none(v: float) -> float | None:
+    return float(v) if math.isfinite(v) else None
+
+
+def result_to_json(result: FitResult, model: PitchPlaneModel, extra: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The ``fit --json`` document (non-finite numbers become null)."""
+    doc: dict[str, Any] = {
+        'coefficients': {n: {'value': _finite_or_none(v), 'std': _finite_or_none(s)}
+                         for n, v, s in zip(result.parameter_names, result.values, result.std)},
+        'free': list(result.free),
+        'cost': _finite_or_none(result.cost),
+        'cost_initial': _finite_or_none(result.cost_initial),
+        'iterations': result.iterations,
+        'converged': bool(result.converged),
+        'message': result.message,
+        'elapsed_s': result.elapsed_s,
+        'fit_percent': {k: _finite_or_none(v) for k, v in result.fit_percent.items()},
+        'initial_states': [dict(zip(INITIAL_STATE_NAMES, map(float, x))) for x in result.initial_states],
+        'step_rule': result.step_rule,
+        'vehicle': model.vehicle.name,
+    }
+    doc.update(extra or {})
+    return doc
+
+
+def _write_json(path: str, doc: dict[str, Any]) -> None:
+    try:
+        Path(path).write_text(json.dumps(doc, indent=2, allow_nan=False) + '\n', encoding='utf-8')
+    except OSError as err:
+        msg = f'{path}: cannot write JSON ({err.strerror or err})'
+        raise SysidError(msg) from err
+
+
+def _progress(iteration: int, cost: float, damping: float) -> None:
+    print(f'iteration {iteration:4d}  cost {cost:.6e}  damping {damping:.2e}', file=sys.stderr, flush=True)
+
+
+def _vehicle(path: str | None) -> Vehicle:
+    if path is None:
+        return SEED_TORPEDO
+    from .io.yaml_file import read_vehicle
+
+    return read_vehicle(path)
+
+
+def _initial(spec: str, model: PitchPlaneModel) -> dict[str, float]:
+    if spec == 'seed':
+        return dict(SEED_INITIAL)
+    if spec == 'true':
+        return dict(SEED_TRUE)
+    from .io.yaml_file import read_coefficients
+
+    return read_coefficients(spec, model.parameter_names)
+
+
+def _names(text: str | None, allowed: Sequence[str], what: str) -> list[str]:
+    if text is None:
+        return []
+    names = [n.strip() for n in text.replace(' ', ',').split(',') if n.strip()]
+    bad = [n for n in names if n not in allowed]
+    if bad:
+        msg = f'{what}: unknown name(s) {", ".join(bad)}; choose from {", ".join(allowed)}'
+        raise SysidError(msg)
+    return names
+
+
+def load_log(path: str, args: argparse.Namespace | None = None):
+    """A Record from a CSV log, or from a rosbag2 directory / .mcap file when readers exist."""
+    p = Path(path)
+    if p.is_dir() or p.suffix in ('.mcap', '.db3'):
+        from .io.bag import read_bag_record  # optional: bag readers need rosbags/mcap
+
+        return read_bag_record(p, **_topic_options(args))
+    from .io.csv_log import read_csv_log
+
+    return read_csv_log(p)
+
+
+def _topic_options(args: argparse.Namespace | None) -> dict[str, Any]:
+    if args is None:
+        return {}
+    keys = ('elevator_topic', 'pitch_topic', 'depth_topic')
+    return {k: getattr(args, k) for k in keys if getattr(args, k, None)}
+
+
+def cmd_fit(args: argparse.Namespace) -> int:
+    vehicle = _vehicle(args.vehicle)
+    model = PitchPlaneModel(vehicle)
+    record = load_log(args.log, args)
+    initial = _initial(args.init, model)
+    free = _names(args.free, model.parameter_names, '--free') or list(COEFFICIENT_NAMES)
+    estimated = _names(args.estimate_initial, INITIAL_STATE_NAMES, '--estimate-initial')
+    if args.estimate_initial is None:
+        estimated = ['chi0', 'q0']  # heave speed and pitch rate are rarely logged
+    estimator = OutputErrorEstimator(model, free=free, estimate_initial_state=estimated, step_rule=args.step_rule,
+                                     max_iterations=args.max_iterations, hold=args.hold)
+    progress = None if args.quiet else _progress
+    result = estimator.fit(record, initial, progress=progress)
+    _print_fit(result, initial)
+    extra: dict[str, Any] = {}
+    try:
+        from .core.linear import linear_summary
+
+        summary = linear_summary(model, result.values)
+        print(summary.format())
+        extra['linear_summary'] = {'poles': [[float(z.real), float(z.imag)] for z in summary.poles],
+                                   'characteristic': [float(c) for c in summary.characteristic],
+                                   'verdict': summary.verdict}
+    except SysidError as err:
+        print(f'linear summary unavailable: {err}')
+    if args.json:
+        _write_json(args.json, result_to_json(result, model, extra))
+    if args.plot:
+        from .plots import plot_fit
+
+        plot_fit(args.plot, [record], result, title=f'fit of {args.log}')
+    return EXIT_OK if result.converged else EXIT_NOT_CONVERGED
+
+
+def _print_fit(result: FitResult, initial: dict[str, float] | None) -> None:
+    print(f'{"parameter":<12}{"initial":>13}{"fitted":>14}{"std":>11}')
+    for n, v, s in zip(result.parameter_names, result.values, result.std):
+        start = initial.get(n, float('nan')) if initial else float('nan')
+        mark = '' if n in result.free else '  (fixed)'
+        print(f'{n:<12}{start:>13.6g}{v:>14.6g}{s:>11.2g}{mark}')
+    print(f'cost {result.cost_initial:.4g} -> {result.cost:.4g} in {result.iterations} iterations '
+          f'({result.elapsed_s:.3f} s); converged: {result.converged} ({result.message})')
+    print(f'fit percent: pitch {result.fit_percent["pitch"]:.3f}, depth {result.fit_percent["depth"]:.3f}')
+
+
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    from .core.table1 import reproduce_table1
+
+    progress = None if args.quiet else (lambda rule, i, c: print(f'{rule}: iteration {i:4d}  cost {c:.6e}', file=sys.stderr, flush=True))
+    table = reproduce_table1(progress=progress)
+    print(table.format())
+    model = PitchPlaneModel()
+    if args.json:
+        doc = {rule: result_to_json(fit, model) for rule, fit in table.fits.items()}
+        doc['cost_true'] = table.cost_true
+        doc['iterations_to_reach_cost_true'] = {r: table.iterations_to_reach(r, table.cost_true) for r in table.fits}
+        doc['identifiability'] = {'condition_number': table.identifiability.condition_number,
+                                  'poorly_determined': table.identifiability.poorly_determined}
+        doc['eq17'] = {'iterations': table.eq17.result.iterations, 'cost': table.eq17.result.cost,
+                       'coefficients': {n: {'value': table.eq17.coefficients[n], 'std': table.eq17.coefficient_std[n]}
+                                        for n in COEFFICIENT_NAMES}}
+        _write_json(args.json, doc)
+    if args.plot:
+        from .plots import plot_fit
+
+        plot_fit(args.plot, [table.record], table.fits['lm'], title='Table 1 reproduction (LM fit from eta0)')
+    return EXIT_OK
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from .core.autopilot import DepthAutopilot, simulate_closed_loop
+    from .io.csv_log import write_csv_log
+
+    vehicle = _vehicle(args.vehicle)
+    model = PitchPlaneModel(vehicle)
+    p = model.parameter_vector(_initial(args.coefficients, model))
+    autopilot = DepthAutopilot(model, p)
+    if not (args.duration > 0 and math.isfinite(args.duration)):
+        raise SysidError(f'--duration must be positive seconds, got {args.duration}')
+    run = simulate_closed_loop(model, p, autopilot, args.duration, depth_change=args.depth_change,
+                               noise_std=(args.pitch_noise, args.depth_noise), sample_every=args.sample_every,
+                               decimals=args.decimals, seed=args.seed)
+    write_csv_log(args.out, run.record)
+    print(f'wrote {args.out}: {len(run.record)} rows, {run.record.n_measurements} measurements')
+    return EXIT_OK
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog='vehicle-sysid', description='Identify pitch-plane hydrodynamic coefficients of an underwater vehicle.')
+    parser.add_argument('--version', action='version', version=f'%(prog)s {__version__}')
+    sub = parser.add_subparsers(dest='command', required=True)
+
+    fit = sub.add_parser('fit', help='fit the coefficients to a log (CSV, rosbag2 directory or .mcap)')
+    fit.add_argument('log')
+    fit.add_argument('--vehicle', help='vehicle YAML (default: the seed torpedo)')
+    fit.add_argument('--init', default='seed', help="initial coefficients: 'seed' (the paper's eta0), 'true' or a YAML file")
+    fit.add_argument('--free', help='comma-separated parameters to estimate (default: all 10 coefficients)')
+    fit.add_argument('--estimate-initial', help='initial states to estimate, from chi0,theta0,q0,xi0 (default: chi0,q0)')
+    fit.add_argument('--step-rule', choices=STEP_RULES, default='lm')
+    fit.add_argument('--hold', choices=('zoh', 'linear'), default='zoh', help='elevator between log rows')
+    fit.add_argument('--max-iterations', type=int, default=200)
+    fit.add_argument('--json', help='write the result as JSON')
+    fit.add_argument('--plot', help='write a PNG of measured vs fitted, residuals and cost')
+    fit.add_argument('--elevator-topic')
+    fit.add_argument('--pitch-topic')
+    fit.add_argument('--depth-topic')
+    fit.add_argument('-q', '--quiet', action='store_true', help='no per-iteration progress on stderr')
+    fit.set_defaults(func=cmd_fit)
+
+    rep = sub.add_parser('reproduce', help="reproduce the seed paper's results")
+    rep.add_argument('what', choices=('table1',))
+    rep.add_argument('--json')
+    rep.add_argument('--plot')
+    rep.add_argument('-q', '--quiet', action='store_true')
+    rep.set_defaults(func=cmd_reproduce)
+
+    sim = sub.add_parser('simulate', help='write a CSV log of a simulated closed-loop depth change')
+    sim.add_argument('out')
+    sim.add_argument('--vehicle')
+    sim.add_argument('--coefficients', default='true', help="'true' (eta_T), 'seed' or a YAML file")
+    sim.add_argument('--duration', type=float, default=5.0)
+    sim.add_argument('--depth-change', type=float, default=6.096, help='m, positive down')
+    sim.add_argument('--pitch-noise', type=float, default=0.0, help='rad (1 sigma)')
+    sim.add_argument('--depth-noise', type=float, default=0.0, help='m (1 sigma)')
+    sim.add_argument('--sample-every', type=int, default=4)
+    sim.add_argument('--decimals', type=int, default=4)
+    sim.add_argument('--seed', type=int, default=0)
+    sim.set_defaults(func=cmd_simulate)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args))
+    except SysidError as err:
+        print(f'ERROR: {err}', file=sys.stderr)
+        return EXIT_ERROR
+    except KeyboardInterrupt:
+        print('ERROR: interrupted', file=sys.stderr)
+        return 130
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,76 @@
+"""Matplotlib figures of fits: measured vs simulated, residuals, cost per iteration."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from .core.estimation import FitResult
+from .core.record import Record
+from .io.errors import WriterError
+
+__all__ = ['plot_fit']
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use('Agg')  # files only: no display on a vehicle or in CI
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_fit(path: str | Path, records: Sequence[Record], result: FitResult, title: str = '',
+             initial: Sequence[np.ndarray] | None = None) -> None:
+    """Measured vs fitted pitch and depth, residuals, and cost per iteration (seed Figs. 3, 5, 6).
+
+    ``initial``: optional simulated outputs (N, 2) per record at the initial guess.
+    """
+    plt = _pyplot()
+    fig, axes = plt.subplots(3, 2, figsize=(11, 9), constrained_layout=True)
+    labels = (('pitch', 'deg', np.degrees), ('depth', 'm', lambda v: v))
+    for rec_k, (rec, tr) in enumerate(zip(records, result.trajectories)):
+        tag = f' [{rec_k}]' if len(records) > 1 else ''
+        for col, (name, unit, conv) in enumerate(labels):
+            meas = rec.measurements[:, col]
+            ok = np.isfinite(meas)
+            ax = axes[0, col]
+            ax.plot(rec.time[ok], conv(meas[ok]), 'k.', ms=4, label=f'measured{tag}')
+            ax.plot(rec.time, conv(tr.outputs[:, col]), '-', lw=1.5, label=f'fitted{tag}')
+            if initial is not None:
+                ax.plot(rec.time, conv(initial[rec_k][:, col]), ':', lw=1, label=f'initial guess{tag}')
+            ax.set_ylabel(f'{name} ({unit})')
+            ax.set_xlabel('time (s)')
+            if col == 1:
+                ax.invert_yaxis()  # depth positive down, drawn downwards
+            ax.grid(alpha=0.3)
+            ax.legend(fontsize=8)
+            res = conv(tr.outputs[ok, col]) - conv(meas[ok])
+            axes[1, col].plot(rec.time[ok], res, '.-', lw=0.8, ms=3, label=f'residual{tag}')
+            axes[1, col].axhline(0, color='k', lw=0.5)
+            axes[1, col].set_ylabel(f'{name} residual ({unit})')
+            axes[1, col].set_xlabel('time (s)')
+            axes[1, col].grid(alpha=0.3)
+    ax = axes[2, 0]
+    ax.semilogy(np.arange(len(result.cost_history)), np.maximum(result.cost_history, 1e-300), 'o-', ms=3)
+    ax.set_xlabel('iteration (whole-record stage)')
+    ax.set_ylabel('cost eps (Eq. 8)')
+    ax.grid(alpha=0.3, which='both')
+    ax = axes[2, 1]
+    ax.axis('off')
+    text = [f'{n:>8s} = {v:+.5g} ± {s:.2g}' for n, v, s in zip(result.parameter_names, result.values, result.std)]
+    text += ['', f'cost {result.cost_initial:.3g} -> {result.cost:.3g} in {result.iterations} iterations',
+             f'fit: pitch {result.fit_percent["pitch"]:.2f} %, depth {result.fit_percent["depth"]:.2f} %',
+             result.message]
+    ax.text(0, 1, '\n'.join(text), va='top', family='monospace', fontsize=8)
+    fig.suptitle(title or 'output-error fit')
+    try:
+        fig.savefig(path, dpi=110)
+    except OSError as err:
+        msg = f'{path}: cannot write plot ({err.strerror or err})'
+        raise WriterError(msg) from err
+    finally:
+        plt.close(fig)
