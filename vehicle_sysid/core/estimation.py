@@ -351,7 +351,7 @@ class OutputErrorEstimator:
             msg = 'records: expected one or more Record objects'
             raise DataError(msg)
         spans = self._stage_spans(recs)
-        done = 0
+        done = simulations = 0
         stage_iterations: list[int] = []
         start, start_states = initial, None
         result = None
@@ -365,11 +365,13 @@ class OutputErrorEstimator:
             result = self._fit_stage(stage, start, counter, ftol, start_states)
             stage_iterations.append(result.iterations)
             done += result.iterations
+            simulations += result.n_simulations
             start, start_states = result.values, result.initial_states
         if len(stage_iterations) > 1:
             # report the whole-record cost at the user's starting point, not the first stage's
             result.cost_initial = self._fit_stage(recs, initial, None, self.ftol, None, cost_only=True)
         result.iterations = done
+        result.n_simulations = simulations
         result.stage_iterations = stage_iterations
         result.elapsed_s = _time.perf_counter() - t_start
         return result

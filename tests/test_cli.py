@@ -1,0 +1,85 @@
+"""The command line, run as a user would: a separate process, stdout/stderr and exit codes."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from vehicle_sysid.io.csv_log import write_csv_log
+
+
+def run(*args, cwd=None):
+    return subprocess.run([sys.executable, '-m', 'vehicle_sysid.cli', *args], capture_output=True, text=True, cwd=cwd, timeout=300)
+
+
+@pytest.fixture(scope='module')
+def log_csv(tmp_path_factory, table1_rounded):
+    path = tmp_path_factory.mktemp('cli') / 'table1.csv'
+    write_csv_log(path, table1_rounded)
+    return path
+
+
+def test_fit_writes_the_documented_json_and_a_plot(log_csv, tmp_path):
+    out, png = tmp_path / 'fit.json', tmp_path / 'fit.png'
+    proc = run('fit', str(log_csv), '--json', str(out), '--plot', str(png))
+    assert proc.returncode == 0, proc.stderr
+    assert 'iteration' in proc.stderr  # progress goes to stderr
+    doc = json.loads(out.read_text())
+    assert set(doc) >= {'coefficients', 'cost', 'cost_initial', 'iterations', 'converged', 'elapsed_s', 'fit_percent'}
+    assert set(doc['coefficients']['M_q']) == {'value', 'std'}
+    assert doc['converged'] is True
+    assert doc['fit_percent']['pitch'] > 99.0 and doc['fit_percent']['depth'] > 99.0
+    assert png.stat().st_size > 20_000  # a real figure, not an empty canvas
+
+
+def test_fit_with_fixed_coefficients(log_csv, tmp_path):
+    out = tmp_path / 'fit.json'
+    proc = run('fit', str(log_csv), '--init', 'true', '--free', 'Z_w,M_w,Z_de,M_de', '--json', str(out), '-q')
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads(out.read_text())
+    assert doc['coefficients']['Z_wdot']['std'] == 0.0
+    assert doc['free'][:4] == ['Z_w', 'M_w', 'Z_de', 'M_de']
+
+
+def test_reproduce_table1_prints_the_table(tmp_path):
+    out = tmp_path / 't1.json'
+    proc = run('reproduce', 'table1', '--json', str(out), '-q')
+    assert proc.returncode == 0, proc.stderr
+    assert 'Table 1 reproduction' in proc.stdout and 'M_wdot' in proc.stdout
+    doc = json.loads(out.read_text())
+    assert doc['lm']['cost'] <= doc['cost_true']
+    assert doc['iterations_to_reach_cost_true']['lm'] <= 25
+
+
+@pytest.mark.parametrize(('setup', 'args', 'message'), [
+    (None, ['fit', 'missing.csv'], 'ERROR: missing.csv: no such file'),
+    ('time,elevator,pitch\n0,0,0\n', ['fit', 'bad.csv'], r'ERROR: bad.csv: missing column(s) depth'),
+    ('time,elevator,pitch,depth\n0,0,x,0\n', ['fit', 'bad.csv'], "ERROR: bad.csv: line 2: pitch is not a number: 'x'"),
+    ('time,elevator,pitch,depth\n0,0,0,0\n0.1,0,0,0\n', ['fit', 'bad.csv'], 'ERROR: 4 measured values for 12 free parameters'),
+    (None, ['fit', 'missing.csv', '--free', 'Z_x'], 'ERROR: missing.csv: no such file'),
+])
+def test_bad_input_gets_one_error_line_and_no_traceback(tmp_path, setup, args, message):
+    if setup is not None:
+        (tmp_path / 'bad.csv').write_text(setup)
+    proc = run(*args, cwd=tmp_path)
+    assert proc.returncode == 1
+    assert 'Traceback' not in proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(message), proc.stderr
+
+
+def test_unknown_free_name_and_bad_vehicle(tmp_path, log_csv):
+    proc = run('fit', str(log_csv), '--free', 'Z_x', '-q')
+    assert proc.returncode == 1 and 'ERROR: --free: unknown name(s) Z_x' in proc.stderr
+    (tmp_path / 'v.yaml').write_text('m: 1\n')
+    proc = run('fit', str(log_csv), '--vehicle', str(tmp_path / 'v.yaml'), '-q')
+    assert proc.returncode == 1 and 'missing vehicle key(s) Iy' in proc.stderr and 'Traceback' not in proc.stderr
+
+
+def test_divergent_initial_guess_is_one_line(tmp_path, log_csv):
+    (tmp_path / 'init.yaml').write_text('M_w: 0.2\n')
+    proc = run('fit', str(log_csv), '--init', str(tmp_path / 'init.yaml'), '-q')
+    assert proc.returncode == 1
+    assert proc.stderr.startswith('ERROR: the simulation from the initial parameter set diverges (simulation diverged at t = ')
+    assert 'Traceback' not in proc.stderr
