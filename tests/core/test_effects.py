@@ -1,0 +1,84 @@
+import numpy as np
+import pytest
+
+from vehicle_sysid.core.effect_base import Effect
+from vehicle_sysid.core.effects import EFFECT_LIBRARY, make_effect
+from vehicle_sysid.core.errors import ModelError
+from vehicle_sysid.core.linear import trim
+from vehicle_sysid.core.model import PitchPlaneModel
+from vehicle_sysid.core.simulation import simulate, simulate_with_sensitivities
+
+TIMES = np.arange(0, 4.0001, 0.05)
+ELEVATOR = 0.0305 + 0.01 * np.sin(3 * TIMES)
+
+# magnitudes at which each effect visibly changes the response
+VALUES = {
+    'quadratic_drag': {'Z_wabsw': -0.5, 'M_wabsw': 0.2, 'Z_qabsq': -0.05, 'M_qabsq': -0.02},
+    'actuator_lag': {'tau_servo': 0.15},
+    'actuator_delay': {'delay': 0.12},
+    'elevator_bias': {'elevator_bias': 0.004},
+    'pitch_sensor_bias': {'pitch_bias': 0.01},
+    'buoyancy_offset': {'delta_WB': 0.0004},
+    'periodic_disturbance': {'Z_wave_c': 0.002, 'Z_wave_s': -0.001, 'M_wave_c': 0.0005, 'M_wave_s': 0.0003},
+}
+
+
+def _model_with(name):
+    effect = make_effect(name, **({'omega': 2.0} if name == 'periodic_disturbance' else {}))
+    model = PitchPlaneModel(effects=[effect])
+    return model, model.parameter_vector(VALUES[name])
+
+
+def test_every_library_effect_has_test_values():
+    assert set(VALUES) == set(EFFECT_LIBRARY)
+
+
+@pytest.mark.parametrize('name', sorted(EFFECT_LIBRARY))
+def test_effect_sensitivities_match_central_differences(name):
+    model, p = _model_with(name)
+    x0 = model.initial_state(trim(PitchPlaneModel(), PitchPlaneModel().parameter_vector()).state, ELEVATOR[0])
+    tr = simulate_with_sensitivities(model, p, TIMES, ELEVATOR, x0)
+    for j in range(model.n_parameters):
+        h = 1e-6 * max(abs(p[j]), 1e-3)
+        up, down = p.copy(), p.copy()
+        up[j] += h
+        down[j] -= h
+        fd = (simulate(model, up, TIMES, ELEVATOR, x0).outputs - simulate(model, down, TIMES, ELEVATOR, x0).outputs) / (2 * h)
+        scale = max(np.max(np.abs(fd)), 1e-12)
+        assert np.max(np.abs(tr.output_sensitivities[:, :, j] - fd)) <= 1e-5 * scale, model.parameter_names[j]
+
+
+@pytest.mark.parametrize('name', sorted(EFFECT_LIBRARY))
+def test_effect_changes_the_response(name):
+    model, p = _model_with(name)
+    base = PitchPlaneModel()
+    x_base = trim(base, base.parameter_vector()).state
+    y_effect = simulate(model, p, TIMES, ELEVATOR, model.initial_state(x_base, ELEVATOR[0])).outputs
+    y_base = simulate(base, base.parameter_vector(), TIMES, ELEVATOR, x_base).outputs
+    assert np.max(np.abs(y_effect[:, 0] - y_base[:, 0])) > 1e-3  # > 0.06 degree of pitch somewhere
+
+
+def test_a_user_effect_is_one_small_class():
+    class ConstantMoment(Effect):
+        name = 'constant_moment'
+        parameter_names = ('M_0',)
+        default_parameters = (0.0,)
+
+        def forces(self, t, x, delta, p, vehicle):
+            k = x.shape[0]
+            dfdp = np.zeros((k, 2, 1))
+            dfdp[:, 1, 0] = 1.0
+            return np.tile([0.0, p[0]], (k, 1)), np.zeros((k, 2, 4)), np.zeros((k, 2)), dfdp
+
+    model = PitchPlaneModel(effects=[ConstantMoment()])
+    assert model.parameter_names[-1] == 'M_0'
+    p = model.parameter_vector(M_0=1e-4)
+    tr = simulate_with_sensitivities(model, p, TIMES, ELEVATOR, trim(PitchPlaneModel(), PitchPlaneModel().parameter_vector()).state)
+    assert np.max(np.abs(tr.output_sensitivities[:, 0, -1])) > 0
+
+
+def test_unknown_effect_and_clashing_names_are_errors():
+    with pytest.raises(ModelError, match="unknown effect 'waves'; the library has quadratic_drag"):
+        make_effect('waves')
+    with pytest.raises(ModelError, match='reuses parameter name'):
+        PitchPlaneModel(effects=[make_effect('elevator_bias'), make_effect('elevator_bias')])

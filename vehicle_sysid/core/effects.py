@@ -1,0 +1,179 @@
+"""Library of candidate effects: physically named extensions of the pitch-plane model.
+
+Each is an :class:`~vehicle_sysid.core.effect_base.Effect` with analytic derivatives, so
+the estimator fits its parameters (and their standard errors) exactly like the
+hydrodynamic coefficients.  Forces are in the units of the r.h.s. of Eq. (4a-b) (s^-2,
+i.e. divided by rho l^4 for heave and rho l^5 for pitch, like the paper's terms).
+
+========================  ==================================================  =============================
+name                      physics                                             parameters (unit)
+========================  ==================================================  =============================
+``quadratic_drag``        cross-flow drag, (1/2) Z_w|w| chi|chi| etc.         Z_wabsw, M_wabsw, Z_qabsq, M_qabsq (1)
+``actuator_lag``          first-order elevator servo                          tau_servo (s)
+``actuator_delay``        pure transport delay of the command                 delay (s)
+``elevator_bias``         fin zero offset                                     elevator_bias (rad)
+``pitch_sensor_bias``     constant offset on measured pitch                   pitch_bias (rad)
+``buoyancy_offset``       W - B differs from the declared value               delta_WB (s^-2)
+``periodic_disturbance``  sinusoidal heave force and pitch moment at omega    Z_wave_c, Z_wave_s, M_wave_c, M_wave_s (s^-2)
+========================  ==================================================  =============================
+
+``actuator_delay`` reads the command linearly interpolated between rows (a zero-order
+hold has no derivative with respect to a time shift).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from .effect_base import Effect
+from .errors import ModelError
+
+__all__ = [
+    'QuadraticDrag', 'ActuatorLag', 'ActuatorDelay', 'ElevatorBias', 'PitchSensorBias', 'BuoyancyOffset',
+    'PeriodicDisturbance', 'EFFECT_LIBRARY', 'make_effect',
+]
+
+
+class QuadraticDrag(Effect):
+    name = 'quadratic_drag'
+    parameter_names = ('Z_wabsw', 'M_wabsw', 'Z_qabsq', 'M_qabsq')
+    default_parameters = (0.0, 0.0, 0.0, 0.0)
+    description = 'cross-flow drag quadratic in heave speed and pitch rate'
+
+    def forces(self, t, x, delta, p, vehicle):
+        chi, q = x[:, 0], x[:, 2]
+        cc, qq = chi * np.abs(chi), q * np.abs(q)
+        k = x.shape[0]
+        f = np.stack([0.5 * (p[0] * cc + p[2] * qq), 0.5 * (p[1] * cc + p[3] * qq)], axis=1)
+        dfdx = np.zeros((k, 2, 4))
+        dfdx[:, 0, 0] = p[0] * np.abs(chi)
+        dfdx[:, 1, 0] = p[1] * np.abs(chi)
+        dfdx[:, 0, 2] = p[2] * np.abs(q)
+        dfdx[:, 1, 2] = p[3] * np.abs(q)
+        dfdp = np.zeros((k, 2, 4))
+        dfdp[:, 0, 0] = dfdp[:, 1, 1] = 0.5 * cc
+        dfdp[:, 0, 2] = dfdp[:, 1, 3] = 0.5 * qq
+        return f, dfdx, np.zeros((k, 2)), dfdp
+
+
+class ActuatorLag(Effect):
+    name = 'actuator_lag'
+    parameter_names = ('tau_servo',)
+    default_parameters = (0.05,)  # tau = 0 is no lag, but not a valid state equation
+    state_names = ('fin',)
+    description = 'first-order elevator servo: d fin/dt = (command - fin) / tau'
+
+    def servo(self, u, s, p):
+        tau = p[0]
+        if not tau > 0:
+            msg = f'actuator_lag: tau_servo must be positive, got {tau:g}'
+            raise ModelError(msg)
+        err = u - s
+        n = np.shape(s)[0]
+        return err / tau, np.full(n, 1 / tau), np.full(n, -1 / tau), (-err / tau**2)[:, None]
+
+
+class ActuatorDelay(Effect):
+    name = 'actuator_delay'
+    parameter_names = ('delay',)
+    default_parameters = (0.0,)
+    description = 'the fins act on the command issued delay seconds earlier'
+
+    def command(self, t, signal, p):
+        ts, vs = signal.times, signal.values
+        shifted = np.clip(np.asarray(t, dtype=float) - p[0], ts[0], ts[-1])
+        u = np.interp(shifted, ts, vs)
+        i = np.clip(np.searchsorted(ts, shifted, side='right') - 1, 0, ts.size - 2)
+        slope = (vs[i + 1] - vs[i]) / (ts[i + 1] - ts[i])
+        inside = (np.asarray(t) - p[0] > ts[0]) & (np.asarray(t) - p[0] < ts[-1])
+        return u, (-slope * inside)[:, None]
+
+
+class ElevatorBias(Effect):
+    name = 'elevator_bias'
+    parameter_names = ('elevator_bias',)
+    default_parameters = (0.0,)
+    description = 'fin zero offset added to the commanded angle'
+
+    def fin_offset(self, p):
+        return float(p[0]), np.ones(1)
+
+
+class PitchSensorBias(Effect):
+    name = 'pitch_sensor_bias'
+    parameter_names = ('pitch_bias',)
+    default_parameters = (0.0,)
+    description = 'constant offset on the measured pitch'
+
+    def output_offset(self, p):
+        return np.array([p[0], 0.0]), np.array([[1.0], [0.0]])
+
+
+class BuoyancyOffset(Effect):
+    name = 'buoyancy_offset'
+    parameter_names = ('delta_WB',)
+    default_parameters = (0.0,)
+    description = 'weight minus buoyancy differs from the declared value (heave force at the CB)'
+
+    def forces(self, t, x, delta, p, vehicle):
+        k = x.shape[0]
+        theta = x[:, 1]
+        f = np.zeros((k, 2))
+        f[:, 0] = p[0] * np.cos(theta)
+        dfdx = np.zeros((k, 2, 4))
+        dfdx[:, 0, 1] = -p[0] * np.sin(theta)
+        dfdp = np.zeros((k, 2, 1))
+        dfdp[:, 0, 0] = np.cos(theta)
+        return f, dfdx, np.zeros((k, 2)), dfdp
+
+
+class PeriodicDisturbance(Effect):
+    """Sinusoidal heave force and pitch moment at a known angular frequency.
+
+    Parameters
+    ----------
+    omega : float
+        Angular frequency (rad/s), usually the peak of the residual spectrum.
+    """
+
+    name = 'periodic_disturbance'
+    parameter_names = ('Z_wave_c', 'Z_wave_s', 'M_wave_c', 'M_wave_s')
+    default_parameters = (0.0, 0.0, 0.0, 0.0)
+    description = 'wave-like sinusoidal heave force and pitch moment'
+
+    def __init__(self, omega: float = 1.0) -> None:
+        if not (omega > 0 and math.isfinite(omega)):
+            msg = f'periodic_disturbance: omega must be a positive angular frequency, got {omega!r}'
+            raise ModelError(msg)
+        self.omega = float(omega)
+
+    def forces(self, t, x, delta, p, vehicle):
+        k = x.shape[0]
+        c, s = np.cos(self.omega * np.asarray(t)), np.sin(self.omega * np.asarray(t))
+        f = np.stack([p[0] * c + p[1] * s, p[2] * c + p[3] * s], axis=1)
+        dfdp = np.zeros((k, 2, 4))
+        dfdp[:, 0, 0] = dfdp[:, 1, 2] = c
+        dfdp[:, 0, 1] = dfdp[:, 1, 3] = s
+        return f, np.zeros((k, 2, 4)), np.zeros((k, 2)), dfdp
+
+    def __repr__(self) -> str:
+        return f'PeriodicDisturbance(omega={self.omega:g})'
+
+
+EFFECT_LIBRARY: dict[str, type[Effect]] = {
+    cls.name: cls
+    for cls in (QuadraticDrag, ActuatorLag, ActuatorDelay, ElevatorBias, PitchSensorBias, BuoyancyOffset, PeriodicDisturbance)
+}
+
+
+def make_effect(name: str, **options: Any) -> Effect:
+    """An effect of the library by name (``options`` e.g. ``omega`` for periodic_disturbance)."""
+    try:
+        cls = EFFECT_LIBRARY[name]
+    except KeyError:
+        msg = f'unknown effect {name!r}; the library has {", ".join(EFFECT_LIBRARY)}'
+        raise ModelError(msg) from None
+    return cls(**options)
