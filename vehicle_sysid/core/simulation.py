@@ -63,19 +63,6 @@ class InputSignal:
         w = (t - ts[i]) / (ts[i + 1] - ts[i])
         return float(vs[i] + w * (vs[i + 1] - vs[i]))
 
-    def linear_value_and_slope(self, t: float) -> tuple[float, float]:
-        """Linearly interpolated command and its time derivative (rad/s) at ``t``.
-
-        Used by effects that read the command at shifted times (transport delay), where
-        a derivative with respect to the shift must exist.
-        """
-        ts, vs = self.times, self.values
-        if t <= ts[0] or t >= ts[-1] or len(ts) < 2:
-            return (float(vs[0]) if t <= ts[0] else float(vs[-1])), 0.0
-        i = int(np.searchsorted(ts, t, side='right')) - 1
-        slope = (vs[i + 1] - vs[i]) / (ts[i + 1] - ts[i])
-        return float(vs[i] + (t - ts[i]) * slope), float(slope)
-
 
 @dataclass
 class Trajectory:
