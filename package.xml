@@ -4,7 +4,7 @@
   <name>vehicle_sysid</name>
   <version>0.1.0</version>
   <description>Identification of an underwater vehicle's pitch-plane hydrodynamic coefficients, on board from live topics and offline from logs.</description>
-  <maintainer email="dev@vehicle-sysid.invalid">vehicle_sysid developers</maintainer>
+  <maintainer email="dev@vehicle-sysid.org">vehicle_sysid developers</maintainer>
   <license>Apache-2.0</license>
 
   <exec_depend>rclpy</exec_depend>

@@ -19,7 +19,7 @@ setup(
     install_requires=['setuptools', 'numpy', 'scipy', 'pyyaml', 'matplotlib'],
     zip_safe=True,
     maintainer='vehicle_sysid developers',
-    maintainer_email='dev@vehicle-sysid.invalid',
+    maintainer_email='dev@vehicle-sysid.org',
     description='Pitch-plane hydrodynamic coefficient identification for underwater vehicles.',
     license='Apache-2.0',
     python_requires='>=3.10',
