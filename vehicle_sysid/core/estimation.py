@@ -355,21 +355,38 @@ class OutputErrorEstimator:
         stage_iterations: list[int] = []
         start, start_states = initial, None
         result = None
-        for span in spans:
+        longest = max(float(r.time[-1] - r.time[0]) for r in recs)
+        last_span = 0.0
+        while spans:
+            span = spans[0]
             stage = recs if span is None else [_head(r, span) for r in recs]
             n_unknown = len(self.free) + len(self.estimate_initial_state) * len(recs)
             if span is not None and sum(r.n_measurements for r in stage) <= n_unknown:
+                spans.pop(0)
                 continue  # too short a span to say anything: go to a longer one
             counter = (lambda it, c, lam, base=done: progress(base + it, c, lam)) if progress else None
             ftol = self.ftol if span is None else max(self.ftol, self.stage_ftol)
-            result = self._fit_stage(stage, start, counter, ftol, start_states)
+            try:
+                result = self._fit_stage(stage, start, counter, ftol, start_states)
+            except SimulationDiverged:
+                # the last stage's result diverges on this longer span: go halfway first
+                target = longest if span is None else span
+                if result is None or target - last_span < 0.2:
+                    raise
+                spans.insert(0, (last_span + target) / 2)
+                continue
+            spans.pop(0)
+            last_span = longest if span is None else span
             stage_iterations.append(result.iterations)
             done += result.iterations
             simulations += result.n_simulations
             start, start_states = result.values, result.initial_states
         if len(stage_iterations) > 1:
             # report the whole-record cost at the user's starting point, not the first stage's
-            result.cost_initial = self._fit_stage(recs, initial, None, self.ftol, None, cost_only=True)
+            try:
+                result.cost_initial = self._fit_stage(recs, initial, None, self.ftol, None, cost_only=True)
+            except SimulationDiverged:
+                result.cost_initial = math.inf  # the start diverges on the whole record; stages got round it
         result.iterations = done
         result.n_simulations = simulations
         result.stage_iterations = stage_iterations

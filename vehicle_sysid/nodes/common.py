@@ -1,0 +1,136 @@
+"""Small helpers shared by the nodes: validated parameters, stamps, model loading."""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from typing import Any, Callable
+
+from builtin_interfaces.msg import Time
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rclpy.node import Node
+
+from ..core.coefficients import SEED_INITIAL, SEED_TRUE
+from ..core.errors import SysidError
+from ..core.model import PitchPlaneModel
+from ..core.vehicle import SEED_TORPEDO, Vehicle
+
+Check = Callable[[Any], str | None]
+
+
+class ParameterError(SysidError, ValueError):
+    """A node parameter has a value the node cannot run with."""
+
+
+def positive(value: Any) -> str | None:
+    return None if isinstance(value, (int, float)) and math.isfinite(value) and value > 0 else 'must be a positive number'
+
+
+def non_negative(value: Any) -> str | None:
+    return None if isinstance(value, (int, float)) and math.isfinite(value) and value >= 0 else 'must be a number >= 0'
+
+
+def one_of(*choices: str) -> Check:
+    def check(value: Any) -> str | None:
+        return None if value in choices else f'must be one of {", ".join(choices)}'
+    return check
+
+
+def declare(node: Node, name: str, default: Any, description: str, check: Check | None = None) -> Any:
+    """Declare a parameter and return its value; ``ParameterError`` naming it if invalid."""
+    from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+
+    try:
+        node.declare_parameter(name, default, ParameterDescriptor(description=description))
+    except (InvalidParameterTypeException, InvalidParameterValueException) as err:
+        msg = f'parameter {name}: expected a {type(default).__name__} like {default!r} ({err})'
+        raise ParameterError(msg) from err
+    value = node.get_parameter(name).value
+    if check is not None:
+        why = check(value)
+        if why:
+            msg = f'parameter {name} = {value!r} {why}'
+            raise ParameterError(msg)
+    return value
+
+
+def reject_runtime_changes(node: Node, checks: dict[str, Check], frozen: set[str]) -> None:
+    """Validate parameter changes made while running; parameters read at start-up are frozen."""
+    def on_set(params: list) -> SetParametersResult:
+        for p in params:
+            if p.name in frozen:
+                return SetParametersResult(successful=False, reason=f'{p.name} is read at start-up; restart the node to change it')
+            check = checks.get(p.name)
+            why = check(p.value) if check else None
+            if why:
+                return SetParametersResult(successful=False, reason=f'{p.name} = {p.value!r} {why}')
+        return SetParametersResult(successful=True)
+
+    node.add_on_set_parameters_callback(on_set)
+
+
+def to_time_msg(seconds: float) -> Time:
+    sec = math.floor(seconds)
+    nanosec = int(round((seconds - sec) * 1e9))
+    if nanosec >= 1_000_000_000:
+        sec, nanosec = sec + 1, nanosec - 1_000_000_000
+    return Time(sec=int(sec), nanosec=nanosec)
+
+
+def from_time_msg(stamp: Any) -> float:
+    return float(stamp.sec) + 1e-9 * float(stamp.nanosec)
+
+
+def load_model(vehicle_file: str, coefficients: str, effects: list | tuple = ()) -> tuple[PitchPlaneModel, Any]:
+    """Model and parameter vector from a vehicle file ('' = seed torpedo) and 'true'|'seed'|YAML."""
+    vehicle: Vehicle = SEED_TORPEDO
+    if vehicle_file:
+        from ..io.yaml_file import read_vehicle
+
+        vehicle = read_vehicle(vehicle_file)
+    model = PitchPlaneModel(vehicle, effects)
+    if coefficients == 'true':
+        values = dict(SEED_TRUE)
+    elif coefficients == 'seed':
+        values = dict(SEED_INITIAL)
+    else:
+        from ..io.yaml_file import read_coefficients
+
+        values = read_coefficients(coefficients, model.parameter_names)
+    return model, model.parameter_vector(values)
+
+
+def run_node(factory: Callable[..., Node], args: list[str] | None = None) -> int:
+    """rclpy init, build the node, spin until shutdown; configuration errors are one log line."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+
+    rclpy.init(args=args)
+    node = None
+    code = 0
+    executor = MultiThreadedExecutor(num_threads=3)
+    try:
+        node = factory()
+        executor.add_node(node)
+        # spin in a thread of its own; this one only watches for the node to finish
+        spinner = threading.Thread(target=executor.spin, daemon=True)
+        spinner.start()
+        while rclpy.ok() and spinner.is_alive() and not getattr(node, 'finished', False):
+            time.sleep(0.05)
+    except SysidError as err:
+        print(f'ERROR: {err}', flush=True)
+        code = 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            close = getattr(node, 'close', None)
+            if close is not None:
+                close()
+        executor.shutdown(timeout_sec=1.0)
+        if node is not None:
+            node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+    return getattr(node, 'exit_code', code) if code == 0 else code

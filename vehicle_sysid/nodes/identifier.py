@@ -1,0 +1,258 @@
+"""Identifier node: windows of live (or replayed) samples -> fitted coefficients.
+
+Subscribes to the elevator and to pitch/depth (topic names and types are parameters:
+our own messages or std_msgs/Float64, sensor_msgs/Imu, sensor_msgs/FluidPressure,
+geometry_msgs/PoseStamped, nav_msgs/Odometry), keeps time-aligned windows
+(core.windowing), fits each in a worker thread (core.online, warm-started) so the
+subscription callbacks never wait for a fit, and publishes a
+vehicle_sysid_msgs/CoefficientEstimate per window.  Every estimate is also appended,
+flushed, to ``estimates_file`` (JSON lines) when set.
+
+With ``bag`` set it replays that rosbag2 directory or .mcap file instead of
+subscribing, publishes one estimate per window, and exits.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import queue
+import threading
+import time
+from typing import Any
+
+import numpy as np
+from geometry_msgs.msg import PoseStamped
+from nav_msgs.msg import Odometry
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.node import Node
+from sensor_msgs.msg import FluidPressure, Imu
+from std_msgs.msg import Float64
+
+from vehicle_sysid_msgs.msg import CoefficientEstimate, ElevatorCommand, PitchDepth
+
+from ..core.coefficients import COEFFICIENT_NAMES
+from ..core.errors import SysidError
+from ..core.online import WindowFitter
+from ..core.windowing import SampleWindows, Window
+from ..io import conversions
+from .common import ParameterError, declare, from_time_msg, load_model, non_negative, one_of, positive, reject_runtime_changes, run_node, to_time_msg
+
+TYPES = {
+    'vehicle_sysid_msgs/msg/ElevatorCommand': ElevatorCommand,
+    'std_msgs/msg/Float64': Float64,
+    'vehicle_sysid_msgs/msg/PitchDepth': PitchDepth,
+    'sensor_msgs/msg/Imu': Imu,
+    'sensor_msgs/msg/FluidPressure': FluidPressure,
+    'geometry_msgs/msg/PoseStamped': PoseStamped,
+    'nav_msgs/msg/Odometry': Odometry,
+}
+ELEVATOR_TYPES = ('vehicle_sysid_msgs/msg/ElevatorCommand', 'std_msgs/msg/Float64')
+PITCH_TYPES = ('vehicle_sysid_msgs/msg/PitchDepth', 'sensor_msgs/msg/Imu', 'geometry_msgs/msg/PoseStamped', 'nav_msgs/msg/Odometry')
+DEPTH_TYPES = ('vehicle_sysid_msgs/msg/PitchDepth', 'sensor_msgs/msg/FluidPressure', 'geometry_msgs/msg/PoseStamped', 'nav_msgs/msg/Odometry')
+
+
+class IdentifierNode(Node):
+    def __init__(self) -> None:
+        super().__init__('identifier')
+        d = lambda *a: declare(self, *a)  # noqa: E731
+        self.topics = {
+            'elevator': (d('elevator_topic', 'elevator_applied', 'elevator input topic'),
+                         d('elevator_type', ELEVATOR_TYPES[0], 'elevator message type', one_of(*ELEVATOR_TYPES))),
+            'pitch': (d('pitch_topic', 'pitch_depth', 'pitch input topic'),
+                      d('pitch_type', PITCH_TYPES[0], 'pitch message type', one_of(*PITCH_TYPES))),
+            'depth': (d('depth_topic', 'pitch_depth', 'depth input topic'),
+                      d('depth_type', DEPTH_TYPES[0], 'depth message type', one_of(*DEPTH_TYPES))),
+        }
+        window = d('window', 5.0, 'window length (s)', positive)
+        step = d('step', 1.0, 'time between window ends (s)', positive)
+        min_samples = d('min_samples', 20, 'fewest pitch+depth measurements in a window', lambda v: None if isinstance(v, int) and v >= 1 else 'must be an integer >= 1')
+        max_gap = d('max_gap', 0.5, 'longest allowed silence inside a window (s)', positive)
+        self.surface = d('surface_pressure', conversions.STANDARD_ATMOSPHERE_PA, 'pressure at the surface (Pa)', positive)
+        self.density = d('water_density', conversions.STANDARD_SEA_WATER_DENSITY, 'water density (kg/m^3)', positive)
+        init = d('init', 'seed', "starting coefficients: 'seed', 'true' or a YAML file")
+        vehicle_file = d('vehicle_file', '', 'vehicle YAML ("" = seed torpedo)')
+        free = d('free', [''], 'parameters to estimate (empty: all 10 coefficients)')
+        max_iterations = d('max_iterations', 100, 'iterations per window', lambda v: None if isinstance(v, int) and v >= 1 else 'must be an integer >= 1')
+        self.estimate_topic = d('estimate_topic', 'coefficient_estimate', 'CoefficientEstimate output topic')
+        self.bag = d('bag', '', 'replay this rosbag2 directory or .mcap file instead of subscribing, then exit')
+        self.wait_subscribers = d('wait_for_subscribers', 0, 'in replay, wait for this many subscribers before publishing (max 10 s)', non_negative)
+        estimates_file = d('estimates_file', '', 'append every estimate to this JSON-lines file')
+        reject_runtime_changes(self, {}, {n for n in self._parameters if n != 'use_sim_time'})
+        try:
+            self.windows = SampleWindows(window, step, min_samples, max_gap)
+            model, p0 = load_model(vehicle_file, init)
+            free_names = [n for n in free if n] or list(COEFFICIENT_NAMES)
+            self.fitter = WindowFitter(model, model.as_dict(p0), free=free_names)
+        except SysidError as err:
+            raise ParameterError(str(err)) from err
+        self.model = model
+        self.pub = self.create_publisher(CoefficientEstimate, self.estimate_topic, 10)
+        self.lock = threading.Lock()
+        self.jobs: queue.Queue[Window | None] = queue.Queue(maxsize=1)
+        self.published = 0
+        self.skipped_windows: dict[str, int] = {}
+        self.finished = False
+        self.estimates_handle = open(estimates_file, 'a', encoding='utf-8') if estimates_file else None  # noqa: SIM115
+        if self.bag:
+            self.worker = threading.Thread(target=self.replay, daemon=True)
+            self.worker.start()
+            return
+        self.worker = threading.Thread(target=self.work, daemon=True)
+        self.worker.start()
+        group = MutuallyExclusiveCallbackGroup()
+        subscribed: dict[tuple[str, str], list[str]] = {}
+        for kind, (topic, msgtype) in self.topics.items():
+            subscribed.setdefault((topic, msgtype), []).append(kind)
+        for (topic, msgtype), kinds in subscribed.items():
+            self.create_subscription(TYPES[msgtype], topic, lambda m, k=kinds, t=msgtype: self.on_message(m, t, k), 50, callback_group=group)
+        self.create_timer(0.5, self.watchdog, callback_group=group)
+        self.get_logger().info(f'identifying from {", ".join(f"{k}: {t} ({m})" for k, (t, m) in self.topics.items())}')
+
+    # ------------------------------------------------------------------ live input
+    def on_message(self, msg: Any, msgtype: str, kinds: list[str]) -> None:
+        if conversions.has_header(msgtype):
+            stamp = from_time_msg(msg.header.stamp)
+        else:
+            stamp = self.get_clock().now().nanoseconds * 1e-9
+        with self.lock:
+            for kind in kinds:
+                value = conversions.extract(msgtype, msg, kind, self.surface, self.density)
+                reason = self.windows.add(kind, stamp, value)
+                if reason:
+                    self.get_logger().debug(f'dropped a {kind} sample at {stamp:.3f} s: {reason}')
+            self.dispatch()
+
+    def dispatch(self) -> None:
+        """Hand due windows to the worker; a window due while a fit runs is skipped and counted."""
+        while self.windows.due():
+            window = self.windows.cut()
+            if window is None:
+                break
+            if not window.ok:
+                self.publish(window, None, window.reason)
+                continue
+            try:
+                self.jobs.put_nowait(window)
+            except queue.Full:
+                self.skipped_windows['fit still running'] = self.skipped_windows.get('fit still running', 0) + 1
+
+    def watchdog(self) -> None:
+        with self.lock:
+            self.windows.note_gap(self.get_clock().now().nanoseconds * 1e-9)
+
+    def work(self) -> None:
+        # fits are CPU-heavy: run them at lower priority than the vehicle's other processes
+        try:
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 10)
+        except (AttributeError, OSError):
+            pass
+        while True:
+            window = self.jobs.get()
+            if window is None:
+                return
+            self.fit_and_publish(window)
+
+    def fit_and_publish(self, window: Window) -> None:
+        result, message = self.fitter.fit(window.record)
+        if result is not None and result.converged:
+            with self.lock:
+                self.windows.mark_used(window)
+        self.publish(window, result, message)
+
+    # ------------------------------------------------------------------ replay
+    def replay(self) -> None:
+        from ..io.bag import read_bag_samples
+
+        try:
+            samples = read_bag_samples(self.bag, elevator_topic=self.topics['elevator'][0], pitch_topic=self.topics['pitch'][0],
+                                       depth_topic=self.topics['depth'][0], surface_pressure=self.surface, water_density=self.density)
+        except SysidError as err:
+            self.get_logger().error(f'cannot replay: {err}')
+            self.exit_code = 1
+            self.finished = True
+            return
+        deadline = time.monotonic() + 10.0
+        while self.pub.get_subscription_count() < self.wait_subscribers and time.monotonic() < deadline:
+            time.sleep(0.05)
+        events = sorted(
+            [(t, k, v) for k, (ts, vs) in (('elevator', samples.elevator), ('pitch', samples.pitch), ('depth', samples.depth))
+             for t, v in zip(ts, vs)], key=lambda e: (e[0], ('elevator', 'pitch', 'depth').index(e[1])))
+        for t, kind, value in events:
+            self.windows.add(kind, float(t), float(value))
+            while self.windows.due():
+                window = self.windows.cut()
+                if window.ok:
+                    self.fit_and_publish(window)
+                else:
+                    self.publish(window, None, window.reason)
+        self.get_logger().info(f'replayed {self.bag}: {self.published} estimates')
+        time.sleep(0.5)  # let the last estimates leave before exiting
+        self.finished = True
+
+    # ------------------------------------------------------------------ output
+    def publish(self, window: Window, result: Any, message: str) -> None:
+        msg = CoefficientEstimate()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.model = f'pitch_plane/{self.model.parametrisation}'
+        msg.window_start = to_time_msg(window.start)
+        msg.window_end = to_time_msg(window.end)
+        msg.samples_used = int(window.samples)
+        msg.message = message
+        if result is not None:
+            msg.names = list(result.parameter_names)
+            msg.values = [float(v) for v in result.values]
+            msg.standard_errors = [float(s) for s in result.std]
+            msg.cost_initial, msg.cost = float(result.cost_initial), float(result.cost)
+            msg.iterations = int(result.iterations)
+            msg.converged = bool(result.converged)
+            msg.fit_percent_pitch = float(result.fit_percent['pitch'])
+            msg.fit_percent_depth = float(result.fit_percent['depth'])
+        else:
+            msg.converged = False
+            msg.cost_initial = msg.cost = math.nan
+            msg.fit_percent_pitch = msg.fit_percent_depth = math.nan
+        self.pub.publish(msg)
+        self.published += 1
+        self.append_to_file(msg)
+        level = self.get_logger().info if msg.converged else self.get_logger().warning
+        level(f'window {window.start:.2f}-{window.end:.2f} s: {"converged" if msg.converged else "not converged"} ({message}), cost {msg.cost:.3g}')
+
+    def append_to_file(self, msg: CoefficientEstimate) -> None:
+        if self.estimates_handle is None:
+            return
+        doc = {
+            'window_start': from_time_msg(msg.window_start), 'window_end': from_time_msg(msg.window_end),
+            'converged': msg.converged, 'message': msg.message, 'cost': _json_number(msg.cost),
+            'iterations': msg.iterations, 'samples_used': msg.samples_used,
+            'coefficients': {n: {'value': _json_number(v), 'std': _json_number(s)} for n, v, s in zip(msg.names, msg.values, msg.standard_errors)},
+        }
+        self.estimates_handle.write(json.dumps(doc) + '\n')
+        self.estimates_handle.flush()
+        os.fsync(self.estimates_handle.fileno())  # an estimate published is an estimate kept
+
+    def close(self) -> None:
+        with self.lock:
+            self.windows.flush()
+            account = self.windows.accounting()
+        if not self.bag:
+            try:
+                self.jobs.put_nowait(None)  # stop the worker when it is idle; it is a daemon otherwise
+            except queue.Full:
+                pass
+        self.get_logger().info(f'samples: {account}; windows skipped: {self.skipped_windows or "none"}')
+        if self.estimates_handle is not None:
+            self.estimates_handle.close()
+
+
+def _json_number(v: float) -> float | None:
+    return float(v) if math.isfinite(v) else None
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_node(IdentifierNode, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,182 @@
+"""Simulator node: integrates the pitch-plane model driven by the latest elevator command.
+
+Publishes, every 1/rate_hz seconds of simulated time:
+- ``pitch_depth`` (vehicle_sysid_msgs/PitchDepth): pitch (rad, nose-up +), depth (m, down +),
+  pitch rate, with optional Gaussian noise;
+- ``elevator_applied`` (vehicle_sysid_msgs/ElevatorCommand): the fin angle actually held
+  over the next step (the latest command, limited), stamped at the step start;
+- optionally ``imu_topic`` (sensor_msgs/Imu, FLU/ENU orientation) and ``pressure_topic``
+  (sensor_msgs/FluidPressure, Pa), for the standard-message path;
+- with ``publish_clock``, ``/clock``: simulated time advancing ``real_time_factor`` times
+  faster than the wall clock (run the other nodes with use_sim_time).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import rclpy
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import FluidPressure, Imu
+
+from vehicle_sysid_msgs.msg import ElevatorCommand, PitchDepth
+
+from ..core.effects import make_effect
+from ..core.errors import SysidError
+from ..core.linear import trim
+from ..core.simulation import simulate
+from ..io import conversions
+from .common import ParameterError, declare, from_time_msg, load_model, non_negative, positive, reject_runtime_changes, run_node, to_time_msg
+
+
+class SimulatorNode(Node):
+    def __init__(self) -> None:
+        super().__init__('simulator')
+        self.rate = declare(self, 'rate_hz', 20.0, 'measurement and integration rate (Hz)', positive)
+        self.rtf = declare(self, 'real_time_factor', 1.0, 'simulated seconds per wall second', positive)
+        self.publish_clock = declare(self, 'publish_clock', False, 'publish /clock (simulated time)')
+        self.duration = declare(self, 'duration', 0.0, 'stop after this many simulated seconds (0: run forever)', non_negative)
+        vehicle_file = declare(self, 'vehicle_file', '', 'vehicle YAML ("" = seed torpedo)')
+        coefficients = declare(self, 'coefficients', 'true', "truth coefficients: 'true', 'seed' or a YAML file")
+        self.noise = (declare(self, 'pitch_noise', 0.0, 'pitch noise 1-sigma (rad)', non_negative),
+                      declare(self, 'depth_noise', 0.0, 'depth noise 1-sigma (m)', non_negative))
+        self.limit = declare(self, 'elevator_limit', math.radians(20.0), '|elevator| limit (rad)', positive)
+        seed = declare(self, 'seed', 0, 'noise seed')
+        effects = declare(self, 'truth_effects', [''], 'effects the truth has and the identifier may lack, NAME=P1:V1,P2:V2')
+        self.depth0 = declare(self, 'initial_depth', 0.0, 'initial depth (m)')
+        self.lockstep = declare(self, 'lockstep', False, 'wait for the command answering each measurement before integrating (deterministic closed loop)')
+        self.lockstep_timeout = declare(self, 'lockstep_timeout', 1.0, 'longest wall wait for that command (s)', positive)
+        topics = {k: declare(self, f'{k}_topic', d, f'{k} topic') for k, d in
+                  (('elevator', 'elevator'), ('measurement', 'pitch_depth'), ('applied', 'elevator_applied'),
+                   ('imu', ''), ('pressure', ''))}
+        reject_runtime_changes(self, {}, {n for n in self._parameters if n != 'use_sim_time'})
+        truth_effects, values = _parse_effects(effects)
+        self.model, self.p = load_model(vehicle_file, coefficients, truth_effects)
+        for name, value in values.items():
+            self.p[self.model.index(name)] = value
+        op = trim(load_model(vehicle_file, coefficients)[0], self.p[: self.model.n_base_parameters])
+        self.u = op.elevator
+        self.x = self.model.initial_state([op.chi, op.theta, 0.0, self.depth0 / self.model.vehicle.length], op.elevator)
+        self.rng = np.random.default_rng(int(seed))
+        self.dt = 1.0 / self.rate
+        self.k = 0
+        self.t0 = 0.0 if self.publish_clock else self.get_clock().now().nanoseconds * 1e-9
+        self.finished = False
+        self.waiting_since: float | None = None  # wall time we started waiting for a lockstep command
+        self.command_stamp = -math.inf
+        self.late_commands = 0
+        self.create_subscription(ElevatorCommand, topics['elevator'], self.on_command, 10)
+        self.pub_meas = self.create_publisher(PitchDepth, topics['measurement'], 50)
+        self.pub_applied = self.create_publisher(ElevatorCommand, topics['applied'], 50)
+        self.pub_imu = self.create_publisher(Imu, topics['imu'], 50) if topics['imu'] else None
+        self.pub_pressure = self.create_publisher(FluidPressure, topics['pressure'], 50) if topics['pressure'] else None
+        self.pub_clock = self.create_publisher(Clock, '/clock', 10) if self.publish_clock else None
+        # the wall timer paces simulated time; simulated time itself advances by exact dt steps
+        self.timer = self.create_timer(self.dt / self.rtf, self.tick, clock=rclpy.clock.Clock())
+        self.get_logger().info(f'simulating {self.model} at {self.rate:g} Hz, real-time factor {self.rtf:g}')
+
+    def on_command(self, msg: ElevatorCommand) -> None:
+        if math.isfinite(msg.angle):
+            self.u = float(msg.angle)
+            self.command_stamp = from_time_msg(msg.header.stamp)
+        else:
+            self.get_logger().warn('ignored a non-finite elevator command')
+
+    def tick(self) -> None:
+        if self.finished:
+            return
+        t = self.t0 + self.k * self.dt
+        if self.waiting_since is not None:
+            # lockstep: the measurement at t is out; integrate once its command is in
+            if self.command_stamp < t - 1e-9:
+                if time.monotonic() - self.waiting_since < self.lockstep_timeout:
+                    return
+                self.late_commands += 1
+                self.get_logger().warn(f'no command for the measurement at {t:.3f} s within {self.lockstep_timeout:g} s; holding the last one')
+            self.waiting_since = None
+            self.advance(t)
+            return
+        self.publish_measurement(t)
+        if self.lockstep:
+            self.waiting_since = time.monotonic()
+            return
+        self.advance(t)
+
+    def publish_measurement(self, t: float) -> None:
+        if self.pub_clock is not None:
+            self.pub_clock.publish(Clock(clock=to_time_msg(t)))
+        stamp = to_time_msg(t)
+        y = self.model.outputs(self.x[None, :], self.p)[0]
+        noisy = y + self.rng.normal(size=2) * np.asarray(self.noise)
+        q = float(self.x[2])
+        meas = PitchDepth(pitch=float(noisy[0]), depth=float(noisy[1]), pitch_rate=q)
+        meas.header.stamp = stamp
+        meas.header.frame_id = 'base_link'
+        self.pub_meas.publish(meas)
+        if self.pub_imu is not None:
+            imu = Imu()
+            imu.header.stamp = stamp
+            imu.header.frame_id = 'base_link'
+            half = -float(noisy[0]) / 2  # nose-up pitch is a negative rotation about FLU y
+            imu.orientation.y, imu.orientation.w = math.sin(half), math.cos(half)
+            imu.angular_velocity.y = -q
+            self.pub_imu.publish(imu)
+        if self.pub_pressure is not None:
+            fp = FluidPressure()
+            fp.header.stamp = stamp
+            fp.fluid_pressure = conversions.STANDARD_ATMOSPHERE_PA + float(noisy[1]) * conversions.STANDARD_SEA_WATER_DENSITY * conversions.GRAVITY
+            self.pub_pressure.publish(fp)
+
+    def advance(self, t: float) -> None:
+        """Hold the latest command over [t, t + dt], publish it as applied, integrate."""
+        stamp = to_time_msg(t)
+        u = float(np.clip(self.u, -self.limit, self.limit))
+        applied = ElevatorCommand(angle=u)
+        applied.header.stamp = stamp
+        self.pub_applied.publish(applied)
+        try:
+            seg = simulate(self.model, self.p, np.array([t, t + self.dt]), np.array([u, u]), self.x, max_step=self.dt)
+            self.x = seg.states[-1]
+        except SysidError as err:
+            self.get_logger().error(f'truth simulation stopped: {err}')
+            self.finished = True
+            return
+        self.k += 1
+        if self.duration and self.k * self.dt >= self.duration - 1e-9:
+            if self.pub_clock is not None:
+                self.pub_clock.publish(Clock(clock=to_time_msg(self.t0 + self.k * self.dt)))
+            self.get_logger().info(f'finished {self.duration:g} s of simulated time')
+            self.finished = True
+
+
+def _parse_effects(specs: list[str]) -> tuple[list, dict[str, float]]:
+    """'quadratic_drag=Z_wabsw:-0.5,M_wabsw:0.2' -> effects and parameter values."""
+    effects, values = [], {}
+    for spec in specs:
+        if not spec:
+            continue
+        name, _, rest = spec.partition('=')
+        options = {}
+        for item in filter(None, rest.split(',')):
+            key, _, val = item.partition(':')
+            try:
+                number = float(val)
+            except ValueError:
+                raise ParameterError(f'truth_effects: {item!r} is not NAME:NUMBER') from None
+            if key == 'omega':
+                options['omega'] = number
+            else:
+                values[key] = number
+        effects.append(make_effect(name.strip(), **options))
+    return effects, values
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_node(SimulatorNode, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
