@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from concurrent.futures import Executor
 from typing import Mapping, Sequence
 
 import numpy as np
@@ -23,13 +24,15 @@ class WindowFitter:
 
     def __init__(self, model: PitchPlaneModel, initial: Mapping[str, float], free: Sequence[str] | None = None,
                  estimate_initial_state: Sequence[str] = ('chi0', 'q0'), warm_start: bool = True,
-                 max_iterations: int = 100) -> None:
+                 max_iterations: int = 100, executor: Executor | None = None) -> None:
         self.model = model
         self.estimator = OutputErrorEstimator(model, free=free, estimate_initial_state=estimate_initial_state,
                                               max_iterations=max_iterations)
         self.initial = model.parameter_vector(initial)
         self.start = self.initial.copy()
         self.warm_start = warm_start
+        # fits run in ``executor`` (a process pool keeps a ROS node's callbacks free of the GIL)
+        self.executor = executor
         self._last: tuple[np.ndarray, np.ndarray] | None = None  # absolute times, fitted states
 
     def _start_state(self, record: Record) -> Record:
@@ -54,7 +57,10 @@ class WindowFitter:
     def fit(self, record: Record) -> tuple[FitResult | None, str]:
         """(result, message); result is None when the window could not be fitted at all."""
         try:
-            result = self.estimator.fit(self._start_state(record), self.start)
+            if self.executor is None:
+                result = self.estimator.fit(self._start_state(record), self.start)
+            else:
+                result = self.executor.submit(_fit, self.estimator, self._start_state(record), self.start).result()
         except SysidError as err:
             return None, str(err)
         if result.converged and self.warm_start and np.all(np.isfinite(result.values)):
@@ -63,3 +69,8 @@ class WindowFitter:
             if origin is not None and result.trajectories:
                 self._last = (record.time + origin, result.trajectories[0].states[:, :4].copy())
         return result, result.message
+
+
+def _fit(estimator: OutputErrorEstimator, record: Record, start: np.ndarray) -> FitResult:
+    """Module-level so that a process pool can run it."""
+    return estimator.fit(record, start)

@@ -119,10 +119,10 @@ class SampleWindows:
             self.dropped[reason or self._fate.get(sid, 'never in a window')] += 1
         self._fate.pop(sid, None)
 
-    def note_gap(self, now: float) -> None:
-        """Call when a topic has been silent; a silence longer than max_gap starts a new epoch."""
-        if self._newest > -math.inf and now - self._newest > self.max_gap:
-            self._new_epoch('input went silent')
+    def break_epoch(self, reason: str) -> None:
+        """Start a new epoch (e.g. the input went silent): nothing buffered is mixed with what follows."""
+        if self.buffered:
+            self._new_epoch(reason)
 
     # ------------------------------------------------------------------ windows
     def due(self) -> bool:

@@ -104,12 +104,13 @@ def load_model(vehicle_file: str, coefficients: str, effects: list | tuple = ())
 def run_node(factory: Callable[..., Node], args: list[str] | None = None) -> int:
     """rclpy init, build the node, spin until shutdown; configuration errors are one log line."""
     import rclpy
-    from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
     rclpy.init(args=args)
     node = None
     code = 0
-    executor = MultiThreadedExecutor(num_threads=3)
+    # one thread is enough: fits run elsewhere, and rclpy's multi-threaded executor costs a core
+    executor = SingleThreadedExecutor()
     try:
         node = factory()
         executor.add_node(node)

@@ -16,16 +16,19 @@ from __future__ import annotations
 
 import json
 import math
+import multiprocessing
 import os
 import queue
 import threading
 import time
+from concurrent.futures import ProcessPoolExecutor
 from typing import Any
 
 import numpy as np
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import FluidPressure, Imu
 from std_msgs.msg import Float64
@@ -79,12 +82,15 @@ class IdentifierNode(Node):
         self.bag = d('bag', '', 'replay this rosbag2 directory or .mcap file instead of subscribing, then exit')
         self.wait_subscribers = d('wait_for_subscribers', 0, 'in replay, wait for this many subscribers before publishing (max 10 s)', non_negative)
         estimates_file = d('estimates_file', '', 'append every estimate to this JSON-lines file')
+        self.silence_timeout = d('silence_timeout', 2.0, 'wall seconds without any sample after which the buffer is flushed', positive)
         reject_runtime_changes(self, {}, {n for n in self._parameters if n != 'use_sim_time'})
         try:
             self.windows = SampleWindows(window, step, min_samples, max_gap)
             model, p0 = load_model(vehicle_file, init)
             free_names = [n for n in free if n] or list(COEFFICIENT_NAMES)
-            self.fitter = WindowFitter(model, model.as_dict(p0), free=free_names)
+            # a separate process fits, so this process's callbacks never wait for the GIL
+            self.pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context('spawn'), initializer=_lower_priority)
+            self.fitter = WindowFitter(model, model.as_dict(p0), free=free_names, max_iterations=max_iterations, executor=self.pool)
         except SysidError as err:
             raise ParameterError(str(err)) from err
         self.model = model
@@ -107,7 +113,8 @@ class IdentifierNode(Node):
             subscribed.setdefault((topic, msgtype), []).append(kind)
         for (topic, msgtype), kinds in subscribed.items():
             self.create_subscription(TYPES[msgtype], topic, lambda m, k=kinds, t=msgtype: self.on_message(m, t, k), 50, callback_group=group)
-        self.create_timer(0.5, self.watchdog, callback_group=group)
+        self.last_receipt = time.monotonic()
+        self.create_timer(0.5, self.watchdog, callback_group=group, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(f'identifying from {", ".join(f"{k}: {t} ({m})" for k, (t, m) in self.topics.items())}')
 
     # ------------------------------------------------------------------ live input
@@ -116,6 +123,7 @@ class IdentifierNode(Node):
             stamp = from_time_msg(msg.header.stamp)
         else:
             stamp = self.get_clock().now().nanoseconds * 1e-9
+        self.last_receipt = time.monotonic()
         with self.lock:
             for kind in kinds:
                 value = conversions.extract(msgtype, msg, kind, self.surface, self.density)
@@ -139,20 +147,21 @@ class IdentifierNode(Node):
                 self.skipped_windows['fit still running'] = self.skipped_windows.get('fit still running', 0) + 1
 
     def watchdog(self) -> None:
-        with self.lock:
-            self.windows.note_gap(self.get_clock().now().nanoseconds * 1e-9)
+        if time.monotonic() - self.last_receipt > self.silence_timeout:
+            with self.lock:
+                if self.windows.buffered:
+                    self.get_logger().warning(f'no samples for {self.silence_timeout:g} s: buffer flushed, a new window starts with the next sample')
+                self.windows.break_epoch('input went silent')
 
     def work(self) -> None:
-        # fits are CPU-heavy: run them at lower priority than the vehicle's other processes
-        try:
-            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 10)
-        except (AttributeError, OSError):
-            pass
         while True:
             window = self.jobs.get()
             if window is None:
                 return
-            self.fit_and_publish(window)
+            try:
+                self.fit_and_publish(window)
+            except Exception as err:  # noqa: BLE001 - the worker must outlive any one window
+                self.get_logger().error(f'window {window.start:.2f}-{window.end:.2f} s failed: {type(err).__name__}: {err}')
 
     def fit_and_publish(self, window: Window) -> None:
         result, message = self.fitter.fit(window.record)
@@ -216,8 +225,11 @@ class IdentifierNode(Node):
         self.pub.publish(msg)
         self.published += 1
         self.append_to_file(msg)
-        level = self.get_logger().info if msg.converged else self.get_logger().warning
-        level(f'window {window.start:.2f}-{window.end:.2f} s: {"converged" if msg.converged else "not converged"} ({message}), cost {msg.cost:.3g}')
+        text = f'window {window.start:.2f}-{window.end:.2f} s: {"converged" if msg.converged else "not converged"} ({message}), cost {msg.cost:.3g}'
+        if msg.converged:
+            self.get_logger().info(text)
+        else:
+            self.get_logger().warning(text)
 
     def append_to_file(self, msg: CoefficientEstimate) -> None:
         if self.estimates_handle is None:
@@ -244,6 +256,15 @@ class IdentifierNode(Node):
         self.get_logger().info(f'samples: {account}; windows skipped: {self.skipped_windows or "none"}')
         if self.estimates_handle is not None:
             self.estimates_handle.close()
+        self.pool.shutdown(wait=False, cancel_futures=True)
+
+
+def _lower_priority() -> None:
+    """Fits yield the CPU to the vehicle's control loop."""
+    try:
+        os.nice(10)
+    except OSError:
+        pass
 
 
 def _json_number(v: float) -> float | None:

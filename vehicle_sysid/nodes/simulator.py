@@ -48,6 +48,7 @@ class SimulatorNode(Node):
         effects = declare(self, 'truth_effects', [''], 'effects the truth has and the identifier may lack, NAME=P1:V1,P2:V2')
         self.depth0 = declare(self, 'initial_depth', 0.0, 'initial depth (m)')
         self.lockstep = declare(self, 'lockstep', False, 'wait for the command answering each measurement before integrating (deterministic closed loop)')
+        self.wait_subscribers = declare(self, 'wait_for_subscribers', 0, 'hold simulated time at 0 until this many nodes subscribe to the measurements (max 30 s)', non_negative)
         self.lockstep_timeout = declare(self, 'lockstep_timeout', 1.0, 'longest wall wait for that command (s)', positive)
         topics = {k: declare(self, f'{k}_topic', d, f'{k} topic') for k, d in
                   (('elevator', 'elevator'), ('measurement', 'pitch_depth'), ('applied', 'elevator_applied'),
@@ -68,6 +69,7 @@ class SimulatorNode(Node):
         self.waiting_since: float | None = None  # wall time we started waiting for a lockstep command
         self.command_stamp = -math.inf
         self.late_commands = 0
+        self.started_waiting = time.monotonic()
         self.create_subscription(ElevatorCommand, topics['elevator'], self.on_command, 10)
         self.pub_meas = self.create_publisher(PitchDepth, topics['measurement'], 50)
         self.pub_applied = self.create_publisher(ElevatorCommand, topics['applied'], 50)
@@ -88,6 +90,13 @@ class SimulatorNode(Node):
     def tick(self) -> None:
         if self.finished:
             return
+        if self.k == 0 and self.pub_meas.get_subscription_count() < self.wait_subscribers:
+            if time.monotonic() - self.started_waiting < 30.0:
+                if self.pub_clock is not None:
+                    self.pub_clock.publish(Clock(clock=to_time_msg(self.t0)))
+                return
+            self.get_logger().warning(f'only {self.pub_meas.get_subscription_count()} of {self.wait_subscribers} subscribers after 30 s; starting anyway')
+            self.wait_subscribers = 0
         t = self.t0 + self.k * self.dt
         if self.waiting_since is not None:
             # lockstep: the measurement at t is out; integrate once its command is in
