@@ -199,6 +199,38 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_closed_loop(args: argparse.Namespace) -> int:
+    from .closed_loop import ClosedLoopOptions, format_estimate_table, run_closed_loop
+
+    options = ClosedLoopOptions(Path(args.out), duration=args.duration, real_time_factor=args.real_time_factor,
+                                window=args.window, step=args.step, excitation=args.excitation,
+                                pitch_noise=args.pitch_noise, depth_noise=args.depth_noise, domain_id=args.domain_id)
+    print(f'closed loop: {args.duration:g} s simulated at {args.real_time_factor:g}x, logs in {args.out}', flush=True)
+    live, replay = run_closed_loop(options)
+    for label, estimates in (('live (over DDS)', live), ('offline replay of the recorded bag', replay)):
+        good = [e for e in estimates if e['converged']]
+        print(f'\n{label}: {len(estimates)} estimates, {len(good)} converged')
+        if good:
+            print(format_estimate_table(good[-1], f'last converged estimate, {label}'))
+    if not live or not replay:
+        raise SysidError('no estimate was produced; see the logs in ' + args.out)
+    return EXIT_OK
+
+
+def cmd_record(args: argparse.Namespace) -> int:
+    from .nodes.recorder import main as recorder_main
+
+    ros_args = ['--ros-args', '-p', f'output:={args.out}', '-p', f'duration:={float(args.duration)}',
+                '-p', 'topics:=[' + ','.join(args.topics) + ']']
+    return recorder_main(ros_args)
+
+
+def cmd_echo(args: argparse.Namespace) -> int:
+    from .nodes.echo import echo
+
+    return echo(args.topic, count=args.count, timeout=args.timeout, wait=args.wait)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog='vehicle-sysid', description='Identify pitch-plane hydrodynamic coefficients of an underwater vehicle.')
     parser.add_argument('--version', action='version', version=f'%(prog)s {__version__}')
@@ -240,6 +272,31 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument('--decimals', type=int, default=4)
     sim.add_argument('--seed', type=int, default=0)
     sim.set_defaults(func=cmd_simulate)
+
+    loop = sub.add_parser('closed-loop', help='run simulator, autopilot, identifier and recorder as ROS 2 processes, then replay the bag')
+    loop.add_argument('--out', default='out/closed_loop')
+    loop.add_argument('--duration', type=float, default=20.0, help='simulated seconds')
+    loop.add_argument('--real-time-factor', type=float, default=2.0)
+    loop.add_argument('--window', type=float, default=5.0)
+    loop.add_argument('--step', type=float, default=2.5)
+    loop.add_argument('--excitation', default='3-2-1-1', choices=('none', 'doublet', '3-2-1-1', 'prbs'))
+    loop.add_argument('--pitch-noise', type=float, default=0.0)
+    loop.add_argument('--depth-noise', type=float, default=0.0)
+    loop.add_argument('--domain-id', type=int)
+    loop.set_defaults(func=cmd_closed_loop)
+
+    rec = sub.add_parser('record', help='record topics to a rosbag2 directory (MCAP) without ros2 bag')
+    rec.add_argument('out')
+    rec.add_argument('--topics', nargs='+', default=['/pitch_depth', '/elevator', '/elevator_applied', '/coefficient_estimate'])
+    rec.add_argument('--duration', type=float, default=0.0, help='wall seconds (0: until Ctrl-C)')
+    rec.set_defaults(func=cmd_record)
+
+    echo = sub.add_parser('echo', help='print the messages on a topic, as ros2 topic echo does')
+    echo.add_argument('topic')
+    echo.add_argument('--count', type=int, default=0, help='stop after this many messages')
+    echo.add_argument('--timeout', type=float, default=0.0, help='stop after this many seconds')
+    echo.add_argument('--wait', type=float, default=10.0, help='how long to wait for the topic to appear')
+    echo.set_defaults(func=cmd_echo)
     return parser
 
 

@@ -662,10 +662,13 @@ def _covariance(r: np.ndarray, jac: np.ndarray, masks: list[np.ndarray], n_free:
         sel = output_of_cell == o
         if sel.any():
             var[sel] = float(r[sel] @ r[sel]) / (dof * sel.sum() / n_cells)
-    u, s, vt = np.linalg.svd(jac, full_matrices=False)
+    # rank is judged on unit-norm columns: raw columns differ by many orders of magnitude
+    norms = np.linalg.norm(jac, axis=0)
+    norms = np.where(norms > 0, norms, 1.0)
+    u, s, vt = np.linalg.svd(jac / norms, full_matrices=False)
     keep = s > 1e-12 * s[0] if s.size and s[0] > 0 else np.zeros_like(s, dtype=bool)
-    # J^+ = V S^-1 U^T restricted to determined directions
-    pinv = (vt[keep].T / s[keep]) @ u[:, keep].T
+    # J^+ = D^-1 V S^-1 U^T restricted to determined directions
+    pinv = ((vt[keep].T / s[keep]) @ u[:, keep].T) / norms[:, None]
     cov = (pinv * var) @ pinv.T
     std = np.sqrt(np.maximum(np.diag(cov), 0.0))
     if not keep.all():

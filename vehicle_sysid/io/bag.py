@@ -290,6 +290,8 @@ def iter_messages(contents: BagContents, topics: Sequence[str]) -> list[tuple[st
 
 
 def _pick_topic(contents: BagContents, kind: str, given: str | None) -> str:
+    if given and not given.startswith('/'):
+        given = '/' + given  # ROS resolves relative names in the root namespace; bags store them absolute
     if given:
         if given not in contents.topics:
             msg = f'{contents.path}: no topic {given}; topics are {contents.describe_topics()}'

@@ -111,11 +111,17 @@ def run_node(factory: Callable[..., Node], args: list[str] | None = None) -> int
     code = 0
     # one thread is enough: fits run elsewhere, and rclpy's multi-threaded executor costs a core
     executor = SingleThreadedExecutor()
+    stop = threading.Event()
+    spinner = None
     try:
         node = factory()
         executor.add_node(node)
         # spin in a thread of its own; this one only watches for the node to finish
-        spinner = threading.Thread(target=executor.spin, daemon=True)
+        def spin() -> None:
+            while not stop.is_set() and rclpy.ok():
+                executor.spin_once(timeout_sec=0.05)
+
+        spinner = threading.Thread(target=spin, daemon=True)
         spinner.start()
         while rclpy.ok() and spinner.is_alive() and not getattr(node, 'finished', False):
             time.sleep(0.05)
@@ -125,6 +131,9 @@ def run_node(factory: Callable[..., Node], args: list[str] | None = None) -> int
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        stop.set()
+        if spinner is not None:
+            spinner.join(timeout=5.0)  # a C++ abort awaits a process that exits mid-spin
         if node is not None:
             close = getattr(node, 'close', None)
             if close is not None:

@@ -1,0 +1,133 @@
+"""``vehicle-sysid closed-loop``: the whole system as separate processes, then offline replay.
+
+Starts the recorder, identifier and autopilot nodes, runs the simulator on simulated time
+through the seed's depth change (with an identification excitation), records everything
+to a rosbag2/MCAP directory, and prints the identified coefficients against the truth.
+Then replays the recording through the identifier and prints the same table.  Needs the
+ROS 2 environment (``. scripts/ros_env.sh`` or a sourced ROS install).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from .core.coefficients import COEFFICIENT_NAMES, SEED_TRUE
+from .core.errors import SysidError
+
+__all__ = ['ClosedLoopOptions', 'run_closed_loop', 'read_estimates', 'format_estimate_table']
+
+
+@dataclass
+class ClosedLoopOptions:
+    out: Path
+    duration: float = 20.0
+    real_time_factor: float = 2.0
+    window: float = 5.0
+    step: float = 2.5
+    excitation: str = '3-2-1-1'
+    pitch_noise: float = 0.0
+    depth_noise: float = 0.0
+    domain_id: int | None = None
+
+
+def _node(module: str, params: dict[str, object], log: Path, env: dict[str, str]) -> subprocess.Popen:
+    args = [sys.executable, '-m', f'vehicle_sysid.nodes.{module}', '--ros-args']
+    for key, value in params.items():
+        text = str(value).lower() if isinstance(value, bool) else str(value)
+        args += ['-p', f'{key}:={text}']
+    return subprocess.Popen(args, stdout=log.open('w'), stderr=subprocess.STDOUT, env=env)
+
+
+def _stop(proc: subprocess.Popen, timeout: float = 10.0) -> None:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+def read_estimates(path: Path) -> list[dict]:
+    """Estimates appended by the identifier (JSON lines); a torn last line is ignored."""
+    out = []
+    if not path.exists():
+        return out
+    for line in path.read_text(encoding='utf-8').splitlines():
+        try:
+            out.append(json.loads(line))
+        except json.JSONDecodeError:
+            break  # only the last line can be torn (the node fsyncs each line)
+    return out
+
+
+def format_estimate_table(estimate: dict, title: str) -> str:
+    rows = [title, f'{"coefficient":<12}{"estimate":>14}{"std":>11}{"true":>12}{"error/std":>11}']
+    for name in COEFFICIENT_NAMES:
+        c = estimate['coefficients'][name]
+        value, std = c['value'], c['std']
+        if std is None:  # JSON null: the data do not determine this coefficient
+            rows.append(f'{name:<12}{value:>14.7g}{"undeterm.":>11}{SEED_TRUE[name]:>12.6g}{"":>11}')
+            continue
+        ratio = f'{abs(value - SEED_TRUE[name]) / std:.2f}' if std > 0 else 'exact' if value == SEED_TRUE[name] else 'inf'
+        rows.append(f'{name:<12}{value:>14.7g}{std:>11.2g}{SEED_TRUE[name]:>12.6g}{ratio:>11}')
+    rows.append(f'window {estimate["window_start"]:.2f}-{estimate["window_end"]:.2f} s, cost {estimate["cost"]:.3g}, '
+                f'{estimate["iterations"]} iterations, {estimate["samples_used"]} samples, {estimate["message"]}')
+    return '\n'.join(rows)
+
+
+def run_closed_loop(options: ClosedLoopOptions) -> tuple[list[dict], list[dict]]:
+    """Run live then replay; returns (live estimates, replay estimates)."""
+    out = Path(options.out)
+    out.mkdir(parents=True, exist_ok=True)
+    bag = out / 'closed_loop_bag'
+    if bag.exists():
+        raise SysidError(f'{bag} already exists; choose another --out')
+    env = dict(os.environ)
+    env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    if options.domain_id is not None:
+        env['ROS_DOMAIN_ID'] = str(options.domain_id)
+    live_file, replay_file = out / 'live_estimates.jsonl', out / 'replay_estimates.jsonl'
+    for f in (live_file, replay_file):
+        f.unlink(missing_ok=True)
+    sim_time = {'use_sim_time': True}
+    procs = [
+        _node('recorder', {'output': str(bag), 'topics': '[/pitch_depth,/elevator,/elevator_applied,/coefficient_estimate]'}, out / 'recorder.log', env),
+        _node('identifier', {**sim_time, 'window': options.window, 'step': options.step, 'estimates_file': str(live_file)}, out / 'identifier.log', env),
+        _node('autopilot', {**sim_time, 'excitation': options.excitation}, out / 'autopilot.log', env),
+    ]
+    try:
+        sim = _node('simulator', {'publish_clock': True, 'real_time_factor': options.real_time_factor, 'duration': options.duration,
+                                  'wait_for_subscribers': 3, 'pitch_noise': options.pitch_noise, 'depth_noise': options.depth_noise},
+                    out / 'simulator.log', env)
+        budget = 60.0 + options.duration / options.real_time_factor * 3
+        try:
+            sim.wait(budget)
+        except subprocess.TimeoutExpired:
+            sim.kill()
+            raise SysidError(f'the simulator did not finish within {budget:.0f} s (see {out / "simulator.log"})') from None
+        if sim.returncode != 0:
+            raise SysidError(f'the simulator failed (exit {sim.returncode}; see {out / "simulator.log"})')
+        # let the last window's fit finish and reach the file
+        expected = int((options.duration - options.window) / options.step) + 1
+        deadline = time.monotonic() + 30.0
+        while len(read_estimates(live_file)) < expected and time.monotonic() < deadline:
+            time.sleep(0.2)
+    finally:
+        for proc in reversed(procs):
+            _stop(proc)
+    replay = _node('identifier', {'bag': str(bag), 'window': options.window, 'step': options.step, 'estimates_file': str(replay_file)},
+                   out / 'replay.log', env)
+    try:
+        replay.wait(120.0 + options.duration * 2)
+    except subprocess.TimeoutExpired:
+        replay.kill()
+        raise SysidError(f'the replay did not finish (see {out / "replay.log"})') from None
+    return read_estimates(live_file), read_estimates(replay_file)
