@@ -1,8 +1,12 @@
 #!/usr/bin/env bash
-# Set up a virtual environment from nothing and run the test suite.
+# Set up everything from nothing (venv, pinned packages, ROS 2 wheels, the message
+# package built with colcon) and run the whole test suite, ROS 2 node tests included.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 python3.11 -m venv .venv
 .venv/bin/python -m pip install --quiet --disable-pip-version-check -r requirements-test.txt
 .venv/bin/python -m pip install --quiet --disable-pip-version-check --no-deps -e .
+bash scripts/setup_ros.sh
+. scripts/ros_env.sh
+export VEHICLE_SYSID_REQUIRE_ROS=1  # the node tests fail, not skip, if ROS is missing here
 .venv/bin/python -m pytest -q tests "$@"

@@ -83,3 +83,17 @@ def test_divergent_initial_guess_is_one_line(tmp_path, log_csv):
     assert proc.returncode == 1
     assert proc.stderr.startswith('ERROR: the simulation from the initial parameter set diverges (simulation diverged at t = ')
     assert 'Traceback' not in proc.stderr
+
+
+def test_fit_accepts_a_bag_with_topic_options(tmp_path, table1_rounded):
+    from tests.io.test_bag import _vehicle_messages
+    from vehicle_sysid.io.bag import write_bag
+
+    bag = write_bag(tmp_path / 'bag', _vehicle_messages(table1_rounded))
+    out = tmp_path / 'fit.json'
+    proc = run('fit', str(bag), '--elevator-topic', '/elevator_applied', '--pitch-topic', '/pitch_depth', '--json', str(out), '-q')
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads(out.read_text())
+    assert doc['converged'] and doc['fit_percent']['depth'] > 99.0
+    proc = run('fit', str(bag), '--elevator-topic', '/nope', '-q')
+    assert proc.returncode == 1 and proc.stderr.startswith('ERROR: ') and 'no topic /nope; topics are' in proc.stderr

@@ -68,6 +68,7 @@ class SampleWindows:
         self._buf: dict[str, list[tuple[float, float, int]]] = {k: [] for k in KINDS}
         self._fate: dict[int, str] = {}  # sample id -> reason it would be dropped now
         self._used_ids: set[int] = set()
+        self._pending_ids: set[int] = set()  # in a window handed out for fitting, outcome not known yet
         self._next_id = 0
         self._newest = -math.inf
         self._next_end: float | None = None
@@ -85,6 +86,7 @@ class SampleWindows:
         buf = self._buf[kind]
         if stamp < self._newest - self.max_gap:
             self._new_epoch('time jumped backwards')
+            buf = self._buf[kind]  # the epoch change replaced the buffers
         elif buf and stamp < buf[-1][0]:
             return self._drop_now('stamp out of order')
         elif buf and stamp == buf[-1][0]:
@@ -107,6 +109,7 @@ class SampleWindows:
             for _, _, sid in self._buf[kind]:
                 self._retire(kind, sid, f'flushed: {reason}')
             self._buf[kind] = []
+        self._pending_ids.clear()
         self._newest = -math.inf
         self._next_end = None
         self.epochs += 1
@@ -154,6 +157,10 @@ class SampleWindows:
                 for sid in group:
                     if sid not in self._used_ids:
                         self._fate[sid] = f'window rejected: {reason.split(":")[0]}'
+        else:
+            # kept until the fit reports back (mark_used / mark_failed)
+            for group in ids:
+                self._pending_ids.update(group)
         self._expire(start + self.step)
         n = sum(len(g) for g in ids[1:])
         return Window(start, end, record, reason, n, tuple(ids))
@@ -176,12 +183,23 @@ class SampleWindows:
         """Record that ``window`` was fitted: its samples count as used."""
         for group in window.ids:
             self._used_ids.update(group)
+            self._pending_ids.difference_update(group)
+        self._expire(window.start + self.step)
+
+    def mark_failed(self, window: Window, reason: str) -> None:
+        """Record that fitting ``window`` failed or did not converge."""
+        for group in window.ids:
+            for sid in group:
+                if sid not in self._used_ids:
+                    self._fate[sid] = f'fit failed: {reason}'
+            self._pending_ids.difference_update(group)
+        self._expire(window.start + self.step)
 
     def _expire(self, before: float) -> None:
         for kind in KINDS:
             keep = []
             for t, v, sid in self._buf[kind]:
-                if t < before - 1e-9:
+                if t < before - 1e-9 and sid not in self._pending_ids:
                     self._retire(kind, sid)
                 else:
                     keep.append((t, v, sid))
@@ -193,6 +211,7 @@ class SampleWindows:
             for _, _, sid in self._buf[kind]:
                 self._retire(kind, sid, reason)
             self._buf[kind] = []
+        self._pending_ids.clear()
 
     @property
     def buffered(self) -> int:

@@ -145,6 +145,7 @@ class IdentifierNode(Node):
                 self.jobs.put_nowait(window)
             except queue.Full:
                 self.skipped_windows['fit still running'] = self.skipped_windows.get('fit still running', 0) + 1
+                self.windows.mark_failed(window, 'window skipped, fit still running')
 
     def watchdog(self) -> None:
         if time.monotonic() - self.last_receipt > self.silence_timeout:
@@ -165,9 +166,11 @@ class IdentifierNode(Node):
 
     def fit_and_publish(self, window: Window) -> None:
         result, message = self.fitter.fit(window.record)
-        if result is not None and result.converged:
-            with self.lock:
+        with self.lock:
+            if result is not None and result.converged:
                 self.windows.mark_used(window)
+            else:
+                self.windows.mark_failed(window, 'not converged' if result is not None else message.split(':')[0][:60])
         self.publish(window, result, message)
 
     # ------------------------------------------------------------------ replay

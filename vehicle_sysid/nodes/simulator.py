@@ -5,8 +5,9 @@ Publishes, every 1/rate_hz seconds of simulated time:
   pitch rate, with optional Gaussian noise;
 - ``elevator_applied`` (vehicle_sysid_msgs/ElevatorCommand): the fin angle actually held
   over the next step (the latest command, limited), stamped at the step start;
-- optionally ``imu_topic`` (sensor_msgs/Imu, FLU/ENU orientation) and ``pressure_topic``
-  (sensor_msgs/FluidPressure, Pa), for the standard-message path;
+- optionally ``imu_topic`` (sensor_msgs/Imu, FLU/ENU orientation), ``pressure_topic``
+  (sensor_msgs/FluidPressure, Pa) and ``applied_float64_topic`` (std_msgs/Float64, rad),
+  for the standard-message path;
 - with ``publish_clock``, ``/clock``: simulated time advancing ``real_time_factor`` times
   faster than the wall clock (run the other nodes with use_sim_time).
 """
@@ -21,6 +22,7 @@ import rclpy
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import FluidPressure, Imu
+from std_msgs.msg import Float64
 
 from vehicle_sysid_msgs.msg import ElevatorCommand, PitchDepth
 
@@ -48,11 +50,11 @@ class SimulatorNode(Node):
         effects = declare(self, 'truth_effects', [''], 'effects the truth has and the identifier may lack, NAME=P1:V1,P2:V2')
         self.depth0 = declare(self, 'initial_depth', 0.0, 'initial depth (m)')
         self.lockstep = declare(self, 'lockstep', False, 'wait for the command answering each measurement before integrating (deterministic closed loop)')
-        self.wait_subscribers = declare(self, 'wait_for_subscribers', 0, 'hold simulated time at 0 until this many nodes subscribe to the measurements (max 30 s)', non_negative)
+        self.wait_subscribers = declare(self, 'wait_for_subscribers', 0, 'hold simulated time at 0 until the outputs have this many subscriptions in all (max 30 s)', non_negative)
         self.lockstep_timeout = declare(self, 'lockstep_timeout', 1.0, 'longest wall wait for that command (s)', positive)
         topics = {k: declare(self, f'{k}_topic', d, f'{k} topic') for k, d in
                   (('elevator', 'elevator'), ('measurement', 'pitch_depth'), ('applied', 'elevator_applied'),
-                   ('imu', ''), ('pressure', ''))}
+                   ('imu', ''), ('pressure', ''), ('applied_float64', ''))}
         reject_runtime_changes(self, {}, {n for n in self._parameters if n != 'use_sim_time'})
         truth_effects, values = _parse_effects(effects)
         self.model, self.p = load_model(vehicle_file, coefficients, truth_effects)
@@ -75,10 +77,15 @@ class SimulatorNode(Node):
         self.pub_applied = self.create_publisher(ElevatorCommand, topics['applied'], 50)
         self.pub_imu = self.create_publisher(Imu, topics['imu'], 50) if topics['imu'] else None
         self.pub_pressure = self.create_publisher(FluidPressure, topics['pressure'], 50) if topics['pressure'] else None
+        self.pub_applied_f64 = self.create_publisher(Float64, topics['applied_float64'], 50) if topics['applied_float64'] else None
         self.pub_clock = self.create_publisher(Clock, '/clock', 10) if self.publish_clock else None
         # the wall timer paces simulated time; simulated time itself advances by exact dt steps
         self.timer = self.create_timer(self.dt / self.rtf, self.tick, clock=rclpy.clock.Clock())
         self.get_logger().info(f'simulating {self.model} at {self.rate:g} Hz, real-time factor {self.rtf:g}')
+
+    def subscriptions_to_outputs(self) -> int:
+        pubs = (self.pub_meas, self.pub_applied, self.pub_imu, self.pub_pressure, self.pub_applied_f64)
+        return sum(p.get_subscription_count() for p in pubs if p is not None)
 
     def on_command(self, msg: ElevatorCommand) -> None:
         if math.isfinite(msg.angle):
@@ -90,12 +97,12 @@ class SimulatorNode(Node):
     def tick(self) -> None:
         if self.finished:
             return
-        if self.k == 0 and self.pub_meas.get_subscription_count() < self.wait_subscribers:
+        if self.k == 0 and self.subscriptions_to_outputs() < self.wait_subscribers:
             if time.monotonic() - self.started_waiting < 30.0:
                 if self.pub_clock is not None:
                     self.pub_clock.publish(Clock(clock=to_time_msg(self.t0)))
                 return
-            self.get_logger().warning(f'only {self.pub_meas.get_subscription_count()} of {self.wait_subscribers} subscribers after 30 s; starting anyway')
+            self.get_logger().warning(f'only {self.subscriptions_to_outputs()} of {self.wait_subscribers} subscriptions after 30 s; starting anyway')
             self.wait_subscribers = 0
         t = self.t0 + self.k * self.dt
         if self.waiting_since is not None:
@@ -146,6 +153,8 @@ class SimulatorNode(Node):
         applied = ElevatorCommand(angle=u)
         applied.header.stamp = stamp
         self.pub_applied.publish(applied)
+        if self.pub_applied_f64 is not None:
+            self.pub_applied_f64.publish(Float64(data=u))
         try:
             seg = simulate(self.model, self.p, np.array([t, t + self.dt]), np.array([u, u]), self.x, max_step=self.dt)
             self.x = seg.states[-1]

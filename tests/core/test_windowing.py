@@ -1,0 +1,77 @@
+import math
+import random
+
+import pytest
+
+from vehicle_sysid.core.errors import ModelError
+from vehicle_sysid.core.windowing import SampleWindows
+
+
+def _feed(w, t, pitch=0.01, pending=None, rng=None):
+    for kind, v in (('elevator', 0.1), ('pitch', pitch), ('depth', 1.0)):
+        w.add(kind, t, v)
+        assert w.accounting()['balanced']
+    while w.due():
+        win = w.cut()
+        assert w.accounting()['balanced']
+        if win.ok:
+            pending.append(win)
+    while pending and rng.random() < 0.3:
+        win = pending.pop(0)
+        if rng.random() < 0.7:
+            w.mark_used(win)
+        else:
+            w.mark_failed(win, 'not converged')
+        assert w.accounting()['balanced']
+
+
+@pytest.mark.parametrize('seed', range(5))
+def test_every_sample_is_used_dropped_or_buffered_through_faults(seed):
+    rng = random.Random(seed)
+    w, pending = SampleWindows(3.0, 1.5, 40, 0.3), []
+    for k in range(240):
+        t = 1000 + k * 0.05
+        if 1006 < t < 1007:
+            continue  # a silence: windows across it are rejected
+        _feed(w, t, math.nan if k == 20 else 0.01, pending, rng)
+        if k == 30:
+            _feed(w, t, 0.01, pending, rng)  # duplicates
+        if k == 40:
+            _feed(w, t - 0.12, 0.01, pending, rng)  # out of order
+    for k in range(60):
+        _feed(w, 1000 + k * 0.05, 0.01, pending, rng)  # time jumps back 12 s
+    for win in pending:
+        w.mark_used(win)
+    w.flush()
+    account = w.accounting()
+    assert account['balanced'] and account['buffered'] == 0
+    assert account['dropped']['not finite'] == 1
+    assert account['dropped']['duplicate stamp'] == 3
+    assert account['dropped']['stamp out of order'] == 3
+    assert account['dropped']['flushed: time jumped backwards'] > 0
+    assert any(k.startswith('window rejected: gap in the data') for k in account['dropped'])
+    assert account['used'] > 0
+
+
+def test_no_window_spans_a_gap():
+    w = SampleWindows(2.0, 1.0, 10, 0.3)
+    rejected = []
+    for k in range(100):
+        t = k * 0.05
+        if 2.0 < t < 2.6:
+            continue
+        for kind in ('elevator', 'pitch', 'depth'):
+            w.add(kind, t, 0.0)
+        while w.due():
+            win = w.cut()
+            if win.start < 2.6 and win.end > 2.0:
+                assert not win.ok
+                rejected.append(win.reason)
+    assert rejected and all('gap in the data' in r or 'no elevator command at the window start' in r for r in rejected)
+
+
+def test_window_arguments_are_validated():
+    with pytest.raises(ModelError, match='window length must be a positive number'):
+        SampleWindows(length=0)
+    with pytest.raises(ModelError, match='would skip data'):
+        SampleWindows(length=1.0, step=2.0)

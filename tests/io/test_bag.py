@@ -1,0 +1,121 @@
+"""Bag readers against real rosbag2 bags and round trips through bags the product writes."""
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from vehicle_sysid.core.coefficients import SEED_INITIAL
+from vehicle_sysid.core.estimation import OutputErrorEstimator
+from vehicle_sysid.io.bag import iter_messages, open_log, product_typestore, read_bag_record, write_bag
+from vehicle_sysid.io.errors import ReaderError
+
+SAMPLES = Path(__file__).resolve().parents[2].parent / 'shared' / 'rosbag2-samples'
+needs_samples = pytest.mark.skipif(not SAMPLES.is_dir(), reason=f'{SAMPLES} not present')
+
+
+@needs_samples
+@pytest.mark.parametrize('bag', ['sqlite3-talker', 'mcap-talker'])
+def test_talker_bags_yield_every_declared_message(bag):
+    # rosbags 0.11.9 alone returns 0 of these 20; the reader must notice and read them another way
+    contents = open_log(SAMPLES / bag)
+    messages = iter_messages(contents, ['/topic', '/rosout'])
+    assert len(messages) == 20
+    texts = [m.data for t, _, _, m in messages if t == '/topic']
+    assert texts[0] == 'Hello, world! 0' and len(texts) == 10
+
+
+@needs_samples
+def test_split_mcap_directory_without_metadata_is_read():
+    contents = open_log(SAMPLES / 'mcap-reindex_test_bags-multiple_files')
+    assert contents.kind == 'mcap' and len(contents.files) == 3
+    assert len(iter_messages(contents, ['/chatter'])) > 0
+
+
+@needs_samples
+@pytest.mark.parametrize(('bag', 'message'), [
+    ('empty_bag', r'no elevator topic in this bag; topics are /parameter_events'),
+    ('sqlite3-talker', r'no elevator topic in this bag; topics are .*/topic \(std_msgs/msg/String\)'),
+    ('mcap-cdr_test', r'no elevator topic in this bag'),
+])
+def test_bags_without_vehicle_data_say_which_topics_they_have(bag, message):
+    with pytest.raises(ReaderError, match=message):
+        read_bag_record(SAMPLES / bag)
+
+
+@needs_samples
+def test_unexpected_serialisation_is_named():
+    with pytest.raises(ReaderError, match="serialization format 'wrong_format'; only cdr"):
+        iter_messages(open_log(SAMPLES / 'mcap-wrong_rmw_test'), ['/test_topic'])
+
+
+def _vehicle_messages(record):
+    store = product_typestore()
+    Header = store.types['std_msgs/msg/Header']
+    Time = store.types['builtin_interfaces/msg/Time']
+    Elevator = store.types['vehicle_sysid_msgs/msg/ElevatorCommand']
+    PitchDepth = store.types['vehicle_sysid_msgs/msg/PitchDepth']
+    out = []
+    for t, u, p, d in zip(record.time, record.elevator, record.pitch, record.depth):
+        sec = int(np.floor(t))
+        stamp = Time(sec=sec, nanosec=int(round((t - sec) * 1e9)))
+        ns = int(round(t * 1e9))
+        out.append(('/elevator_applied', 'vehicle_sysid_msgs/msg/ElevatorCommand', ns, Elevator(header=Header(stamp=stamp, frame_id=''), angle=float(u))))
+        if np.isfinite(p):
+            out.append(('/pitch_depth', 'vehicle_sysid_msgs/msg/PitchDepth', ns, PitchDepth(header=Header(stamp=stamp, frame_id=''), pitch=float(p), depth=float(d), pitch_rate=float('nan'))))
+    return out
+
+
+@pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
+def test_round_trip_gives_the_same_record_and_the_same_fit(tmp_path, table1_rounded, storage):
+    bag = write_bag(tmp_path / 'bag', _vehicle_messages(table1_rounded), storage=storage)
+    back = read_bag_record(bag)
+    np.testing.assert_allclose(back.time, table1_rounded.time, atol=1e-9)
+    np.testing.assert_array_equal(back.elevator, table1_rounded.elevator)
+    np.testing.assert_array_equal(np.isnan(back.pitch), np.isnan(table1_rounded.pitch))
+    # the bag stores integer nanoseconds, so times come back to within 1e-9 s; with the same
+    # (known) initial state the Table 1 fit must then agree to well inside its standard errors
+    back.initial_state = table1_rounded.initial_state
+    est = OutputErrorEstimator()
+    a, b = est.fit(table1_rounded, SEED_INITIAL), est.fit(back, SEED_INITIAL)
+    assert b.converged
+    assert np.all(np.abs(b.values - a.values) <= 1e-3 * a.std)
+    assert b.cost == pytest.approx(a.cost, rel=1e-6)
+
+
+def test_bare_mcap_file_from_a_bag_is_read(tmp_path, table1_rounded):
+    bag = write_bag(tmp_path / 'bag', _vehicle_messages(table1_rounded))
+    mcap_file = next(bag.glob('*.mcap'))
+    record = read_bag_record(mcap_file)
+    assert len(record) == len(table1_rounded)
+
+
+def test_truncated_mcap_is_one_clear_error(tmp_path, table1_rounded):
+    bag = write_bag(tmp_path / 'bag', _vehicle_messages(table1_rounded))
+    mcap_file = next(bag.glob('*.mcap'))
+    data = mcap_file.read_bytes()
+    mcap_file.write_bytes(data[: len(data) // 2])
+    with pytest.raises(ReaderError, match=r'bag|mcap|MCAP'):
+        read_bag_record(bag)
+
+
+def test_missing_storage_file_is_named(tmp_path, table1_rounded):
+    bag = write_bag(tmp_path / 'bag', _vehicle_messages(table1_rounded))
+    next(bag.glob('*.mcap')).unlink()
+    with pytest.raises(ReaderError, match=r'metadata.yaml lists .*\.mcap, which is missing'):
+        read_bag_record(bag)
+
+
+def test_unknown_topic_and_type_mismatch(tmp_path, table1_rounded):
+    bag = write_bag(tmp_path / 'bag', _vehicle_messages(table1_rounded))
+    with pytest.raises(ReaderError, match='no topic /fins; topics are'):
+        read_bag_record(bag, elevator_topic='/fins')
+    with pytest.raises(ReaderError, match='topic /pitch_depth has type vehicle_sysid_msgs/msg/PitchDepth, which carries no elevator'):
+        read_bag_record(bag, elevator_topic='/pitch_depth')
+
+
+def test_a_bag_is_never_overwritten(tmp_path):
+    (tmp_path / 'bag').mkdir()
+    with pytest.raises(Exception, match='already exists'):
+        write_bag(tmp_path / 'bag', [])

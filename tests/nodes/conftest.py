@@ -1,0 +1,82 @@
+"""Fixtures for tests that start real ROS 2 nodes as separate processes over Fast DDS."""
+
+from __future__ import annotations
+
+import itertools
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+_DOMAINS = itertools.count(20 + os.getpid() % 40 * 4)
+
+
+def _ros_available() -> str | None:
+    try:
+        import rclpy  # noqa: F401
+        import vehicle_sysid_msgs.msg  # noqa: F401
+    except ImportError as err:
+        return str(err)
+    return None
+
+
+@pytest.fixture(autouse=True)
+def ros(monkeypatch):
+    """Skip (or, under scripts/test.sh, fail) when the ROS 2 environment is missing."""
+    why = _ros_available()
+    if why:
+        if os.environ.get('VEHICLE_SYSID_REQUIRE_ROS') == '1':
+            pytest.fail(f'ROS 2 environment missing ({why}); run scripts/test.sh')
+        pytest.skip(f'ROS 2 environment missing ({why}); run scripts/test.sh')
+    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+
+
+@pytest.fixture
+def domain(monkeypatch) -> int:
+    """A ROS_DOMAIN_ID of its own for each test, so concurrent runs do not hear each other."""
+    value = next(_DOMAINS) % 200 + 1
+    monkeypatch.setenv('ROS_DOMAIN_ID', str(value))
+    return value
+
+
+class Nodes:
+    def __init__(self, tmp: Path) -> None:
+        self.tmp = tmp
+        self.procs: list[tuple[subprocess.Popen, Path]] = []
+
+    def start(self, module: str, **params) -> subprocess.Popen:
+        args = [sys.executable, '-m', f'vehicle_sysid.nodes.{module}', '--ros-args']
+        for key, value in params.items():
+            text = str(value).lower() if isinstance(value, bool) else str(value)
+            args += ['-p', f'{key}:={text}']
+        log = self.tmp / f'{module}-{len(self.procs)}.log'
+        proc = subprocess.Popen(args, stdout=log.open('w'), stderr=subprocess.STDOUT, env=dict(os.environ))
+        self.procs.append((proc, log))
+        return proc
+
+    def log(self, proc: subprocess.Popen) -> str:
+        return next(log for p, log in self.procs if p is proc).read_text()
+
+    def stop(self, proc: subprocess.Popen, timeout: float = 10.0) -> int:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+            try:
+                proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+        return proc.returncode
+
+    def stop_all(self) -> None:
+        for proc, _ in reversed(self.procs):
+            self.stop(proc)
+
+
+@pytest.fixture
+def nodes(tmp_path, domain):
+    n = Nodes(tmp_path)
+    yield n
+    n.stop_all()

@@ -1,0 +1,72 @@
+"""The running system: simulator, autopilot, identifier and recorder as separate processes."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import pytest
+
+from vehicle_sysid.closed_loop import ClosedLoopOptions, read_estimates, run_closed_loop
+from vehicle_sysid.core.coefficients import COEFFICIENT_NAMES, SEED_TRUE
+
+
+def _within_errors(estimate: dict) -> list[str]:
+    """Coefficients further from the truth than 3 standard errors (plus a 1e-8 relative floor)."""
+    bad = []
+    for name in COEFFICIENT_NAMES:
+        c = estimate['coefficients'][name]
+        tol = 3 * (c['std'] if c['std'] is not None else math.inf) + 1e-8 * abs(SEED_TRUE[name])
+        if not abs(c['value'] - SEED_TRUE[name]) <= tol:
+            bad.append(f"{name}: {c['value']} vs {SEED_TRUE[name]} (std {c['std']})")
+    return bad
+
+
+def test_noise_free_closed_loop_identifies_the_truth_and_the_bag_replay_agrees(tmp_path, domain):
+    live, replay = run_closed_loop(ClosedLoopOptions(tmp_path / 'run', duration=12.0, real_time_factor=2.0, step=2.5, domain_id=domain))
+    assert len(live) >= 3, (tmp_path / 'run' / 'identifier.log').read_text()[-2000:]
+    converged = [e for e in live if e['converged']]
+    assert len(converged) == len(live)
+    for estimate in converged:
+        assert not _within_errors(estimate), _within_errors(estimate)
+    # the recorded bag, replayed offline, gives the same windows and the same estimates
+    assert [(e['window_start'], e['window_end']) for e in replay] == [(e['window_start'], e['window_end']) for e in live]
+    for a, b in zip(live, replay):
+        for name in COEFFICIENT_NAMES:
+            assert b['coefficients'][name]['value'] == pytest.approx(a['coefficients'][name]['value'], rel=1e-8)
+
+
+def test_standard_messages_imu_fluid_pressure_float64(nodes, tmp_path):
+    est_file = tmp_path / 'est.jsonl'
+    nodes.start('identifier', use_sim_time=True, elevator_topic='elevator_f64', elevator_type='std_msgs/msg/Float64',
+                pitch_topic='imu', pitch_type='sensor_msgs/msg/Imu', depth_topic='pressure', depth_type='sensor_msgs/msg/FluidPressure',
+                window=5.0, step=2.5, estimates_file=str(est_file))
+    nodes.start('autopilot', use_sim_time=True, excitation='3-2-1-1')
+    sim = nodes.start('simulator', publish_clock=True, real_time_factor=2.0, duration=12.6, imu_topic='imu', pressure_topic='pressure',
+                      applied_float64_topic='elevator_f64', wait_for_subscribers=4)
+    sim.wait(90)
+    deadline = time.monotonic() + 30
+    while len(read_estimates(est_file)) < 3 and time.monotonic() < deadline:
+        time.sleep(0.2)
+    estimates = read_estimates(est_file)
+    assert len(estimates) >= 3
+    good = [e for e in estimates if e['converged']]
+    assert good, estimates
+    # Float64 has no header: it is stamped on arrival with the simulated clock, which the
+    # simulator advances just before publishing; pitch and depth go through the ENU/FLU
+    # and pressure conversions.  Damping and control coefficients come back to 1 %.
+    for name in ('Z_w', 'M_w', 'M_q', 'Z_de', 'M_de'):
+        assert good[-1]['coefficients'][name]['value'] == pytest.approx(SEED_TRUE[name], rel=0.01), name
+
+
+def test_identifier_rejects_a_bad_parameter_with_one_line(nodes):
+    proc = nodes.start('identifier', window=-1.0)
+    assert proc.wait(30) == 2
+    lines = [line for line in nodes.log(proc).splitlines() if line.startswith('ERROR')]
+    assert lines == ['ERROR: parameter window = -1.0 must be a positive number']
+
+
+def test_wrong_parameter_type_is_one_line(nodes):
+    proc = nodes.start('autopilot', excitation_amplitude='loud')
+    assert proc.wait(30) == 2
+    assert 'ERROR: parameter excitation_amplitude: expected a float' in nodes.log(proc)
