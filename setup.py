@@ -15,6 +15,7 @@ setup(
         ('share/' + package_name, ['package.xml']),
         ('share/' + package_name + '/config', glob('config/*.yaml')),
         ('share/' + package_name + '/launch', glob('launch/*.py')),
+        ('share/' + package_name + '/msg_defs', glob('msg_defs/vehicle_sysid_msgs/msg/*.msg')),
     ],
     install_requires=['setuptools', 'numpy', 'scipy', 'pyyaml', 'matplotlib'],
     zip_safe=True,
@@ -26,6 +27,10 @@ setup(
     entry_points={
         'console_scripts': [
             'vehicle-sysid = vehicle_sysid.cli:main',
+            'simulator = vehicle_sysid.nodes.simulator:main',
+            'autopilot = vehicle_sysid.nodes.autopilot:main',
+            'identifier = vehicle_sysid.nodes.identifier:main',
+            'recorder = vehicle_sysid.nodes.recorder:main',
         ],
     },
 )
