@@ -26,8 +26,8 @@ def cpu_seconds(pid: int) -> float:
     total = 0.0
     pids = [pid]
     try:
-        children = open(f'/proc/{pid}/task/{pid}/children').read().split()
-        pids += [int(c) for c in children]
+        for task in os.listdir(f'/proc/{pid}/task'):  # the fitting process is a child of a worker thread
+            pids += [int(c) for c in open(f'/proc/{pid}/task/{task}/children').read().split()]
     except OSError:
         pass
     for p in pids:

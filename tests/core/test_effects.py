@@ -19,7 +19,7 @@ VALUES = {
     'elevator_bias': {'elevator_bias': 0.004},
     'pitch_sensor_bias': {'pitch_bias': 0.01},
     'buoyancy_offset': {'delta_WB': 0.0004},
-    'periodic_disturbance': {'Z_wave_c': 0.002, 'Z_wave_s': -0.001, 'M_wave_c': 0.0005, 'M_wave_s': 0.0003},
+    'periodic_disturbance': {'Z_wave_c': 0.002, 'Z_wave_s': -0.001, 'M_wave_c': 0.0005, 'M_wave_s': 0.0003, 'omega_wave': 2.0},
 }
 
 

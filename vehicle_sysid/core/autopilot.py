@@ -21,7 +21,7 @@ from .errors import ModelError
 from .linear import Trim, linearise, trim
 from .model import PitchPlaneModel
 from .record import Record
-from .simulation import simulate
+from .simulation import InputSignal, simulate
 
 __all__ = ['DepthAutopilot', 'ClosedLoopRun', 'simulate_closed_loop', 'SEED_DEPTH_CHANGE_M']
 
@@ -125,6 +125,7 @@ def simulate_closed_loop(
     states = np.empty((n, truth.n_states))
     elevator = np.empty(n)
     setpoint = depth_change
+    looks_back = any('command' in e.hooks() for e in truth.effects)
     for i in range(n):
         states[i] = x
         u = autopilot.command(x[:4], setpoint)
@@ -132,7 +133,9 @@ def simulate_closed_loop(
             u = float(np.clip(u + excitation(times[i]), -autopilot.elevator_limit, autopilot.elevator_limit))
         elevator[i] = u
         if i + 1 < n:
-            seg = simulate(truth, p_true, np.array([times[i], times[i + 1]]), np.array([u, u]), x, max_step=dt)
+            # effects that look back (a delay) read the whole command history, held after now
+            history = InputSignal(np.append(times[: i + 1], times[i + 1]), np.append(elevator[: i + 1], u)) if looks_back else None
+            seg = simulate(truth, p_true, np.array([times[i], times[i + 1]]), np.array([u, u]), x, max_step=dt, command_history=history)
             x = seg.states[-1]
     true_outputs = truth.outputs(states, p_true)
     rng = np.random.default_rng(seed)

@@ -14,7 +14,7 @@ name                      physics                                             pa
 ``elevator_bias``         fin zero offset                                     elevator_bias (rad)
 ``pitch_sensor_bias``     constant offset on measured pitch                   pitch_bias (rad)
 ``buoyancy_offset``       W - B differs from the declared value               delta_WB (s^-2)
-``periodic_disturbance``  sinusoidal heave force and pitch moment at omega    Z_wave_c, Z_wave_s, M_wave_c, M_wave_s (s^-2)
+``periodic_disturbance``  sinusoidal heave force and pitch moment             Z_wave_c, Z_wave_s, M_wave_c, M_wave_s (s^-2), omega_wave (rad/s)
 ========================  ==================================================  =============================
 
 ``actuator_delay`` reads the command linearly interpolated between rows (a zero-order
@@ -131,17 +131,17 @@ class BuoyancyOffset(Effect):
 
 
 class PeriodicDisturbance(Effect):
-    """Sinusoidal heave force and pitch moment at a known angular frequency.
+    """Sinusoidal heave force and pitch moment; the angular frequency is a parameter too.
 
     Parameters
     ----------
     omega : float
-        Angular frequency (rad/s), usually the peak of the residual spectrum.
+        Starting angular frequency (rad/s), usually the peak of the residual spectrum;
+        it is refined with the amplitudes (``omega_wave``).
     """
 
     name = 'periodic_disturbance'
-    parameter_names = ('Z_wave_c', 'Z_wave_s', 'M_wave_c', 'M_wave_s')
-    default_parameters = (0.0, 0.0, 0.0, 0.0)
+    parameter_names = ('Z_wave_c', 'Z_wave_s', 'M_wave_c', 'M_wave_s', 'omega_wave')
     description = 'wave-like sinusoidal heave force and pitch moment'
 
     def __init__(self, omega: float = 1.0) -> None:
@@ -149,14 +149,18 @@ class PeriodicDisturbance(Effect):
             msg = f'periodic_disturbance: omega must be a positive angular frequency, got {omega!r}'
             raise ModelError(msg)
         self.omega = float(omega)
+        self.default_parameters = (0.0, 0.0, 0.0, 0.0, self.omega)
 
     def forces(self, t, x, delta, p, vehicle):
         k = x.shape[0]
-        c, s = np.cos(self.omega * np.asarray(t)), np.sin(self.omega * np.asarray(t))
+        t = np.asarray(t, dtype=float)
+        c, s = np.cos(p[4] * t), np.sin(p[4] * t)
         f = np.stack([p[0] * c + p[1] * s, p[2] * c + p[3] * s], axis=1)
-        dfdp = np.zeros((k, 2, 4))
+        dfdp = np.zeros((k, 2, 5))
         dfdp[:, 0, 0] = dfdp[:, 1, 2] = c
         dfdp[:, 0, 1] = dfdp[:, 1, 3] = s
+        dfdp[:, 0, 4] = t * (-p[0] * s + p[1] * c)
+        dfdp[:, 1, 4] = t * (-p[2] * s + p[3] * c)
         return f, np.zeros((k, 2, 4)), np.zeros((k, 2)), dfdp
 
     def __repr__(self) -> str:

@@ -387,6 +387,16 @@ class OutputErrorEstimator:
                 result.cost_initial = self._fit_stage(recs, initial, None, self.ftol, None, cost_only=True)
             except SimulationDiverged:
                 result.cost_initial = math.inf  # the start diverges on the whole record; stages got round it
+            if result.cost_initial < result.cost:
+                # the short spans led into a worse valley than the start itself (noisy data, a
+                # good start): fit the whole record from the start as well and keep the better
+                direct = self._fit_stage(recs, initial, progress, self.ftol, None)
+                stage_iterations.append(direct.iterations)
+                done += direct.iterations
+                simulations += direct.n_simulations
+                if direct.cost < result.cost:
+                    direct.cost_initial = result.cost_initial
+                    result = direct
         result.iterations = done
         result.n_simulations = simulations
         result.stage_iterations = stage_iterations

@@ -39,13 +39,22 @@ class Trim:
 def trim(model: PitchPlaneModel, p: np.ndarray) -> Trim:
     """Solve for the steady state (servo states, if any, equal the command)."""
     dyn = model.at(p)
+    from .simulation import InputSignal
 
     def residual(z: np.ndarray) -> np.ndarray:
         x = model.initial_state([z[0], z[1], 0.0, 0.0], z[2])
-        f = dyn.derivative(0.0, x, float(z[2]))
+        # a steady command: effects that look back in time see the same value
+        steady = InputSignal(np.array([-1e3, 1e3]), np.array([z[2], z[2]]))
+        f = dyn.derivative(0.0, x, float(z[2]), steady)
         return f[[0, 2, 3]]
 
-    sol, info, ok, text = optimize.fsolve(residual, np.zeros(3), full_output=True, xtol=1e-13)
+    guess = np.zeros(3)
+    if model.effects:
+        # start from the trim without effects: |w|-type terms are not smooth at zero
+        base = PitchPlaneModel(model.vehicle, (), model.parametrisation)
+        base_trim = trim(base, p[: model.n_base_parameters])
+        guess = np.array([base_trim.chi, base_trim.theta, base_trim.elevator])
+    sol, info, ok, text = optimize.fsolve(residual, guess, full_output=True, xtol=1e-13)
     if ok != 1 or np.max(np.abs(residual(sol))) > 1e-10:
         msg = f'no trim found for this parameter set ({text.strip()})'
         raise ModelError(msg)

@@ -8,7 +8,7 @@ import numpy as np
 
 from .errors import DataError
 
-__all__ = ['Record']
+__all__ = ['Record', 'split_record']
 
 
 @dataclass
@@ -88,3 +88,30 @@ class Record:
 
     def __len__(self) -> int:
         return int(self.time.size)
+
+
+def split_record(record: Record, span: float) -> list[Record]:
+    """Cut a record into consecutive segments of about ``span`` seconds (multiple shooting).
+
+    An open-loop unstable vehicle's simulation drifts exponentially from a long record
+    for any model error; fitting short segments jointly, each with its own initial state,
+    keeps every simulation short.  The last segment absorbs a remainder shorter than half
+    a span.  Each row belongs to exactly one segment (a shared row would count a
+    measurement twice and correlate neighbouring residuals).
+    """
+    if not span > 0:
+        msg = f'segment span must be positive, got {span!r}'
+        raise DataError(msg)
+    t = record.time
+    total = float(t[-1] - t[0])
+    count = max(1, int(round(total / span)))
+    edges = t[0] + np.linspace(0.0, total, count + 1)
+    parts = []
+    for k in range(count):
+        lo = int(np.searchsorted(t, edges[k] - 1e-9))
+        hi = int(np.searchsorted(t, edges[k + 1] - 1e-9)) if k + 1 < count else t.size
+        sl = slice(lo, max(hi, lo + 2))
+        start = record.initial_state if k == 0 else None
+        parts.append(Record(t[sl], record.elevator[sl], record.pitch[sl], record.depth[sl], initial_state=start,
+                            name=f'{record.name} [{t[lo]:.1f}-{t[sl][-1]:.1f} s]', extra=dict(record.extra)))
+    return parts

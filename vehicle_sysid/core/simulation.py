@@ -133,6 +133,7 @@ def simulate(
     max_step: float = 0.05,
     hold: str = 'zoh',
     limits: dict[str, float] | None = None,
+    command_history: InputSignal | None = None,
 ) -> Trajectory:
     """Simulate ``model`` at parameters ``p`` over the log rows ``times``.
 
@@ -143,13 +144,18 @@ def simulate(
         Row times (s) and elevator command (rad).
     x0 : ndarray (n_states,)
         State at ``times[0]`` (see :meth:`PitchPlaneModel.initial_state`).
+    command_history : InputSignal, optional
+        What effects that look back in time (a transport delay) read; default the
+        command of these rows.  A closed loop stepping one row at a time passes its
+        whole history here.
 
     Raises
     ------
     SimulationDiverged
         When the state leaves ``limits`` (default :data:`DEFAULT_STATE_LIMITS`).
     """
-    return _integrate(model, p, times, elevator, x0, max_step, hold, limits, sensitivities=False, initial_state_columns=False)
+    return _integrate(model, p, times, elevator, x0, max_step, hold, limits, sensitivities=False, initial_state_columns=False,
+                      command_history=command_history)
 
 
 def simulate_with_sensitivities(
@@ -280,13 +286,14 @@ def _integrate(
     *,
     sensitivities: bool,
     initial_state_columns: bool,
+    command_history: InputSignal | None = None,
 ) -> Trajectory:
     times = np.asarray(times, dtype=float)
     elevator = np.asarray(elevator, dtype=float)
     x0 = np.array(x0, dtype=float)
     _check_inputs(model, times, elevator, x0, max_step)
     lim = {**DEFAULT_STATE_LIMITS, **(limits or {})}
-    signal = InputSignal(times, elevator, hold)
+    signal = command_history if command_history is not None else InputSignal(times, elevator, hold)
     dyn = model.at(p)
     names = model.state_names
     _check_limits(x0, float(times[0]), lim, names)

@@ -104,6 +104,8 @@ class SimulatorNode(Node):
                 return
             self.get_logger().warning(f'only {self.subscriptions_to_outputs()} of {self.wait_subscribers} subscriptions after 30 s; starting anyway')
             self.wait_subscribers = 0
+        if self.k == 0 and self.pub_clock is None and self.waiting_since is None:
+            self.t0 = self.get_clock().now().nanoseconds * 1e-9  # stamps follow the node clock from the first sample on
         t = self.t0 + self.k * self.dt
         if self.waiting_since is not None:
             # lockstep: the measurement at t is out; integrate once its command is in

@@ -1,0 +1,251 @@
+"""Close the loop on measured data: residual -> missing effect -> refit -> before and after.
+
+1. Fit the base model and analyse each output's residual (whiteness, input
+   cross-correlation, spectrum; :mod:`vehicle_sysid.core.residuals`).
+2. If both residuals are white (Ljung-Box p >= alpha/2 each), the verdict is
+   ``adequate``: nothing is added.
+3. Otherwise every candidate effect of the library is scored by the correlation of the
+   residual with its sensitivity directions at the base fit (projected off the base
+   parameters'), then refitted with the effect added, warm-started at the base fit.
+   The refit is judged by the likelihood-ratio statistic for Gaussian errors with an
+   unknown variance per output,
+
+       LR = sum_o N_o ln(SS_o(base) / SS_o(with effect))  ~  chi^2(k),
+
+   k being the effect's parameter count, and by BIC.  The best candidate is accepted
+   when its p-value is below alpha / (number of candidates) (Bonferroni) and BIC drops.
+4. Forward selection repeats 3 on the augmented model until the residual is white,
+   nothing is significant, or ``max_effects`` are in.  If the first round accepts
+   nothing the verdict is ``unexplained``: the least bad candidate is not named.
+
+The periodic disturbance's frequency is the peak of the residual spectrum of the output
+whose residual is least white.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Mapping, Sequence
+
+import numpy as np
+from scipy import stats
+
+from .effect_base import Effect
+from .effects import EFFECT_LIBRARY, make_effect
+from .errors import SysidError
+from .estimation import FitResult, OutputErrorEstimator
+from .model import PitchPlaneModel
+from .record import Record, split_record
+from .residuals import ResidualAnalysis, analyse_residual
+from .simulation import simulate_with_sensitivities
+
+__all__ = ['Candidate', 'Diagnosis', 'diagnose', 'VERDICTS']
+
+VERDICTS = ('adequate', 'explained', 'unexplained')
+
+
+@dataclass
+class Candidate:
+    """Evidence for one effect in one selection round."""
+
+    name: str
+    parameters: tuple[str, ...]
+    residual_correlation: float
+    statistic: float
+    p_value: float
+    cost: float
+    bic: float
+    round: int
+    fit: FitResult | None = field(repr=False, default=None)
+    effect: Effect | None = field(repr=False, default=None)
+    message: str = ''
+
+
+@dataclass
+class Summary:
+    """Error measures of one model on the data."""
+
+    cost: float
+    rms: dict[str, float]
+    fit_percent: dict[str, float]
+    aic: float
+    bic: float
+    p_value: dict[str, float]
+    residuals: dict[str, ResidualAnalysis] = field(repr=False)
+
+    @property
+    def white(self) -> bool:
+        return all(p >= 0 for p in self.p_value.values()) and min(self.p_value.values()) >= self._alpha / 2
+
+    _alpha: float = 0.05
+
+
+@dataclass
+class Diagnosis:
+    verdict: str
+    effects: list[Effect]
+    base: FitResult
+    final: FitResult
+    before: Summary
+    after: Summary
+    candidates: list[Candidate]
+    model: PitchPlaneModel = field(repr=False)
+
+    @property
+    def effect(self) -> str | None:
+        return self.effects[0].name if self.effects else None
+
+
+def _gaussian_terms(result: FitResult, records: Sequence[Record]) -> tuple[float, int]:
+    """-2 log L (constants dropped) with a variance per output, and the number of cells."""
+    total, cells = 0.0, 0
+    for o in (0, 1):
+        ss, n = 0.0, 0
+        for rec, tr in zip(records, result.trajectories):
+            meas = rec.measurements[:, o]
+            ok = np.isfinite(meas)
+            d = tr.outputs[ok, o] - meas[ok]
+            ss += float(d @ d)
+            n += int(ok.sum())
+        if n:
+            total += n * math.log(max(ss / n, 1e-300))
+            cells += n
+    return total, cells
+
+
+def _summary(result: FitResult, records: Sequence[Record], max_lag: int, alpha: float) -> Summary:
+    residuals, rms, pv = {}, {}, {}
+    for o, name in enumerate(('pitch', 'depth')):
+        e_parts, u_parts, dts = [], [], []
+        for rec, tr in zip(records, result.trajectories):
+            meas = rec.measurements[:, o]
+            ok = np.isfinite(meas)
+            e_parts.append(meas[ok] - tr.outputs[ok, o])
+            u_parts.append(rec.elevator[ok])
+            if ok.sum() > 1:
+                dts.append(float(np.median(np.diff(rec.time[ok]))))
+        e, u = np.concatenate(e_parts), np.concatenate(u_parts)
+        lag = min(max_lag, max(1, e.size // 5))
+        analysis = analyse_residual(e, u, dts[0] if dts else 1.0, lag)
+        residuals[name], rms[name], pv[name] = analysis, analysis.rms, analysis.p_value
+    m2ll, n = _gaussian_terms(result, records)
+    k = len(result.free)
+    s = Summary(result.cost, rms, dict(result.fit_percent), m2ll + 2 * k, m2ll + k * math.log(max(n, 1)), pv, residuals)
+    s._alpha = alpha
+    return s
+
+
+def _residual_correlation(model: PitchPlaneModel, result: FitResult, records: Sequence[Record], names: Sequence[str],
+                          weights: tuple[float, float]) -> float:
+    """Largest |correlation| of the weighted residual with an effect parameter's sensitivity,
+    after projecting out the directions the base parameters can already explain."""
+    p = model.parameter_vector({**dict(zip(result.parameter_names, result.values))})
+    sqrt_w = np.sqrt(weights)
+    cols, res = [], []
+    for rec, x0 in zip(records, result.initial_states):
+        tr = simulate_with_sensitivities(model, p, rec.time, rec.elevator, model.initial_state(x0, rec.elevator[0]))
+        mask = np.isfinite(rec.measurements)
+        cols.append((tr.output_sensitivities * sqrt_w[None, :, None])[mask])
+        res.append(((rec.measurements - tr.outputs) * sqrt_w)[mask])
+    jac, r = np.concatenate(cols), np.concatenate(res)
+    base_idx = [model.index(n) for n in result.free if n in model.parameter_names]
+    eff_idx = [model.index(n) for n in names]
+    q, _ = np.linalg.qr(jac[:, base_idx])
+    best = 0.0
+    for j in eff_idx:
+        v = jac[:, j] - q @ (q.T @ jac[:, j])
+        nv, nr = np.linalg.norm(v), np.linalg.norm(r)
+        if nv > 0 and nr > 0:
+            best = max(best, abs(float(v @ r)) / (nv * nr))
+    return best
+
+
+def diagnose(
+    records: Record | Sequence[Record],
+    model: PitchPlaneModel | None = None,
+    initial: Mapping[str, float] | None = None,
+    candidates: Sequence[str | Effect] | None = None,
+    alpha: float = 0.05,
+    max_effects: int = 3,
+    max_lag: int = 20,
+    estimator_options: Mapping[str, object] | None = None,
+    segment: float | None = 5.0,
+) -> Diagnosis:
+    """Fit, test the residual, and trace a non-white residual to library effects.
+
+    Parameters
+    ----------
+    candidates : names of library effects or Effect instances; default the whole library.
+    alpha : whiteness and significance level.
+    segment : seconds, or None
+        Records are fitted as consecutive segments of this length, each with its own
+        estimated initial state (multiple shooting; :func:`~vehicle_sysid.core.record.split_record`).
+    """
+    recs = [records] if isinstance(records, Record) else list(records)
+    if segment is not None:
+        recs = [part for r in recs for part in split_record(r, segment)]
+    base_model = model or PitchPlaneModel()
+    if not 0 < alpha < 1:
+        raise SysidError(f'alpha must be between 0 and 1, got {alpha!r}')
+    options = dict(estimator_options or {})
+    options.setdefault('estimate_initial_state', ('chi0', 'theta0', 'q0', 'xi0'))
+    base_est = OutputErrorEstimator(base_model, **options)
+    base = base_est.fit(recs, initial)
+    before = _summary(base, recs, max_lag, alpha)
+    pool = list(candidates) if candidates is not None else list(EFFECT_LIBRARY)
+    if before.white:
+        return Diagnosis('adequate', [], base, base, before, before, [], base_model)
+
+    chosen: list[Effect] = []
+    evidence: list[Candidate] = []
+    current, current_model, current_summary = base, base_model, before
+    for round_no in range(1, max_effects + 1):
+        worst = min(current_summary.p_value, key=current_summary.p_value.get)
+        omega = max(current_summary.residuals[worst].peak_omega, 1e-3)
+        used = {e.name for e in chosen}
+        round_candidates: list[Candidate] = []
+        for spec in pool:
+            effect = spec if isinstance(spec, Effect) else make_effect(spec, **({'omega': omega} if spec == 'periodic_disturbance' else {}))
+            if effect.name in used:
+                continue
+            cand = _try_effect(effect, current, current_model, recs, options, round_no, base_est.weights)
+            round_candidates.append(cand)
+        evidence.extend(round_candidates)
+        threshold = alpha / max(len(round_candidates), 1)
+        ok = [c for c in round_candidates if c.p_value < threshold and c.bic < current_summary.bic and c.fit is not None]
+        if not ok:
+            break
+        best = min(ok, key=lambda c: (c.p_value, c.bic))
+        chosen.append(best.effect)
+        current, current_model = best.fit, current_model.with_effects([best.effect])
+        current_summary = _summary(current, recs, max_lag, alpha)
+        if current_summary.white:
+            break
+    verdict = 'explained' if chosen else 'unexplained'
+    return Diagnosis(verdict, chosen, base, current, before, current_summary, evidence, current_model)
+
+
+def _try_effect(effect: Effect, current: FitResult, current_model: PitchPlaneModel, recs: Sequence[Record],
+                options: Mapping[str, object], round_no: int, weights: tuple[float, float]) -> Candidate:
+    model = current_model.with_effects([effect])
+    start = model.parameter_vector(dict(zip(current.parameter_names, current.values)))
+    names = tuple(effect.parameter_names)
+    try:
+        corr = _residual_correlation(model, current, recs, names, weights)
+    except SysidError:
+        corr = float('nan')
+    # warm start at the current fit; the whole record at once (no continuation needed)
+    est_options = {**options, 'horizons': None}
+    est_options.setdefault('free', [*current.free[: sum(1 for n in current.free if n in current_model.parameter_names)], *names])
+    starts = [Record(r.time, r.elevator, r.pitch, r.depth, initial_state=x0, name=r.name) for r, x0 in zip(recs, current.initial_states)]
+    try:
+        fit = OutputErrorEstimator(model, **est_options).fit(starts, start)
+    except SysidError as err:
+        return Candidate(effect.name, names, corr, float('nan'), 1.0, float('nan'), float('nan'), round_no, None, effect, str(err))
+    m2ll_before, _ = _gaussian_terms(current, recs)
+    m2ll_after, n = _gaussian_terms(fit, recs)
+    lr = max(m2ll_before - m2ll_after, 0.0)
+    p = float(stats.chi2.sf(lr, len(names)))
+    bic = m2ll_after + len(fit.free) * math.log(max(n, 1))
+    return Candidate(effect.name, names, corr, lr, p, fit.cost, bic, round_no, fit, effect, fit.message)
