@@ -97,3 +97,22 @@ def test_fit_accepts_a_bag_with_topic_options(tmp_path, table1_rounded):
     assert doc['converged'] and doc['fit_percent']['depth'] > 99.0
     proc = run('fit', str(bag), '--elevator-topic', '/nope', '-q')
     assert proc.returncode == 1 and proc.stderr.startswith('ERROR: ') and 'no topic /nope; topics are' in proc.stderr
+
+
+def test_diagnose_writes_the_documented_json_and_plot(tmp_path, model, p_true, autopilot):
+    from vehicle_sysid.core.autopilot import simulate_closed_loop
+    from vehicle_sysid.core.excitation import make_excitation
+
+    rec = simulate_closed_loop(model, p_true, autopilot, 20.0, excitation=make_excitation('prbs', 0.03, 0.5, 1.0, seed=2),
+                               noise_std=(5e-4, 5e-3), seed=2).record
+    log = tmp_path / 'log.csv'
+    write_csv_log(log, rec)
+    out, png = tmp_path / 'd.json', tmp_path / 'd.png'
+    proc = run('diagnose', str(log), '--init', 'true', '--json', str(out), '--plot', str(png))
+    assert proc.returncode == 0, proc.stderr
+    assert 'verdict:' in proc.stdout and 'whiteness p pitch' in proc.stdout
+    doc = json.loads(out.read_text())
+    assert set(doc) >= {'verdict', 'effect', 'effects', 'cost_before', 'cost_after', 'candidates', 'coefficients_base', 'coefficients'}
+    assert doc['verdict'] in ('adequate', 'explained', 'unexplained')
+    assert (doc['effect'] is None) == (doc['effects'] == [])
+    assert png.stat().st_size > 20_000

@@ -199,6 +199,83 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_diagnose(args: argparse.Namespace) -> int:
+    from .core.diagnosis import diagnose
+
+    vehicle = _vehicle(args.vehicle)
+    model = PitchPlaneModel(vehicle)
+    record = load_log(args.log, args)
+    initial = _initial(args.init, model)
+    candidates = _names(args.candidates, tuple(_library()), '--candidates') or None
+    print(f'diagnosing {args.log}: base fit, residual tests, candidate effects ...', file=sys.stderr, flush=True)
+    t0 = time.perf_counter()
+    d = diagnose(record, model, initial, candidates=candidates, alpha=args.alpha, max_effects=args.max_effects,
+                 segment=args.segment if args.segment > 0 else None)
+    elapsed = time.perf_counter() - t0
+    print(_format_diagnosis(d))
+    print(f'({elapsed:.1f} s)')
+    if args.json:
+        _write_json(args.json, _diagnosis_json(d, model, elapsed))
+    if args.plot:
+        from .plots import plot_diagnosis
+
+        plot_diagnosis(args.plot, d, title=f'diagnosis of {args.log}')
+    return EXIT_OK
+
+
+def _library() -> list[str]:
+    from .core.effects import EFFECT_LIBRARY
+
+    return list(EFFECT_LIBRARY)
+
+
+def _format_diagnosis(d) -> str:
+    b, a = d.before, d.after
+    lines = [f'verdict: {d.verdict}' + (f" (effects: {', '.join(e.name for e in d.effects)})" if d.effects else '')]
+    lines.append(f'{"":<22}{"before":>14}{"after":>14}')
+    lines.append(f'{"cost (Eq. 8)":<22}{b.cost:>14.5g}{a.cost:>14.5g}')
+    for name, unit, scale in (('pitch', 'deg', 57.29577951308232), ('depth', 'm', 1.0)):
+        lines.append(f'{"RMS " + name + " (" + unit + ")":<22}{b.rms[name] * scale:>14.4g}{a.rms[name] * scale:>14.4g}')
+        lines.append(f'{"fit % " + name:<22}{b.fit_percent[name]:>14.3f}{a.fit_percent[name]:>14.3f}')
+        lines.append(f'{"whiteness p " + name:<22}{b.p_value[name]:>14.3g}{a.p_value[name]:>14.3g}')
+    lines.append(f'{"AIC":<22}{b.aic:>14.6g}{a.aic:>14.6g}')
+    lines.append(f'{"BIC":<22}{b.bic:>14.6g}{a.bic:>14.6g}')
+    if d.candidates:
+        lines.append('candidates (round, effect, residual correlation, LR statistic, p-value, cost):')
+        for c in sorted(d.candidates, key=lambda c: (c.round, c.p_value)):
+            lines.append(f'  {c.round}  {c.name:<22}{c.residual_correlation:>8.3f}{c.statistic:>12.4g}{c.p_value:>11.3g}{c.cost:>13.5g}  {c.message[:50]}')
+    for effect in d.effects:
+        for n in effect.parameter_names:
+            k = d.final.parameter_names.index(n)
+            lines.append(f'  {n} = {d.final.values[k]:.6g} +- {d.final.std[k]:.2g}')
+    return '\n'.join(lines)
+
+
+def _diagnosis_json(d, model: PitchPlaneModel, elapsed: float) -> dict[str, Any]:
+    def summary(s) -> dict[str, Any]:
+        return {'cost': _finite_or_none(s.cost), 'rms': s.rms, 'fit_percent': {k: _finite_or_none(v) for k, v in s.fit_percent.items()},
+                'aic': _finite_or_none(s.aic), 'bic': _finite_or_none(s.bic), 'whiteness_p': s.p_value, 'white': s.white}
+
+    def coefficients(result) -> dict[str, Any]:
+        return {n: {'value': _finite_or_none(v), 'std': _finite_or_none(sd)} for n, v, sd in zip(result.parameter_names, result.values, result.std)}
+
+    return {
+        'verdict': d.verdict,
+        'effect': d.effect,
+        'effects': [e.name for e in d.effects],
+        'cost_before': _finite_or_none(d.before.cost),
+        'cost_after': _finite_or_none(d.after.cost),
+        'before': summary(d.before),
+        'after': summary(d.after),
+        'candidates': [{'name': c.name, 'round': c.round, 'statistic': _finite_or_none(c.statistic), 'p_value': _finite_or_none(c.p_value),
+                        'cost': _finite_or_none(c.cost), 'residual_correlation': _finite_or_none(c.residual_correlation), 'message': c.message}
+                       for c in d.candidates],
+        'coefficients_base': coefficients(d.base),
+        'coefficients': coefficients(d.final),
+        'elapsed_s': elapsed,
+    }
+
+
 def cmd_closed_loop(args: argparse.Namespace) -> int:
     from .closed_loop import ClosedLoopOptions, format_estimate_table, run_closed_loop
 
@@ -272,6 +349,21 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument('--decimals', type=int, default=4)
     sim.add_argument('--seed', type=int, default=0)
     sim.set_defaults(func=cmd_simulate)
+
+    diag = sub.add_parser('diagnose', help='fit, test the residual, trace it to a missing effect, report before and after')
+    diag.add_argument('log')
+    diag.add_argument('--vehicle')
+    diag.add_argument('--init', default='seed')
+    diag.add_argument('--candidates', help='comma-separated library effects to consider (default: all)')
+    diag.add_argument('--alpha', type=float, default=0.05)
+    diag.add_argument('--max-effects', type=int, default=3)
+    diag.add_argument('--segment', type=float, default=5.0, help='fit the log as segments of this many seconds (0: whole)')
+    diag.add_argument('--json')
+    diag.add_argument('--plot')
+    diag.add_argument('--elevator-topic')
+    diag.add_argument('--pitch-topic')
+    diag.add_argument('--depth-topic')
+    diag.set_defaults(func=cmd_diagnose)
 
     loop = sub.add_parser('closed-loop', help='run simulator, autopilot, identifier and recorder as ROS 2 processes, then replay the bag')
     loop.add_argument('--out', default='out/closed_loop')

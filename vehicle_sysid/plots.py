@@ -74,3 +74,45 @@ def plot_fit(path: str | Path, records: Sequence[Record], result: FitResult, tit
         raise WriterError(msg) from err
     finally:
         plt.close(fig)
+
+
+def plot_diagnosis(path: str | Path, d, title: str = '') -> None:
+    """Residuals and their autocorrelation (with bounds) before and after, and both models' fits."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(3, 2, figsize=(11, 9), constrained_layout=True)
+    for col, name in enumerate(('pitch', 'depth')):
+        for summary, label, style in ((d.before, 'base model', '-'), (d.after, 'with ' + (', '.join(e.name for e in d.effects) or 'nothing'), '-')):
+            res = summary.residuals[name]
+            axes[0, col].plot(res.lags, res.autocorrelation, style, marker='o', ms=3, label=f'{label} (p = {res.p_value:.3g})')
+            axes[0, col].axhspan(-res.bound, res.bound, color='0.85', zorder=0)
+        axes[0, col].set_title(f'{name} residual autocorrelation (99 % band shaded)')
+        axes[0, col].set_xlabel('lag (samples)')
+        axes[0, col].legend(fontsize=8)
+        for result, label in ((d.base, 'base'), (d.final, 'after')):
+            e = np.concatenate([rec_meas_minus_sim(r, tr, col) for r, tr in zip(d.records, result.trajectories)])
+            axes[1, col].plot(e * (57.29577951308232 if col == 0 else 1.0), lw=0.8, label=label)
+        axes[1, col].set_ylabel(f'{name} residual ({"deg" if col == 0 else "m"})')
+        axes[1, col].set_xlabel('measured sample')
+        axes[1, col].legend(fontsize=8)
+        for result, label, style in ((d.base, 'base', '--'), (d.final, 'after', '-')):
+            sim = np.concatenate([tr.outputs[:, col] for tr in result.trajectories])
+            axes[2, col].plot(sim * (57.29577951308232 if col == 0 else 1.0), style, lw=1, label=f'simulated, {label}')
+        meas = np.concatenate([r.measurements[:, col] for r in d.records])
+        axes[2, col].plot(meas * (57.29577951308232 if col == 0 else 1.0), 'k.', ms=2, label='measured')
+        axes[2, col].set_ylabel(f'{name} ({"deg" if col == 0 else "m"})')
+        axes[2, col].set_xlabel('row (segments end to end)')
+        axes[2, col].legend(fontsize=8)
+    fig.suptitle(f'{title}: verdict {d.verdict}')
+    try:
+        fig.savefig(path, dpi=110)
+    except OSError as err:
+        msg = f'{path}: cannot write plot ({err.strerror or err})'
+        raise WriterError(msg) from err
+    finally:
+        plt.close(fig)
+
+
+def rec_meas_minus_sim(record: Record, trajectory, col: int) -> np.ndarray:
+    meas = record.measurements[:, col]
+    ok = np.isfinite(meas)
+    return meas[ok] - trajectory.outputs[ok, col]

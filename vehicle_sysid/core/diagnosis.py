@@ -91,6 +91,7 @@ class Diagnosis:
     after: Summary
     candidates: list[Candidate]
     model: PitchPlaneModel = field(repr=False)
+    records: list[Record] = field(repr=False, default_factory=list)
 
     @property
     def effect(self) -> str | None:
@@ -195,7 +196,7 @@ def diagnose(
     before = _summary(base, recs, max_lag, alpha)
     pool = list(candidates) if candidates is not None else list(EFFECT_LIBRARY)
     if before.white:
-        return Diagnosis('adequate', [], base, base, before, before, [], base_model)
+        return Diagnosis('adequate', [], base, base, before, before, [], base_model, recs)
 
     chosen: list[Effect] = []
     evidence: list[Candidate] = []
@@ -217,13 +218,40 @@ def diagnose(
         if not ok:
             break
         best = min(ok, key=lambda c: (c.p_value, c.bic))
+        # Was it the effect, or did the refit just find a better optimum of the current model?
+        # Refit the current model from the candidate's values without the effect: if that
+        # explains the data as well, the current fit is replaced and the round repeated.
+        rebased = _refit_without(best, current, current_model, recs, options)
+        if rebased is not None and rebased.cost < current.cost:
+            m2ll_re, _ = _gaussian_terms(rebased, recs)
+            m2ll_best, _ = _gaussian_terms(best.fit, recs)
+            if stats.chi2.sf(max(m2ll_re - m2ll_best, 0.0), len(best.parameters)) >= threshold:
+                current = rebased
+                current_summary = _summary(current, recs, max_lag, alpha)
+                if round_no == 1:
+                    base, before = current, current_summary
+                if current_summary.white:
+                    break
+                continue
         chosen.append(best.effect)
         current, current_model = best.fit, current_model.with_effects([best.effect])
         current_summary = _summary(current, recs, max_lag, alpha)
         if current_summary.white:
             break
+    if not chosen and current_summary.white:
+        return Diagnosis('adequate', [], base, current, before, current_summary, evidence, current_model, recs)
     verdict = 'explained' if chosen else 'unexplained'
-    return Diagnosis(verdict, chosen, base, current, before, current_summary, evidence, current_model)
+    return Diagnosis(verdict, chosen, base, current, before, current_summary, evidence, current_model, recs)
+
+
+def _refit_without(cand: Candidate, current: FitResult, current_model: PitchPlaneModel, recs: Sequence[Record],
+                   options: Mapping[str, object]) -> FitResult | None:
+    values = {n: v for n, v in zip(cand.fit.parameter_names, cand.fit.values) if n in current_model.parameter_names}
+    starts = [Record(r.time, r.elevator, r.pitch, r.depth, initial_state=x0, name=r.name) for r, x0 in zip(recs, cand.fit.initial_states)]
+    try:
+        return OutputErrorEstimator(current_model, **{**options, 'horizons': None}).fit(starts, current_model.parameter_vector(values))
+    except SysidError:
+        return None
 
 
 def _try_effect(effect: Effect, current: FitResult, current_model: PitchPlaneModel, recs: Sequence[Record],
