@@ -111,3 +111,28 @@ def test_estimator_arguments_are_validated_up_front():
         OutputErrorEstimator(estimate_initial_state=['w0'])
     with pytest.raises(ModelError, match='weights must be two positive'):
         OutputErrorEstimator(weights=(1.0, -1.0))
+
+
+def test_constant_elevator_is_a_specific_non_converged_result(model, p_true):
+    from vehicle_sysid.core.linear import trim
+    from vehicle_sysid.core.simulation import simulate
+
+    op = trim(model, p_true)
+    t = np.arange(0, 3.0001, 0.05)
+    u = np.full(t.size, op.elevator)
+    y = simulate(model, p_true, t, u, op.state).outputs
+    rec = Record(t, u, y[:, 0], y[:, 1], initial_state=op.state)
+    result = OutputErrorEstimator().fit(rec, SEED_TRUE)
+    assert not result.converged
+    assert 'not identifiable from these data (the elevator is constant' in result.message
+    assert np.all(np.isfinite(result.values))
+
+
+def test_singular_mass_matrix_as_initial_guess_is_named(table1_rounded):
+    from vehicle_sysid.core.vehicle import SEED_TORPEDO as v
+
+    bad = {**SEED_INITIAL, 'Z_wdot': 2 * v.m, 'Z_qdot': -2 * v.m * v.xg}
+    with pytest.raises(ModelError, match='initial parameter set is not a physical vehicle \\(mass matrix not positive definite\\)'):
+        OutputErrorEstimator().fit(table1_rounded, bad)
+    with pytest.raises(ModelError, match='mass matrix .* is singular'):
+        OutputErrorEstimator(physical_only=False).fit(table1_rounded, bad)

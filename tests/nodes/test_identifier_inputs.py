@@ -40,6 +40,17 @@ def publisher():
         while min(p.get_subscription_count() for p in pubs.values()) < 1 and time.monotonic() < deadline:
             rclpy.spin_once(node, timeout_sec=0.05)
 
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    diagnostics: list = []
+    node.create_subscription(DiagnosticArray, '/diagnostics', lambda m: diagnostics.append(m), 50)
+
+    def spin(seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            rclpy.spin_once(node, timeout_sec=0.05)
+
+    send.diagnostics, send.spin = diagnostics, spin
     yield send, wait_for_identifier
     node.destroy_node()
     rclpy.shutdown()
@@ -71,9 +82,14 @@ def test_faults_are_counted_and_no_estimate_mixes_data_across_a_gap(nodes, tmp_p
         send(base + k * 0.05, float(rec.elevator[k]), float(rec.pitch[k]), float(rec.depth[k]))
     deadline = time.monotonic() + 30
     while time.monotonic() < deadline and len(read_estimates(est_file)) < 6:
-        time.sleep(0.2)
-    time.sleep(2.0)
+        send.spin(0.2)
+    send.spin(2.5)
     assert nodes.stop(ident) == 0
+    # the same account, live, on /diagnostics
+    assert send.diagnostics, 'no DiagnosticArray received'
+    values = {kv.key: kv.value for kv in send.diagnostics[-1].status[0].values}
+    assert values['balanced'] == 'True' and values['dropped: not finite'] == '1'
+    assert int(values['received']) > 0
     log = nodes.log(ident)
     estimates = read_estimates(est_file)
     assert estimates, log[-2000:]

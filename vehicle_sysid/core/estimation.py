@@ -475,7 +475,7 @@ class OutputErrorEstimator:
                 why = model.physical_violation(p)
                 if why is not None:
                     # an unphysical trial is rejected like a divergent one
-                    raise SimulationDiverged(f'trial rejected: {why}', 0.0, 'parameters')
+                    raise _Unphysical(why)
             res_parts, jac_parts, trajs = [], [], []
             pos = free_idx.size
             for rec, x0, mask, e in zip(recs, x0s, masks, est_states):
@@ -503,11 +503,14 @@ class OutputErrorEstimator:
 
         # weighted sum of squared measurements: residuals below 1e-12 of it are round-off
         evaluate.data_energy = float(sum(np.sum((np.nan_to_num(r.measurements) * sqrt_w) ** 2) for r in recs))
+        p_start, _ = unpack(theta0)
+        shown = ', '.join(f'{n}={v:.6g}' for n, v in zip(model.parameter_names, p_start))
         try:
             r, jac, trajs = evaluate(theta0, True)
+        except _Unphysical as err:
+            msg = f'the initial parameter set is not a physical vehicle ({err}); initial set: {shown}'
+            raise ModelError(msg) from err
         except SimulationDiverged as err:
-            p, _ = unpack(theta0)
-            shown = ', '.join(f'{n}={v:.6g}' for n, v in zip(model.parameter_names, p))
             msg = f'the simulation from the initial parameter set diverges ({err}); initial set: {shown}'
             raise SimulationDiverged(msg, err.time, err.state_name) from err
         cost0 = float(r @ r)
@@ -529,6 +532,11 @@ class OutputErrorEstimator:
                 s[INITIAL_STATE_NAMES.index(n)] = std_free[pos]
                 pos += 1
             x0_std.append(s)
+        if converged and not np.all(np.isfinite(std_free)):
+            loose = [n for n, sd in zip(free_names, std_free) if not np.isfinite(sd)]
+            hint = ' (the elevator is constant: nothing excites the dynamics)' if all(np.ptp(rec.elevator) == 0 for rec in recs) else ''
+            converged = False
+            message = f'not identifiable from these data{hint}: {", ".join(loose)} undetermined'
         measured = np.concatenate([rec.measurements for rec in recs])
         simulated = np.concatenate([tr.outputs for tr in trajs])
         fits = {name: fit_percent(measured[:, k], simulated[:, k]) for k, name in enumerate(model.output_names)}
@@ -567,7 +575,7 @@ class OutputErrorEstimator:
                         accel = np.linalg.lstsq(aug, np.concatenate([-r_vv, np.zeros(n)]), rcond=None)[0]
                         if 2 * np.linalg.norm(scale * accel) <= 0.75 * np.linalg.norm(scale * step):
                             step = step + 0.5 * accel
-                    except SimulationDiverged:
+                    except (SimulationDiverged, ModelError):
                         pass
                 trial = np.clip(theta + step, lo, hi)
                 step = trial - theta
@@ -576,7 +584,7 @@ class OutputErrorEstimator:
                 try:
                     r_new, _, _ = evaluate(trial, False)
                     cost_new = float(r_new @ r_new)
-                except SimulationDiverged:
+                except (SimulationDiverged, ModelError):  # divergent or singular trial: rejected
                     cost_new = math.inf
                 rho = (cost - cost_new) / predicted if predicted > 0 else -1.0
                 if rho > 0 and math.isfinite(cost_new):
@@ -635,7 +643,7 @@ class OutputErrorEstimator:
                 try:
                     r_new, jac_new, trajs_new = evaluate(trial, True)
                     cost_new = float(r_new @ r_new)
-                except SimulationDiverged:
+                except (SimulationDiverged, ModelError):
                     cost_new = math.inf
                 if cost_new <= cost:
                     break
@@ -647,6 +655,13 @@ class OutputErrorEstimator:
             if progress is not None:
                 progress(iteration, cost, damping)
         return theta, r, jac, trajs, history, self.max_iterations, False, f'maximum of {self.max_iterations} iterations reached'
+
+
+class _Unphysical(SimulationDiverged):
+    """A trial point whose mass matrix no real vehicle has (rejected like a divergence)."""
+
+    def __init__(self, why: str) -> None:
+        super().__init__(why, 0.0, 'parameters')
 
 
 def _head(record: Record, span: float) -> Record:

@@ -25,6 +25,7 @@ from concurrent.futures import ProcessPoolExecutor
 from typing import Any
 
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
@@ -95,6 +96,8 @@ class IdentifierNode(Node):
             raise ParameterError(str(err)) from err
         self.model = model
         self.pub = self.create_publisher(CoefficientEstimate, self.estimate_topic, 10)
+        self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.last_converged: bool | None = None
         self.lock = threading.Lock()
         self.jobs: queue.Queue[Window | None] = queue.Queue(maxsize=1)
         self.published = 0
@@ -115,6 +118,7 @@ class IdentifierNode(Node):
             self.create_subscription(TYPES[msgtype], topic, lambda m, k=kinds, t=msgtype: self.on_message(m, t, k), 50, callback_group=group)
         self.last_receipt = time.monotonic()
         self.create_timer(0.5, self.watchdog, callback_group=group, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.create_timer(1.0, self.publish_diagnostics, callback_group=group, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(f'identifying from {", ".join(f"{k}: {t} ({m})" for k, (t, m) in self.topics.items())}')
 
     # ------------------------------------------------------------------ live input
@@ -153,6 +157,25 @@ class IdentifierNode(Node):
                 if self.windows.buffered:
                     self.get_logger().warning(f'no samples for {self.silence_timeout:g} s: buffer flushed, a new window starts with the next sample')
                 self.windows.break_epoch('input went silent')
+
+    def publish_diagnostics(self) -> None:
+        """Sample accounting and window outcomes on /diagnostics (diagnostic_msgs convention)."""
+        with self.lock:
+            account = self.windows.accounting()
+        status = DiagnosticStatus(name='vehicle_sysid: identifier', hardware_id=self.get_fully_qualified_name())
+        dropped = account['dropped']
+        status.level = DiagnosticStatus.OK if self.last_converged in (None, True) and not self.skipped_windows else DiagnosticStatus.WARN
+        status.message = (f"{account['received']} samples: {account['used']} used, {sum(dropped.values())} dropped, "
+                          f"{account['buffered']} buffered; {self.published} estimates")
+        values = {'received': account['received'], 'used': account['used'], 'buffered': account['buffered'],
+                  'balanced': account['balanced'], 'estimates published': self.published,
+                  'last estimate converged': self.last_converged}
+        values.update({f'dropped: {k}': v for k, v in dropped.items()})
+        values.update({f'windows skipped: {k}': v for k, v in self.skipped_windows.items()})
+        status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
+        msg = DiagnosticArray(status=[status])
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self.pub_diag.publish(msg)
 
     def work(self) -> None:
         while True:
@@ -227,6 +250,7 @@ class IdentifierNode(Node):
             msg.fit_percent_pitch = msg.fit_percent_depth = math.nan
         self.pub.publish(msg)
         self.published += 1
+        self.last_converged = bool(msg.converged)
         self.append_to_file(msg)
         text = f'window {window.start:.2f}-{window.end:.2f} s: {"converged" if msg.converged else "not converged"} ({message}), cost {msg.cost:.3g}'
         if msg.converged:
