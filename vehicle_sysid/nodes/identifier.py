@@ -98,6 +98,7 @@ class IdentifierNode(Node):
         self.pub = self.create_publisher(CoefficientEstimate, self.estimate_topic, 10)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.last_converged: bool | None = None
+        self.last_fit_seconds = math.nan
         self.lock = threading.Lock()
         self.jobs: queue.Queue[Window | None] = queue.Queue(maxsize=1)
         self.published = 0
@@ -188,7 +189,9 @@ class IdentifierNode(Node):
                 self.get_logger().error(f'window {window.start:.2f}-{window.end:.2f} s failed: {type(err).__name__}: {err}')
 
     def fit_and_publish(self, window: Window) -> None:
+        started = time.monotonic()
         result, message = self.fitter.fit(window.record)
+        self.last_fit_seconds = time.monotonic() - started
         with self.lock:
             if result is not None and result.converged:
                 self.windows.mark_used(window)
@@ -265,6 +268,7 @@ class IdentifierNode(Node):
             'window_start': from_time_msg(msg.window_start), 'window_end': from_time_msg(msg.window_end),
             'converged': msg.converged, 'message': msg.message, 'cost': _json_number(msg.cost),
             'iterations': msg.iterations, 'samples_used': msg.samples_used,
+            'fit_seconds': _json_number(self.last_fit_seconds) if msg.names else None,
             'coefficients': {n: {'value': _json_number(v), 'std': _json_number(s)} for n, v, s in zip(msg.names, msg.values, msg.standard_errors)},
         }
         self.estimates_handle.write(json.dumps(doc) + '\n')

@@ -1,0 +1,92 @@
+"""Faults in the running system: a simulator killed and restarted, and a bounded soak."""
+
+from __future__ import annotations
+
+import signal
+import statistics
+import time
+
+from vehicle_sysid.closed_loop import read_estimates
+
+
+def _rss_kb(pid: int) -> int:
+    """Resident memory of a process and its children (the fitting process), kB."""
+    import os
+
+    total = 0
+    pids = [pid]
+    try:
+        for task in os.listdir(f'/proc/{pid}/task'):
+            pids += [int(c) for c in open(f'/proc/{pid}/task/{task}/children').read().split()]
+    except OSError:
+        pass
+    for p in pids:
+        try:
+            for line in open(f'/proc/{p}/status'):
+                if line.startswith('VmRSS:'):
+                    total += int(line.split()[1])
+        except OSError:
+            pass
+    return total
+
+
+def _wait_for(predicate, timeout: float) -> bool:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if predicate():
+            return True
+        time.sleep(0.2)
+    return False
+
+
+def test_simulator_killed_and_restarted_identifier_resumes(nodes, tmp_path):
+    est_file = tmp_path / 'est.jsonl'
+    ident = nodes.start('identifier', use_sim_time=True, window=3.0, step=1.5, estimates_file=str(est_file), silence_timeout=1.0)
+    nodes.start('autopilot', use_sim_time=True, excitation='3-2-1-1')
+    sim = nodes.start('simulator', publish_clock=True, real_time_factor=2.0, duration=60.0, wait_for_subscribers=3)
+    assert _wait_for(lambda: len(read_estimates(est_file)) >= 2, 60), nodes.log(ident)[-2000:]
+    sim.send_signal(signal.SIGKILL)
+    sim.wait(10)
+    before = len(read_estimates(est_file))
+    time.sleep(3.0)  # silence: the identifier flushes its buffer
+    assert ident.poll() is None, 'identifier died with the simulator'
+    # a new simulator starts its clock at 0 again: time jumps backwards for the identifier
+    nodes.start('simulator', publish_clock=True, real_time_factor=2.0, duration=12.0, wait_for_subscribers=3)
+    assert _wait_for(lambda: len(read_estimates(est_file)) >= before + 2, 60), nodes.log(ident)[-3000:]
+    estimates = read_estimates(est_file)
+    after = estimates[before:]
+    assert any(e['converged'] for e in after)
+    assert ident.poll() is None
+    assert nodes.stop(ident) == 0
+    log = nodes.log(ident)
+    assert 'buffer flushed' in log
+    assert "'balanced': True" in log
+
+
+def test_soak_ten_simulated_minutes_memory_and_fit_time_do_not_grow(nodes, tmp_path):
+    est_file = tmp_path / 'est.jsonl'
+    ident = nodes.start('identifier', use_sim_time=True, window=5.0, step=5.0, estimates_file=str(est_file))
+    nodes.start('autopilot', use_sim_time=True, excitation='prbs', excitation_amplitude=0.03)
+    sim = nodes.start('simulator', publish_clock=True, real_time_factor=20.0, duration=600.0, wait_for_subscribers=3,
+                      pitch_noise=0.0005, depth_noise=0.005)
+    samples = []
+    start = time.monotonic()
+    while sim.poll() is None and time.monotonic() - start < 110:
+        samples.append(_rss_kb(ident.pid))
+        time.sleep(2.0)
+    assert sim.poll() == 0, 'the soak did not finish within 110 s'
+    time.sleep(3.0)
+    assert ident.poll() is None
+    assert nodes.stop(ident) == 0
+    third = max(len(samples) // 3, 1)
+    early, late = statistics.mean(samples[:third]), statistics.mean(samples[-third:])
+    # bound: resident memory may settle but not grow by more than 30 MB over the run
+    assert late - early < 30_000, (early, late)
+    fits = [e['fit_seconds'] for e in read_estimates(est_file) if e.get('fit_seconds') is not None]
+    assert len(fits) >= 20
+    third = len(fits) // 3
+    assert statistics.median(fits[-third:]) <= 2 * statistics.median(fits[:third]) + 0.05
+    assert "'balanced': True" in nodes.log(ident)
+    (tmp_path / 'soak.txt').write_text(f'rss early {early:.0f} kB late {late:.0f} kB; fits {len(fits)}, median first third '
+                                      f'{statistics.median(fits[:third]):.3f} s, last third {statistics.median(fits[-third:]):.3f} s\n')
+    print((tmp_path / 'soak.txt').read_text())
