@@ -21,7 +21,7 @@ from pathlib import Path
 from .core.coefficients import COEFFICIENT_NAMES, SEED_TRUE
 from .core.errors import SysidError
 
-__all__ = ['ClosedLoopOptions', 'run_closed_loop', 'read_estimates', 'format_estimate_table']
+__all__ = ['ClosedLoopOptions', 'run_closed_loop', 'read_estimates', 'format_estimate_table', 'start_node', 'stop_process']
 
 
 @dataclass
@@ -37,7 +37,8 @@ class ClosedLoopOptions:
     domain_id: int | None = None
 
 
-def _node(module: str, params: dict[str, object], log: Path, env: dict[str, str]) -> subprocess.Popen:
+def start_node(module: str, params: dict[str, object], log: Path, env: dict[str, str]) -> subprocess.Popen:
+    """Start ``vehicle_sysid.nodes.<module>`` as its own process with ROS parameters; output to ``log``."""
     args = [sys.executable, '-m', f'vehicle_sysid.nodes.{module}', '--ros-args']
     for key, value in params.items():
         text = str(value).lower() if isinstance(value, bool) else str(value)
@@ -45,7 +46,8 @@ def _node(module: str, params: dict[str, object], log: Path, env: dict[str, str]
     return subprocess.Popen(args, stdout=log.open('w'), stderr=subprocess.STDOUT, env=env)
 
 
-def _stop(proc: subprocess.Popen, timeout: float = 10.0) -> None:
+def stop_process(proc: subprocess.Popen, timeout: float = 10.0) -> int:
+    """SIGINT (a clean node shutdown), then SIGKILL after ``timeout``; returns the exit code."""
     if proc.poll() is None:
         proc.send_signal(signal.SIGINT)
         try:
@@ -53,6 +55,7 @@ def _stop(proc: subprocess.Popen, timeout: float = 10.0) -> None:
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait()
+    return proc.returncode
 
 
 def read_estimates(path: Path) -> list[dict]:
@@ -99,12 +102,12 @@ def run_closed_loop(options: ClosedLoopOptions) -> tuple[list[dict], list[dict]]
         f.unlink(missing_ok=True)
     sim_time = {'use_sim_time': True}
     procs = [
-        _node('recorder', {'output': str(bag), 'topics': '[/pitch_depth,/elevator,/elevator_applied,/coefficient_estimate]'}, out / 'recorder.log', env),
-        _node('identifier', {**sim_time, 'window': options.window, 'step': options.step, 'estimates_file': str(live_file)}, out / 'identifier.log', env),
-        _node('autopilot', {**sim_time, 'excitation': options.excitation}, out / 'autopilot.log', env),
+        start_node('recorder', {'output': str(bag), 'topics': '[/pitch_depth,/elevator,/elevator_applied,/coefficient_estimate]'}, out / 'recorder.log', env),
+        start_node('identifier', {**sim_time, 'window': options.window, 'step': options.step, 'estimates_file': str(live_file)}, out / 'identifier.log', env),
+        start_node('autopilot', {**sim_time, 'excitation': options.excitation}, out / 'autopilot.log', env),
     ]
     try:
-        sim = _node('simulator', {'publish_clock': True, 'real_time_factor': options.real_time_factor, 'duration': options.duration,
+        sim = start_node('simulator', {'publish_clock': True, 'real_time_factor': options.real_time_factor, 'duration': options.duration,
                                   'wait_for_subscribers': 5,  # pitch_depth: autopilot, identifier, recorder; elevator_applied: identifier, recorder
                                   'pitch_noise': options.pitch_noise, 'depth_noise': options.depth_noise},
                     out / 'simulator.log', env)
@@ -123,8 +126,8 @@ def run_closed_loop(options: ClosedLoopOptions) -> tuple[list[dict], list[dict]]
             time.sleep(0.2)
     finally:
         for proc in reversed(procs):
-            _stop(proc)
-    replay = _node('identifier', {'bag': str(bag), 'window': options.window, 'step': options.step, 'estimates_file': str(replay_file)},
+            stop_process(proc)
+    replay = start_node('identifier', {'bag': str(bag), 'window': options.window, 'step': options.step, 'estimates_file': str(replay_file)},
                    out / 'replay.log', env)
     try:
         replay.wait(120.0 + options.duration * 2)

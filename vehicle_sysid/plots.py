@@ -23,6 +23,16 @@ def _pyplot():
     return plt
 
 
+def _save(plt, fig, path: str | Path) -> None:
+    try:
+        fig.savefig(path, dpi=110)
+    except OSError as err:
+        msg = f'{path}: cannot write plot ({err.strerror or err})'
+        raise WriterError(msg) from err
+    finally:
+        plt.close(fig)
+
+
 def plot_fit(path: str | Path, records: Sequence[Record], result: FitResult, title: str = '',
              initial: Sequence[np.ndarray] | None = None) -> None:
     """Measured vs fitted pitch and depth, residuals, and cost per iteration (seed Figs. 3, 5, 6).
@@ -67,13 +77,7 @@ def plot_fit(path: str | Path, records: Sequence[Record], result: FitResult, tit
              result.message]
     ax.text(0, 1, '\n'.join(text), va='top', family='monospace', fontsize=8)
     fig.suptitle(title or 'output-error fit')
-    try:
-        fig.savefig(path, dpi=110)
-    except OSError as err:
-        msg = f'{path}: cannot write plot ({err.strerror or err})'
-        raise WriterError(msg) from err
-    finally:
-        plt.close(fig)
+    _save(plt, fig, path)
 
 
 def plot_diagnosis(path: str | Path, d, title: str = '') -> None:
@@ -103,13 +107,7 @@ def plot_diagnosis(path: str | Path, d, title: str = '') -> None:
         axes[2, col].set_xlabel('row (segments end to end)')
         axes[2, col].legend(fontsize=8)
     fig.suptitle(f'{title}: verdict {d.verdict}')
-    try:
-        fig.savefig(path, dpi=110)
-    except OSError as err:
-        msg = f'{path}: cannot write plot ({err.strerror or err})'
-        raise WriterError(msg) from err
-    finally:
-        plt.close(fig)
+    _save(plt, fig, path)
 
 
 def rec_meas_minus_sim(record: Record, trajectory, col: int) -> np.ndarray:

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import itertools
 import os
-import signal
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+
+from vehicle_sysid.closed_loop import start_node, stop_process
 
 _DOMAINS = itertools.count(20 + os.getpid() % 40 * 4)
 
@@ -48,12 +48,8 @@ class Nodes:
         self.procs: list[tuple[subprocess.Popen, Path]] = []
 
     def start(self, module: str, **params) -> subprocess.Popen:
-        args = [sys.executable, '-m', f'vehicle_sysid.nodes.{module}', '--ros-args']
-        for key, value in params.items():
-            text = str(value).lower() if isinstance(value, bool) else str(value)
-            args += ['-p', f'{key}:={text}']
         log = self.tmp / f'{module}-{len(self.procs)}.log'
-        proc = subprocess.Popen(args, stdout=log.open('w'), stderr=subprocess.STDOUT, env=dict(os.environ))
+        proc = start_node(module, params, log, dict(os.environ))
         self.procs.append((proc, log))
         return proc
 
@@ -61,14 +57,7 @@ class Nodes:
         return next(log for p, log in self.procs if p is proc).read_text()
 
     def stop(self, proc: subprocess.Popen, timeout: float = 10.0) -> int:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGINT)
-            try:
-                proc.wait(timeout)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
-        return proc.returncode
+        return stop_process(proc, timeout)
 
     def stop_all(self) -> None:
         for proc, _ in reversed(self.procs):
