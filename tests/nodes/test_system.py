@@ -70,3 +70,18 @@ def test_wrong_parameter_type_is_one_line(nodes):
     proc = nodes.start('autopilot', excitation_amplitude='loud')
     assert proc.wait(30) == 2
     assert 'ERROR: parameter excitation_amplitude: expected a float' in nodes.log(proc)
+
+
+def test_echo_prints_messages_like_ros2_topic_echo(nodes):
+    import subprocess
+    import sys
+
+    nodes.start('simulator', rate_hz=20.0)
+    proc = subprocess.run([sys.executable, '-m', 'vehicle_sysid.cli', 'echo', '/pitch_depth', '--count', '2', '--wait', '20'],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    blocks = [b for b in proc.stdout.split('---\n') if b.strip()]
+    assert len(blocks) == 2
+    assert 'header:\n  stamp:\n    sec:' in blocks[0] and '\npitch: ' in blocks[0] and '\ndepth: ' in blocks[0]
+    proc = subprocess.run([sys.executable, '-m', 'vehicle_sysid.cli', 'echo', '/nothing_here', '--wait', '1'], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 1 and proc.stderr.strip() == 'ERROR: topic /nothing_here did not appear within 1 s'
