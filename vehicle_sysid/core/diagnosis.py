@@ -210,7 +210,8 @@ def diagnose(
             effect = spec if isinstance(spec, Effect) else make_effect(spec, **({'omega': omega} if spec == 'periodic_disturbance' else {}))
             if effect.name in used:
                 continue
-            cand = _try_effect(effect, current, current_model, recs, options, round_no, base_est.weights)
+            cand = _try_effect(effect, current, current_model, recs, options, round_no, base_est.weights,
+                               cold_start=dict(initial) if initial is not None else None)
             round_candidates.append(cand)
         evidence.extend(round_candidates)
         threshold = alpha / max(len(round_candidates), 1)
@@ -255,7 +256,8 @@ def _refit_without(cand: Candidate, current: FitResult, current_model: PitchPlan
 
 
 def _try_effect(effect: Effect, current: FitResult, current_model: PitchPlaneModel, recs: Sequence[Record],
-                options: Mapping[str, object], round_no: int, weights: tuple[float, float]) -> Candidate:
+                options: Mapping[str, object], round_no: int, weights: tuple[float, float],
+                cold_start: Mapping[str, float] | None = None) -> Candidate:
     model = current_model.with_effects([effect])
     start = model.parameter_vector(dict(zip(current.parameter_names, current.values)))
     names = tuple(effect.parameter_names)
@@ -267,10 +269,25 @@ def _try_effect(effect: Effect, current: FitResult, current_model: PitchPlaneMod
     est_options = {**options, 'horizons': None}
     est_options.setdefault('free', [*current.free[: sum(1 for n in current.free if n in current_model.parameter_names)], *names])
     starts = [Record(r.time, r.elevator, r.pitch, r.depth, initial_state=x0, name=r.name) for r, x0 in zip(recs, current.initial_states)]
+    fits, errors = [], []
     try:
-        fit = OutputErrorEstimator(model, **est_options).fit(starts, start)
+        fits.append(OutputErrorEstimator(model, **est_options).fit(starts, start))
     except SysidError as err:
-        return Candidate(effect.name, names, corr, float('nan'), 1.0, float('nan'), float('nan'), round_no, None, effect, str(err))
+        errors.append(str(err))
+    if cold_start is not None:
+        # The current fit has bent its coefficients to mimic the missing effect, and the
+        # effect's direction can be flat there: also start from the user's guess.
+        cold = model.parameter_vector({**dict(cold_start), **dict(zip(model.parameter_names[-len(names):], effect.default_parameters))})
+        for name, value in zip(current.parameter_names, current.values):
+            if name not in model.parameter_names[: model.n_base_parameters] and name in model.parameter_names:
+                cold[model.index(name)] = value  # effects chosen in earlier rounds keep their fit
+        try:
+            fits.append(OutputErrorEstimator(model, **{**options, 'free': est_options['free']}).fit(recs, cold))
+        except SysidError as err:
+            errors.append(str(err))
+    if not fits:
+        return Candidate(effect.name, names, corr, float('nan'), 1.0, float('nan'), float('nan'), round_no, None, effect, '; '.join(errors))
+    fit = min(fits, key=lambda f: f.cost)
     m2ll_before, _ = _gaussian_terms(current, recs)
     m2ll_after, n = _gaussian_terms(fit, recs)
     lr = max(m2ll_before - m2ll_after, 0.0)

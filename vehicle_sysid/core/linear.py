@@ -55,7 +55,8 @@ def trim(model: PitchPlaneModel, p: np.ndarray) -> Trim:
         base_trim = trim(base, p[: model.n_base_parameters])
         guess = np.array([base_trim.chi, base_trim.theta, base_trim.elevator])
     sol, info, ok, text = optimize.fsolve(residual, guess, full_output=True, xtol=1e-13)
-    if ok != 1 or np.max(np.abs(residual(sol))) > 1e-10:
+    # judge by the residual itself: fsolve reports 'no progress' at a solution already exact
+    if not np.all(np.isfinite(sol)) or np.max(np.abs(residual(sol))) > 1e-10:
         msg = f'no trim found for this parameter set ({text.strip()})'
         raise ModelError(msg)
     return Trim(float(sol[0]), float(sol[1]), float(sol[2]))

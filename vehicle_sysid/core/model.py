@@ -324,6 +324,18 @@ class ModelAtParameters:
     def has_effects(self) -> bool:
         return bool(self._effects)
 
+    @property
+    def base_dynamics_with_fin_offset(self) -> float | None:
+        """The constant fin offset when the state equations are the base ones apart from it.
+
+        True when no effect adds forces, a servo state or a reshaped command (output
+        offsets change only what is measured): the unrolled base RK4 then applies,
+        fed with command + offset.  None otherwise.
+        """
+        if self._force_effects or self._servo is not None or self._command_effect is not None:
+            return None
+        return self._fin_offset
+
     def base_constants(self) -> tuple[tuple[float, ...], tuple[float, float], tuple[float, ...]]:
         """(G row-major, g, N row-major) as floats, for the unrolled RK4 of the base model."""
         return self._g, self._gd, self._n

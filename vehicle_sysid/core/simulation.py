@@ -204,9 +204,12 @@ def _integrate_states(
     stage_x = np.empty((n_steps, 4, n_x)) if keep_stages else None
     stage_t = np.stack([t_step, t_step + h_step / 2, t_step + h_step / 2, t_step + h_step], axis=1) if keep_stages else None
     row_end = np.cumsum(steps)
-    if not dyn.has_effects and n_x == 4:
+    fin_offset = dyn.base_dynamics_with_fin_offset
+    if fin_offset is not None and n_x == 4:
         # Unrolled scalar RK4 of Eq. (4): about 10x faster than NumPy on 4-element arrays.
         (g0, g1, g2, g3), (d0, d1), (n0, n1, n2, n3) = dyn.base_constants()
+        if fin_offset:
+            u_stage = u_stage + fin_offset
         v = dyn.model.vehicle
         mzg, wb, wzg, wxg, gam = v.m * v.zg, v.W - v.B, v.W * v.zg, v.W * v.xg, v.Gamma
         sin, cos = math.sin, math.cos
