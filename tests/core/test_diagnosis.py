@@ -39,3 +39,4 @@ def test_segments_cover_every_row_once(table1_exact):
     assert len(parts) == 5
     assert sum(len(p) for p in parts) == len(table1_exact)
     np.testing.assert_array_equal(np.concatenate([p.time for p in parts]), table1_exact.time)
+
