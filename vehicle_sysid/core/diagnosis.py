@@ -73,12 +73,12 @@ class Summary:
     bic: float
     p_value: dict[str, float]
     residuals: dict[str, ResidualAnalysis] = field(repr=False)
+    alpha: float = 0.05
 
     @property
     def white(self) -> bool:
-        return all(p >= 0 for p in self.p_value.values()) and min(self.p_value.values()) >= self._alpha / 2
-
-    _alpha: float = 0.05
+        """Both outputs pass Ljung-Box at alpha/2 each (Bonferroni over the two)."""
+        return min(self.p_value.values()) >= self.alpha / 2
 
 
 @dataclass
@@ -132,9 +132,7 @@ def _summary(result: FitResult, records: Sequence[Record], max_lag: int, alpha: 
         residuals[name], rms[name], pv[name] = analysis, analysis.rms, analysis.p_value
     m2ll, n = _gaussian_terms(result, records)
     k = len(result.free)
-    s = Summary(result.cost, rms, dict(result.fit_percent), m2ll + 2 * k, m2ll + k * math.log(max(n, 1)), pv, residuals)
-    s._alpha = alpha
-    return s
+    return Summary(result.cost, rms, dict(result.fit_percent), m2ll + 2 * k, m2ll + k * math.log(max(n, 1)), pv, residuals, alpha)
 
 
 def _residual_correlation(model: PitchPlaneModel, result: FitResult, records: Sequence[Record], names: Sequence[str],

@@ -273,8 +273,9 @@ def _inverse_2x2(a: np.ndarray, what: str) -> np.ndarray:
 class ModelAtParameters:
     """The model's dynamics at one parameter vector; built by :meth:`PitchPlaneModel.at`.
 
-    ``derivative`` returns dx/dt only; ``derivative_and_jacobians`` also returns
-    df/dx (n_x, n_x), df/dp (n_x, n_p) and df/du (n_x,), u being the elevator command.
+    ``derivative`` returns dx/dt at one point; ``evaluate`` works on K points and also
+    returns df/dx (K, n_x, n_x), df/dp (K, n_x, n_p) and df/du (K, n_x), u being the
+    elevator command.
     """
 
     def __init__(self, model: PitchPlaneModel, p: np.ndarray) -> None:
@@ -319,10 +320,6 @@ class ModelAtParameters:
         self._force_effects = [(e, pe, sl) for e, pe, sl, h in self._effects if 'forces' in h]
         self._command_effect = next(((e, pe, sl) for e, pe, sl, h in self._effects if 'command' in h), None)
         self._servo_effect = next(((e, pe, sl) for e, pe, sl, h in self._effects if 'servo' in h), None)
-
-    @property
-    def has_effects(self) -> bool:
-        return bool(self._effects)
 
     @property
     def base_dynamics_with_fin_offset(self) -> float | None:
