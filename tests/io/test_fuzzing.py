@@ -41,26 +41,26 @@ def test_csv_reader_gives_a_record_or_a_named_error(tmp_path, header, body):
     assert len(rec) == sum(1 for r in body if any(c.strip() for c in r))
 
 
+def _read_or_named_error(reader, path: Path) -> None:
+    """The reader either succeeds or raises the product's error naming ``path``."""
+    try:
+        reader(path)
+    except SysidError as err:
+        assert str(path) in str(err)
+
+
 @SETTINGS
 @given(data=st.binary(max_size=400))
 def test_csv_reader_on_arbitrary_bytes(tmp_path, data):
-    path = tmp_path / 'log.csv'
-    path.write_bytes(data)
-    try:
-        read_csv_log(path)
-    except SysidError as err:
-        assert str(path) in str(err)
+    (tmp_path / 'log.csv').write_bytes(data)
+    _read_or_named_error(read_csv_log, tmp_path / 'log.csv')
 
 
 @SETTINGS
 @given(text=st.text(max_size=300))
 def test_vehicle_yaml_on_arbitrary_text(tmp_path, text):
-    path = tmp_path / 'v.yaml'
-    path.write_text(text)
-    try:
-        read_vehicle(path)
-    except SysidError as err:
-        assert str(path) in str(err)
+    (tmp_path / 'v.yaml').write_text(text)
+    _read_or_named_error(read_vehicle, tmp_path / 'v.yaml')
 
 
 @SETTINGS
@@ -69,10 +69,7 @@ def test_bag_metadata_on_arbitrary_text(tmp_path, text):
     bag = tmp_path / 'bag'
     bag.mkdir(exist_ok=True)
     (bag / 'metadata.yaml').write_text(text)
-    try:
-        open_log(bag)
-    except SysidError as err:
-        assert str(bag) in str(err)
+    _read_or_named_error(open_log, bag)
 
 
 @SETTINGS
