@@ -72,8 +72,10 @@ def test_soak_ten_simulated_minutes_memory_and_fit_time_do_not_grow(nodes, tmp_p
     samples = []
     start = time.monotonic()
     while sim.poll() is None and time.monotonic() - start < 110:
-        samples.append(_rss_kb(ident.pid))
+        if read_estimates(est_file):  # from the first fit on: every process of the node is up and warm
+            samples.append(_rss_kb(ident.pid))
         time.sleep(2.0)
+    assert len(samples) >= 6
     assert sim.poll() == 0, 'the soak did not finish within 110 s'
     time.sleep(3.0)
     assert ident.poll() is None

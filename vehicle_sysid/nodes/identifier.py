@@ -92,6 +92,8 @@ class IdentifierNode(Node):
             # a separate process fits, so this process's callbacks never wait for the GIL
             self.pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context('spawn'), initializer=_lower_priority)
             self.fitter = WindowFitter(model, model.as_dict(p0), free=free_names, max_iterations=max_iterations, executor=self.pool)
+            # start the fitting process now: the first window should not pay for its start-up
+            self.pool.submit(_warm_up).result(timeout=60)
         except SysidError as err:
             raise ParameterError(str(err)) from err
         self.model = model
@@ -288,6 +290,13 @@ class IdentifierNode(Node):
         if self.estimates_handle is not None:
             self.estimates_handle.close()
         self.pool.shutdown(wait=False, cancel_futures=True)
+
+
+def _warm_up() -> bool:
+    """Imports the core in the fitting process."""
+    import vehicle_sysid.core.estimation  # noqa: F401
+
+    return True
 
 
 def _lower_priority() -> None:
