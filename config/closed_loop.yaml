@@ -10,7 +10,7 @@ simulator:
     pitch_noise: 0.0           # rad
     depth_noise: 0.0           # m
     elevator_limit: 0.349      # rad (20 degrees)
-    wait_for_subscribers: 3    # pitch_depth: autopilot, identifier; elevator_applied: identifier
+    wait_for_subscribers: 5    # pitch_depth: autopilot, identifier; elevator_applied: identifier; /clock: both
 autopilot:
   ros__parameters:
     use_sim_time: true

@@ -108,7 +108,7 @@ def run_closed_loop(options: ClosedLoopOptions) -> tuple[list[dict], list[dict]]
     ]
     try:
         sim = start_node('simulator', {'publish_clock': True, 'real_time_factor': options.real_time_factor, 'duration': options.duration,
-                                  'wait_for_subscribers': 5,  # pitch_depth: autopilot, identifier, recorder; elevator_applied: identifier, recorder
+                                  'wait_for_subscribers': 7,  # pitch_depth: autopilot, identifier, recorder; elevator_applied: identifier, recorder; /clock: autopilot, identifier
                                   'pitch_noise': options.pitch_noise, 'depth_noise': options.depth_noise},
                     out / 'simulator.log', env)
         budget = 60.0 + options.duration / options.real_time_factor * 3

@@ -43,7 +43,7 @@ def test_simulator_killed_and_restarted_identifier_resumes(nodes, tmp_path):
     est_file = tmp_path / 'est.jsonl'
     ident = nodes.start('identifier', use_sim_time=True, window=3.0, step=1.5, estimates_file=str(est_file), silence_timeout=1.0)
     nodes.start('autopilot', use_sim_time=True, excitation='3-2-1-1')
-    sim = nodes.start('simulator', publish_clock=True, real_time_factor=2.0, duration=60.0, wait_for_subscribers=3)
+    sim = nodes.start('simulator', publish_clock=True, real_time_factor=2.0, duration=60.0, wait_for_subscribers=5)
     assert _wait_for(lambda: len(read_estimates(est_file)) >= 2, 60), nodes.log(ident)[-2000:]
     sim.send_signal(signal.SIGKILL)
     sim.wait(10)
@@ -51,7 +51,7 @@ def test_simulator_killed_and_restarted_identifier_resumes(nodes, tmp_path):
     time.sleep(3.0)  # silence: the identifier flushes its buffer
     assert ident.poll() is None, 'identifier died with the simulator'
     # a new simulator starts its clock at 0 again: time jumps backwards for the identifier
-    nodes.start('simulator', publish_clock=True, real_time_factor=2.0, duration=12.0, wait_for_subscribers=3)
+    nodes.start('simulator', publish_clock=True, real_time_factor=2.0, duration=12.0, wait_for_subscribers=5)
     assert _wait_for(lambda: len(read_estimates(est_file)) >= before + 2, 60), nodes.log(ident)[-3000:]
     estimates = read_estimates(est_file)
     after = estimates[before:]
@@ -67,7 +67,7 @@ def test_soak_ten_simulated_minutes_memory_and_fit_time_do_not_grow(nodes, tmp_p
     est_file = tmp_path / 'est.jsonl'
     ident = nodes.start('identifier', use_sim_time=True, window=5.0, step=5.0, estimates_file=str(est_file))
     nodes.start('autopilot', use_sim_time=True, excitation='prbs', excitation_amplitude=0.03)
-    sim = nodes.start('simulator', publish_clock=True, real_time_factor=20.0, duration=600.0, wait_for_subscribers=3,
+    sim = nodes.start('simulator', publish_clock=True, real_time_factor=20.0, duration=600.0, wait_for_subscribers=5,
                       pitch_noise=0.0005, depth_noise=0.005)
     samples = []
     start = time.monotonic()

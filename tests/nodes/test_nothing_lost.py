@@ -20,7 +20,7 @@ def test_estimates_file_survives_kill_9_complete_up_to_the_last_published(nodes,
     node.create_subscription(CoefficientEstimate, 'coefficient_estimate',
                              lambda m: received.append((round(m.window_start.sec + m.window_start.nanosec * 1e-9, 3), m.converged)), 50)
     try:
-        sim = nodes.start('simulator', publish_clock=True, real_time_factor=2.0, duration=30.0, wait_for_subscribers=3)
+        sim = nodes.start('simulator', publish_clock=True, real_time_factor=2.0, duration=30.0, wait_for_subscribers=5)
         deadline = time.monotonic() + 90
         while len(received) < 4 and time.monotonic() < deadline:
             rclpy.spin_once(node, timeout_sec=0.05)

@@ -43,7 +43,7 @@ def test_standard_messages_imu_fluid_pressure_float64(nodes, tmp_path):
                 window=5.0, step=2.5, estimates_file=str(est_file))
     nodes.start('autopilot', use_sim_time=True, excitation='3-2-1-1')
     sim = nodes.start('simulator', publish_clock=True, real_time_factor=2.0, duration=12.6, imu_topic='imu', pressure_topic='pressure',
-                      applied_float64_topic='elevator_f64', wait_for_subscribers=4)
+                      applied_float64_topic='elevator_f64', wait_for_subscribers=6)
     sim.wait(90)
     deadline = time.monotonic() + 30
     while len(read_estimates(est_file)) < 3 and time.monotonic() < deadline:

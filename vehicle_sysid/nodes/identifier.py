@@ -130,6 +130,12 @@ class IdentifierNode(Node):
             stamp = from_time_msg(msg.header.stamp)
         else:
             stamp = self.get_clock().now().nanoseconds * 1e-9
+            if stamp == 0.0:  # simulated time not received yet: such a stamp would be wrong
+                with self.lock:
+                    for kind in kinds:
+                        self.windows.received[kind] += 1
+                        self.windows.dropped['no clock yet for a header-less message'] += 1
+                return
         self.last_receipt = time.monotonic()
         with self.lock:
             for kind in kinds:

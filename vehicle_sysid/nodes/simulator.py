@@ -50,7 +50,7 @@ class SimulatorNode(Node):
         effects = declare(self, 'truth_effects', [''], 'effects the truth has and the identifier may lack, NAME=P1:V1,P2:V2')
         self.depth0 = declare(self, 'initial_depth', 0.0, 'initial depth (m)')
         self.lockstep = declare(self, 'lockstep', False, 'wait for the command answering each measurement before integrating (deterministic closed loop)')
-        self.wait_subscribers = declare(self, 'wait_for_subscribers', 0, 'hold simulated time at 0 until the outputs have this many subscriptions in all (max 30 s)', non_negative)
+        self.wait_subscribers = declare(self, 'wait_for_subscribers', 0, 'hold simulated time at 0 until the outputs (and /clock) have this many subscriptions in all (max 30 s)', non_negative)
         self.lockstep_timeout = declare(self, 'lockstep_timeout', 1.0, 'longest wall wait for that command (s)', positive)
         topics = {k: declare(self, f'{k}_topic', d, f'{k} topic') for k, d in
                   (('elevator', 'elevator'), ('measurement', 'pitch_depth'), ('applied', 'elevator_applied'),
@@ -84,7 +84,8 @@ class SimulatorNode(Node):
         self.get_logger().info(f'simulating {self.model} at {self.rate:g} Hz, real-time factor {self.rtf:g}')
 
     def subscriptions_to_outputs(self) -> int:
-        pubs = (self.pub_meas, self.pub_applied, self.pub_imu, self.pub_pressure, self.pub_applied_f64)
+        # /clock counts too: a node on simulated time stamps header-less messages with it
+        pubs = (self.pub_meas, self.pub_applied, self.pub_imu, self.pub_pressure, self.pub_applied_f64, self.pub_clock)
         return sum(p.get_subscription_count() for p in pubs if p is not None)
 
     def on_command(self, msg: ElevatorCommand) -> None:
