@@ -85,7 +85,9 @@ def test_soak_ten_simulated_minutes_memory_and_fit_time_do_not_grow(nodes, tmp_p
     # bound: resident memory may settle but not grow by more than 30 MB over the run
     assert late - early < 30_000, (early, late)
     fits = [e['fit_seconds'] for e in read_estimates(est_file) if e.get('fit_seconds') is not None]
-    assert len(fits) >= 20
+    # how many windows get fitted depends on the machine's load (the rest are skipped and
+    # counted); a dozen is enough to compare the first and last thirds
+    assert len(fits) >= 12
     third = len(fits) // 3
     assert statistics.median(fits[-third:]) <= 2 * statistics.median(fits[:third]) + 0.05
     assert "'balanced': True" in nodes.log(ident)
