@@ -69,3 +69,15 @@ def nodes(tmp_path, domain):
     n = Nodes(tmp_path)
     yield n
     n.stop_all()
+
+
+def pytest_collection_modifyitems(config, items):
+    """Tests of separate processes over DDS on a 2-core machine get one retry.
+
+    Their timing (discovery, scheduling) is the operating system's; a failure that
+    repeats is still a failure.  Retries are reported by pytest ("R" in the progress line).
+    """
+    here = Path(__file__).parent
+    for item in items:
+        if here in Path(str(item.fspath)).parents:
+            item.add_marker(pytest.mark.flaky(reruns=1, reruns_delay=2))

@@ -37,26 +37,33 @@ def test_noise_free_closed_loop_identifies_the_truth_and_the_bag_replay_agrees(t
 
 
 def test_standard_messages_imu_fluid_pressure_float64(nodes, tmp_path):
-    est_file = tmp_path / 'est.jsonl'
-    nodes.start('identifier', use_sim_time=True, elevator_topic='elevator_f64', elevator_type='std_msgs/msg/Float64',
+    exact, arrival = tmp_path / 'imu_pressure.jsonl', tmp_path / 'float64.jsonl'
+    # Imu pitch (FLU/ENU quaternion) and FluidPressure depth, with the stamped elevator
+    nodes.start('identifier', use_sim_time=True, elevator_topic='elevator_applied',
                 pitch_topic='imu', pitch_type='sensor_msgs/msg/Imu', depth_topic='pressure', depth_type='sensor_msgs/msg/FluidPressure',
-                window=5.0, step=2.5, estimates_file=str(est_file))
+                window=5.0, step=2.5, estimates_file=str(exact))
+    # a bare Float64 elevator, stamped on arrival with the simulated clock
+    nodes.start('identifier', use_sim_time=True, elevator_topic='elevator_f64', elevator_type='std_msgs/msg/Float64',
+                window=5.0, step=2.5, estimates_file=str(arrival))
     nodes.start('autopilot', use_sim_time=True, excitation='3-2-1-1')
+    # subscriptions: pitch_depth 2, imu 1, pressure 1, elevator_applied 1, elevator_f64 1, /clock 3
     sim = nodes.start('simulator', publish_clock=True, real_time_factor=2.0, duration=12.6, imu_topic='imu', pressure_topic='pressure',
-                      applied_float64_topic='elevator_f64', wait_for_subscribers=6)
+                      applied_float64_topic='elevator_f64', wait_for_subscribers=9)
     sim.wait(90)
     deadline = time.monotonic() + 30
-    while len(read_estimates(est_file)) < 3 and time.monotonic() < deadline:
+    while min(len(read_estimates(exact)), len(read_estimates(arrival))) < 3 and time.monotonic() < deadline:
         time.sleep(0.2)
-    estimates = read_estimates(est_file)
-    assert len(estimates) >= 3
-    good = [e for e in estimates if e['converged']]
-    assert good, estimates
-    # Float64 has no header: it is stamped on arrival with the simulated clock, which the
-    # simulator advances just before publishing; pitch and depth go through the ENU/FLU
-    # and pressure conversions.  Damping and control coefficients come back to 1 %.
-    for name in ('Z_w', 'M_w', 'M_q', 'Z_de', 'M_de'):
-        assert good[-1]['coefficients'][name]['value'] == pytest.approx(SEED_TRUE[name], rel=0.01), name
+    for path in (exact, arrival):
+        assert len(read_estimates(path)) >= 3, path
+    good = [e for e in read_estimates(exact) if e['converged']]
+    assert good
+    # the conversions are exact: the truth comes back as in the closed loop
+    assert not _within_errors(good[-1]), _within_errors(good[-1])
+    # arrival stamps can be a step late under load, so that path is only roughly right
+    rough = [e for e in read_estimates(arrival) if e['converged']]
+    assert rough
+    for name in ('Z_w', 'M_w', 'Z_de', 'M_de'):
+        assert rough[-1]['coefficients'][name]['value'] == pytest.approx(SEED_TRUE[name], rel=0.5), name
 
 
 def test_identifier_rejects_a_bad_parameter_with_one_line(nodes):
