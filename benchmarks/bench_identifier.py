@@ -1,6 +1,6 @@
 """Benchmark: the identifier node's CPU share and window-to-estimate latency, live over DDS.
 
-20 Hz data from the simulator (real time, no simulated clock), autopilot with a 3-2-1-1,
+20 Hz data from the simulator (real time, no simulated clock), autopilot with a PRBS (so every window is informative),
 identifier with 5-s windows refitted every second.  Latency: from the wall time a window
 closes (its last sample's stamp, the simulator stamps with the wall clock) to the
 estimate's arrival at a subscriber in this process.  CPU: user+system time of the
@@ -50,16 +50,19 @@ def main() -> None:
     os.environ.update(env)
     node_cmd = lambda m, *p: [sys.executable, '-m', f'vehicle_sysid.nodes.{m}', '--ros-args', *sum((['-p', x] for x in p), [])]  # noqa: E731
     ident = subprocess.Popen(node_cmd('identifier', 'window:=5.0', 'step:=1.0'), env=env, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
-    ap = subprocess.Popen(node_cmd('autopilot', 'excitation:=3-2-1-1'), env=env, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
+    ap = subprocess.Popen(node_cmd('autopilot', 'excitation:=prbs', 'excitation_amplitude:=0.03'), env=env, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
     rclpy.init()
     node = rclpy.create_node('bench')
-    latencies, converged = [], 0
+    latencies, converged, reasons = [], 0, {}
 
     def on_estimate(msg: CoefficientEstimate) -> None:
         nonlocal converged
         end = msg.window_end.sec + msg.window_end.nanosec * 1e-9
         latencies.append(time.time() - end)
         converged += msg.converged
+        if not msg.converged:
+            key = msg.message.split(':')[0][:60]
+            reasons[key] = reasons.get(key, 0) + 1
 
     node.create_subscription(CoefficientEstimate, 'coefficient_estimate', on_estimate, 50)
     time.sleep(3.0)
@@ -80,6 +83,8 @@ def main() -> None:
     # the first windows include process start-up and the first fit from eta0
     steady = latencies[3:] or latencies
     print(f'{args.duration:g} s at 20 Hz, 5-s windows every 1 s: {len(latencies)} estimates, {converged} converged')
+    if reasons:
+        print('not converged: ' + '; '.join(f'{n} x {k}' for k, n in reasons.items()))
     print(f'identifier CPU (node + fitting process): {100 * (cpu1 - cpu0) / (wall1 - wall0):.1f} % of one core')
     if steady:
         q = statistics.quantiles(steady, n=20) if len(steady) >= 2 else steady * 19
