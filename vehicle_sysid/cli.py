@@ -21,29 +21,26 @@ from .core.errors import SysidError
 from .core.estimation import INITIAL_STATE_NAMES, STEP_RULES, FitResult, OutputErrorEstimator
 from .core.model import PitchPlaneModel
 from .core.vehicle import SEED_TORPEDO, Vehicle
+from .io.json_number import json_number
 
 __all__ = ['main']
 
 EXIT_OK, EXIT_ERROR, EXIT_NOT_CONVERGED = 0, 1, 3
 
 
-def _finite_or_none(v: float) -> float | None:
-    return float(v) if math.isfinite(v) else None
-
-
 def result_to_json(result: FitResult, model: PitchPlaneModel, extra: dict[str, Any] | None = None) -> dict[str, Any]:
     """The ``fit --json`` document (non-finite numbers become null)."""
     doc: dict[str, Any] = {
-        'coefficients': {n: {'value': _finite_or_none(v), 'std': _finite_or_none(s)}
+        'coefficients': {n: {'value': json_number(v), 'std': json_number(s)}
                          for n, v, s in zip(result.parameter_names, result.values, result.std)},
         'free': list(result.free),
-        'cost': _finite_or_none(result.cost),
-        'cost_initial': _finite_or_none(result.cost_initial),
+        'cost': json_number(result.cost),
+        'cost_initial': json_number(result.cost_initial),
         'iterations': result.iterations,
         'converged': bool(result.converged),
         'message': result.message,
         'elapsed_s': result.elapsed_s,
-        'fit_percent': {k: _finite_or_none(v) for k, v in result.fit_percent.items()},
+        'fit_percent': {k: json_number(v) for k, v in result.fit_percent.items()},
         'initial_states': [dict(zip(INITIAL_STATE_NAMES, map(float, x))) for x in result.initial_states],
         'step_rule': result.step_rule,
         'vehicle': model.vehicle.name,
@@ -253,22 +250,22 @@ def _format_diagnosis(d) -> str:
 
 def _diagnosis_json(d, model: PitchPlaneModel, elapsed: float) -> dict[str, Any]:
     def summary(s) -> dict[str, Any]:
-        return {'cost': _finite_or_none(s.cost), 'rms': s.rms, 'fit_percent': {k: _finite_or_none(v) for k, v in s.fit_percent.items()},
-                'aic': _finite_or_none(s.aic), 'bic': _finite_or_none(s.bic), 'whiteness_p': s.p_value, 'white': s.white}
+        return {'cost': json_number(s.cost), 'rms': s.rms, 'fit_percent': {k: json_number(v) for k, v in s.fit_percent.items()},
+                'aic': json_number(s.aic), 'bic': json_number(s.bic), 'whiteness_p': s.p_value, 'white': s.white}
 
     def coefficients(result) -> dict[str, Any]:
-        return {n: {'value': _finite_or_none(v), 'std': _finite_or_none(sd)} for n, v, sd in zip(result.parameter_names, result.values, result.std)}
+        return {n: {'value': json_number(v), 'std': json_number(sd)} for n, v, sd in zip(result.parameter_names, result.values, result.std)}
 
     return {
         'verdict': d.verdict,
         'effect': d.effect,
         'effects': [e.name for e in d.effects],
-        'cost_before': _finite_or_none(d.before.cost),
-        'cost_after': _finite_or_none(d.after.cost),
+        'cost_before': json_number(d.before.cost),
+        'cost_after': json_number(d.after.cost),
         'before': summary(d.before),
         'after': summary(d.after),
-        'candidates': [{'name': c.name, 'round': c.round, 'statistic': _finite_or_none(c.statistic), 'p_value': _finite_or_none(c.p_value),
-                        'cost': _finite_or_none(c.cost), 'residual_correlation': _finite_or_none(c.residual_correlation), 'message': c.message}
+        'candidates': [{'name': c.name, 'round': c.round, 'statistic': json_number(c.statistic), 'p_value': json_number(c.p_value),
+                        'cost': json_number(c.cost), 'residual_correlation': json_number(c.residual_correlation), 'message': c.message}
                        for c in d.candidates],
         'coefficients_base': coefficients(d.base),
         'coefficients': coefficients(d.final),

@@ -41,6 +41,7 @@ from ..core.errors import SysidError
 from ..core.online import WindowFitter
 from ..core.windowing import SampleWindows, Window
 from ..io import conversions
+from ..io.json_number import json_number
 from .common import ParameterError, declare, from_time_msg, load_model, non_negative, one_of, positive, reject_runtime_changes, run_node, to_time_msg
 
 TYPES = {
@@ -274,10 +275,10 @@ class IdentifierNode(Node):
             return
         doc = {
             'window_start': from_time_msg(msg.window_start), 'window_end': from_time_msg(msg.window_end),
-            'converged': msg.converged, 'message': msg.message, 'cost': _json_number(msg.cost),
+            'converged': msg.converged, 'message': msg.message, 'cost': json_number(msg.cost),
             'iterations': msg.iterations, 'samples_used': msg.samples_used,
-            'fit_seconds': _json_number(self.last_fit_seconds) if msg.names else None,
-            'coefficients': {n: {'value': _json_number(v), 'std': _json_number(s)} for n, v, s in zip(msg.names, msg.values, msg.standard_errors)},
+            'fit_seconds': json_number(self.last_fit_seconds) if msg.names else None,
+            'coefficients': {n: {'value': json_number(v), 'std': json_number(s)} for n, v, s in zip(msg.names, msg.values, msg.standard_errors)},
         }
         self.estimates_handle.write(json.dumps(doc) + '\n')
         self.estimates_handle.flush()
@@ -311,10 +312,6 @@ def _lower_priority() -> None:
         os.nice(10)
     except OSError:
         pass
-
-
-def _json_number(v: float) -> float | None:
-    return float(v) if math.isfinite(v) else None
 
 
 def main(args: list[str] | None = None) -> int:
