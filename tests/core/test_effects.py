@@ -82,3 +82,39 @@ def test_unknown_effect_and_clashing_names_are_errors():
         make_effect('waves')
     with pytest.raises(ModelError, match='reuses parameter name'):
         PitchPlaneModel(effects=[make_effect('elevator_bias'), make_effect('elevator_bias')])
+
+
+def test_actuator_delay_of_zero_is_the_base_model_exactly():
+    delayed = PitchPlaneModel(effects=[make_effect('actuator_delay')])
+    base = PitchPlaneModel()
+    x0 = trim(base, base.parameter_vector()).state
+    y_delay = simulate(delayed, delayed.parameter_vector(delay=0.0), TIMES, ELEVATOR, x0).outputs
+    y_base = simulate(base, base.parameter_vector(), TIMES, ELEVATOR, x0).outputs
+    np.testing.assert_allclose(y_delay, y_base, rtol=0, atol=1e-14)
+
+
+def test_actuator_delay_of_whole_intervals_is_the_command_shifted_by_rows():
+    delayed = PitchPlaneModel(effects=[make_effect('actuator_delay')])
+    base = PitchPlaneModel()
+    x0 = trim(base, base.parameter_vector()).state
+    shifted = np.concatenate([np.full(3, ELEVATOR[0]), ELEVATOR[:-3]])  # 3 rows of 0.05 s
+    y_delay = simulate(delayed, delayed.parameter_vector(delay=0.15), TIMES, ELEVATOR, x0).outputs
+    y_base = simulate(base, base.parameter_vector(), TIMES, shifted, x0).outputs
+    np.testing.assert_allclose(y_delay, y_base, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize('name', ['quadratic_drag', 'actuator_lag', 'buoyancy_offset', 'periodic_disturbance'])
+def test_scalar_twins_integrate_like_the_vectorised_hooks(name):
+    model, p = _model_with(name)
+    effect = model.effects[0]
+    # the same effect without its scalar twins takes the vectorised path
+    plain = type('Plain', (type(effect),), {'scalar_forces': Effect.scalar_forces, 'scalar_servo': Effect.scalar_servo})
+    plain_effect = plain(**({'omega': 2.0} if name == 'periodic_disturbance' else {}))
+    assert effect.has_scalar_twin('forces') or effect.has_scalar_twin('servo')
+    assert not (plain_effect.has_scalar_twin('forces') or plain_effect.has_scalar_twin('servo'))
+    slow = PitchPlaneModel(effects=[plain_effect])
+    x0 = model.initial_state(trim(PitchPlaneModel(), PitchPlaneModel().parameter_vector()).state, ELEVATOR[0])
+    fast_run = simulate_with_sensitivities(model, p, TIMES, ELEVATOR, x0)
+    slow_run = simulate_with_sensitivities(slow, p, TIMES, ELEVATOR, x0)
+    np.testing.assert_allclose(fast_run.states, slow_run.states, rtol=0, atol=1e-13)
+    np.testing.assert_allclose(fast_run.output_sensitivities, slow_run.output_sensitivities, rtol=1e-10, atol=1e-12)

@@ -7,7 +7,8 @@ model applies the chain rule, so sensitivities stay exact.
 
 Hooks, each optional (the base class contributes nothing):
 
-``command``       elevator command as the fins receive it (e.g. a transport delay)
+``command``       elevator command as the fins receive it (e.g. a transport delay);
+                  evaluated once per simulation, not inside the integrator
 ``servo``         an extra state between command and fin (e.g. a first-order servo)
 ``fin_offset``    constant added to the fin angle (e.g. a fin zero offset)
 ``forces``        nondimensional heave force and pitch moment added to the right-hand
@@ -56,8 +57,15 @@ class Effect:
         names = ('command', 'servo', 'fin_offset', 'forces', 'output_offset')
         return frozenset(n for n in names if getattr(type(self), n) is not getattr(base, n))
 
-    def command(self, t: np.ndarray, signal: Any, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Command seen at times ``t`` (K,): values (K,) and derivatives w.r.t. ``p`` (K, k)."""
+    def command(self, t: np.ndarray, interval: np.ndarray, signal: Any, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Command the fins receive at times ``t`` (K,): values (K,) and derivatives w.r.t. ``p`` (K, k).
+
+        ``interval`` (K, 2) is the [start, end] time of the log interval each point lies
+        in (with a zero-order hold the command is one value over a whole interval, its
+        end included); ``signal`` is the logged command history
+        (:class:`~vehicle_sysid.core.simulation.InputSignal`: ``times``, ``values``, ``hold``).
+        Called once per simulation, before integrating.
+        """
         raise NotImplementedError
 
     def servo(self, u: np.ndarray, s: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -89,6 +97,23 @@ class Effect:
         F : (K, 2), dF_dx : (K, 2, 4), dF_ddelta : (K, 2), dF_dp : (K, 2, k)
         """
         raise NotImplementedError
+
+    # Optional plain-float twins of ``forces`` and ``servo``.  The integrator's state pass
+    # evaluates the right-hand side four times a step at one point, where NumPy's call
+    # overhead dominates; when every effect of a model has its twin, that pass runs on
+    # Python floats (~10x faster).  Sensitivities always use the vectorised hooks.
+    def scalar_forces(self, t: float, chi: float, theta: float, q: float, delta: float, p: tuple[float, ...]) -> tuple[float, float]:
+        """``forces`` at one point without derivatives: (heave, pitch) in s^-2."""
+        raise NotImplementedError
+
+    def scalar_servo(self, u: float, s: float, p: tuple[float, ...]) -> float:
+        """``servo`` at one point without derivatives: d fin / dt (rad/s)."""
+        raise NotImplementedError
+
+    def has_scalar_twin(self, hook: str) -> bool:
+        """Whether ``scalar_<hook>`` is implemented by this effect's class."""
+        name = f'scalar_{hook}'
+        return getattr(type(self), name) is not getattr(Effect, name)
 
     def output_offset(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Offset added to [pitch (rad), depth (m)] and its derivative (2, k)."""

@@ -17,8 +17,8 @@ name                      physics                                             pa
 ``periodic_disturbance``  sinusoidal heave force and pitch moment             Z_wave_c, Z_wave_s, M_wave_c, M_wave_s (s^-2), omega_wave (rad/s)
 ========================  ==================================================  =============================
 
-``actuator_delay`` reads the command linearly interpolated between rows (a zero-order
-hold has no derivative with respect to a time shift).
+``actuator_delay`` with a zero-order hold averages the held command over each delayed
+log interval (exact at whole intervals, differentiable in between, the base model at 0).
 """
 
 from __future__ import annotations
@@ -59,6 +59,10 @@ class QuadraticDrag(Effect):
         return f, dfdx, np.zeros((k, 2)), dfdp
 
 
+    def scalar_forces(self, t, chi, theta, q, delta, p):
+        cc, qq = chi * abs(chi), q * abs(q)
+        return 0.5 * (p[0] * cc + p[2] * qq), 0.5 * (p[1] * cc + p[3] * qq)
+
 class ActuatorLag(Effect):
     name = 'actuator_lag'
     parameter_names = ('tau_servo',)
@@ -76,20 +80,50 @@ class ActuatorLag(Effect):
         return err / tau, np.full(n, 1 / tau), np.full(n, -1 / tau), (-err / tau**2)[:, None]
 
 
+    def scalar_servo(self, u, s, p):
+        if not p[0] > 0:
+            msg = f'actuator_lag: tau_servo must be positive, got {p[0]:g}'
+            raise ModelError(msg)
+        return (u - s) / p[0]
+
 class ActuatorDelay(Effect):
+    """The fins act on the command issued ``delay`` seconds earlier.
+
+    With a zero-order hold the fins see, over each log interval [t_i, t_i+1], the held
+    command averaged over the delayed interval [t_i - delay, t_i+1 - delay].  That is an
+    exact transport delay when the delay is a whole number of intervals, blends the two
+    neighbouring commands in between (so the fit has a derivative to follow), and is the
+    base model itself at delay 0.  With a linear hold the fins read the interpolated
+    command at t - delay.  Before the first logged row the first command is assumed.
+    """
+
     name = 'actuator_delay'
     parameter_names = ('delay',)
     default_parameters = (0.0,)
     description = 'the fins act on the command issued delay seconds earlier'
 
-    def command(self, t, signal, p):
+    def command(self, t, interval, signal, p):
         ts, vs = signal.times, signal.values
-        shifted = np.clip(np.asarray(t, dtype=float) - p[0], ts[0], ts[-1])
-        u = np.interp(shifted, ts, vs)
-        i = np.clip(np.searchsorted(ts, shifted, side='right') - 1, 0, ts.size - 2)
-        slope = (vs[i + 1] - vs[i]) / (ts[i + 1] - ts[i])
-        inside = (np.asarray(t) - p[0] > ts[0]) & (np.asarray(t) - p[0] < ts[-1])
-        return u, (-slope * inside)[:, None]
+        d = float(p[0])
+        if signal.hold == 'linear':
+            shifted = np.clip(np.asarray(t, dtype=float) - d, ts[0], ts[-1])
+            u = np.interp(shifted, ts, vs)
+            i = np.clip(np.searchsorted(ts, shifted, side='right') - 1, 0, ts.size - 2)
+            slope = (vs[i + 1] - vs[i]) / (ts[i + 1] - ts[i])
+            inside = (np.asarray(t) - d > ts[0]) & (np.asarray(t) - d < ts[-1])
+            return u, (-slope * inside)[:, None]
+        # integral of the held command from ts[0], linear beyond both ends
+        cumulative = np.concatenate([[0.0], np.cumsum(vs[:-1] * np.diff(ts))])
+
+        def held(s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            k = np.clip(np.searchsorted(ts, s, side='right') - 1, 0, ts.size - 1)
+            return cumulative[k] + vs[k] * (s - ts[k]), vs[k]
+
+        a, b = interval[:, 0] - d, interval[:, 1] - d
+        c_a, u_a = held(a)
+        c_b, u_b = held(b)
+        width = b - a
+        return (c_b - c_a) / width, ((u_a - u_b) / width)[:, None]
 
 
 class ElevatorBias(Effect):
@@ -130,6 +164,9 @@ class BuoyancyOffset(Effect):
         return f, dfdx, np.zeros((k, 2)), dfdp
 
 
+    def scalar_forces(self, t, chi, theta, q, delta, p):
+        return p[0] * math.cos(theta), 0.0
+
 class PeriodicDisturbance(Effect):
     """Sinusoidal heave force and pitch moment; the angular frequency is a parameter too.
 
@@ -162,6 +199,10 @@ class PeriodicDisturbance(Effect):
         dfdp[:, 0, 4] = t * (-p[0] * s + p[1] * c)
         dfdp[:, 1, 4] = t * (-p[2] * s + p[3] * c)
         return f, np.zeros((k, 2, 4)), np.zeros((k, 2)), dfdp
+
+    def scalar_forces(self, t, chi, theta, q, delta, p):
+        c, s = math.cos(p[4] * t), math.sin(p[4] * t)
+        return p[0] * c + p[1] * s, p[2] * c + p[3] * s
 
     def __repr__(self) -> str:
         return f'PeriodicDisturbance(omega={self.omega:g})'

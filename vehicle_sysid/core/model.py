@@ -325,12 +325,36 @@ class ModelAtParameters:
     def base_dynamics_with_fin_offset(self) -> float | None:
         """The constant fin offset when the state equations are the base ones apart from it.
 
-        True when no effect adds forces, a servo state or a reshaped command (output
-        offsets change only what is measured): the unrolled base RK4 then applies,
-        fed with command + offset.  None otherwise.
+        True when no effect adds forces or a servo state (output offsets change only what
+        is measured; a reshaped command is computed before integrating): the unrolled
+        base RK4 then applies, fed with command + offset.  None otherwise.
         """
-        if self._force_effects or self._servo is not None or self._command_effect is not None:
+        if self._force_effects or self._servo is not None:
             return None
+        return self._fin_offset
+
+    def scalar_effect_terms(self) -> tuple[list, object] | None:
+        """Plain-float force functions f(t, chi, theta, q, delta) -> (heave, pitch) and the
+        servo function g(u, s) -> d fin/dt (or None) of this model's effects, for the
+        unrolled RK4; None when some effect lacks its scalar twin."""
+        forces = []
+        for e, pe, _ in self._force_effects:
+            if not e.has_scalar_twin('forces'):
+                return None
+            pt = tuple(float(a) for a in pe)
+            forces.append(lambda t, c, th, q, d, e=e, pt=pt: e.scalar_forces(t, c, th, q, d, pt))
+        servo = None
+        if self._servo_effect is not None:
+            e, pe, _ = self._servo_effect
+            if not e.has_scalar_twin('servo'):
+                return None
+            pt = tuple(float(a) for a in pe)
+            servo = lambda u, s, e=e, pt=pt: e.scalar_servo(u, s, pt)  # noqa: E731
+        return forces, servo
+
+    @property
+    def fin_offset(self) -> float:
+        """Sum of the effects' constant fin offsets (rad)."""
         return self._fin_offset
 
     def base_constants(self) -> tuple[tuple[float, ...], tuple[float, float], tuple[float, ...]]:
@@ -338,17 +362,37 @@ class ModelAtParameters:
         return self._g, self._gd, self._n
 
     def derivative(self, t: float, x: np.ndarray, u: float, signal: object = None) -> np.ndarray:
-        """dx/dt (n_x,) at time ``t`` (s), state ``x``, held elevator command ``u`` (rad)."""
+        """dx/dt (n_x,) at time ``t`` (s), state ``x``, fin command ``u`` (rad)."""
         f = self.evaluate(np.array([t]), x[None, :], np.array([u]), signal, jacobians=False)[0]
         return f[0]
 
+    @property
+    def reshapes_command(self) -> bool:
+        """True when an effect makes the fin command differ from the logged one (a delay)."""
+        return self._command_effect is not None
+
+    def fin_command(self, t: np.ndarray, interval: np.ndarray, signal: object) -> tuple[np.ndarray, np.ndarray]:
+        """The command the fins receive at times ``t`` (K,) and its derivative (K, n_p).
+
+        ``interval`` (K, 2) holds the start and end time of the log interval each point
+        belongs to (an RK4 step's end stage belongs to the interval it ends);
+        ``signal`` is the logged command history (an InputSignal with its hold).
+        """
+        e, pe, sl = self._command_effect
+        u, du_dpe = e.command(t, interval, signal, pe)
+        du_dp = np.zeros((np.shape(t)[0], self._n_p))
+        du_dp[:, sl] = du_dpe
+        return np.asarray(u, dtype=float), du_dp
+
     def evaluate(
         self, t: np.ndarray, x: np.ndarray, u: np.ndarray, signal: object = None, jacobians: bool = True,
+        du_dp: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None, np.ndarray | None]:
         """Vectorised over K points: dx/dt (K, n_x), df/dx (K, n_x, n_x), df/dp (K, n_x, n_p), df/du (K, n_x).
 
-        ``u`` is the held elevator command (rad); effects that reshape the command read
-        ``signal`` (an :class:`~vehicle_sysid.core.simulation.InputSignal`) instead.
+        ``u`` (K,) is the elevator command as the fins receive it (rad): the logged command,
+        or what :meth:`fin_command` made of it when an effect reshapes it; ``du_dp``
+        (K, n_p) is then its derivative with respect to the parameters.
         """
         v, gamma = self._v, self._gamma
         n_pts = x.shape[0]
@@ -360,13 +404,7 @@ class ModelAtParameters:
         fz = mzg * q * q + (v.W - v.B) * ct
         fm = -mzg * chi * q - v.W * v.zg * st - v.W * v.xg * ct
 
-        # fin angle: command (maybe delayed) -> servo (maybe) -> constant offsets
-        du_dp = None
-        if self._command_effect is not None:
-            e, pe, sl = self._command_effect
-            u, du_dpe = e.command(t, signal, pe)
-            du_dp = np.zeros((n_pts, n_p))
-            du_dp[:, sl] = du_dpe
+        # fin angle: command (already reshaped by a command effect) -> servo (maybe) -> constant offsets
         if self._servo is not None:
             e, pe, sl_servo = self._servo_effect
             s = x[:, self._servo]
@@ -456,11 +494,10 @@ class ModelAtParameters:
             if du_dp is not None:
                 dfdp[:, k] += dsd_du[:, None] * du_dp
 
-        # df/du for the held command (zero when the command is read from the signal)
+        # df/du for the fin command
         dfdu = np.zeros((n_pts, n_x))
-        if self._command_effect is None:
-            if self._servo is not None:
-                dfdu[:, self._servo] = dsd_du
-            else:
-                dfdu[:, 0], dfdu[:, 2] = ad1, ad2
+        if self._servo is not None:
+            dfdu[:, self._servo] = dsd_du
+        else:
+            dfdu[:, 0], dfdu[:, 2] = ad1, ad2
         return f, dfdx, dfdp, dfdu

@@ -254,6 +254,11 @@ def _integrate_states(
             stage_x = np.array(stage_list)
         return states, stage_x, stage_t, h_step
 
+    terms = dyn.scalar_effect_terms() if n_x <= 5 else None
+    if terms is not None:
+        return _integrate_states_scalar_effects(dyn, terms, times, steps, u_stage, x0, lim, names, keep_stages,
+                                                h_step, t_step, stage_t, row_end)
+
     fd = dyn.derivative
     x = np.array(x0, dtype=float)
     row = 0
@@ -274,6 +279,70 @@ def _integrate_states(
             row += 1
             states[row] = x
             _check_limits(x, float(times[row]), lim, names)
+    return states, stage_x, stage_t, h_step
+
+
+def _integrate_states_scalar_effects(
+    dyn: object, terms: tuple, times: np.ndarray, steps: np.ndarray, u_stage: np.ndarray, x0: np.ndarray,
+    lim: dict[str, float], names: Sequence[str], keep_stages: bool,
+    h_step: np.ndarray, t_step: np.ndarray, stage_t: np.ndarray | None, row_end: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None, np.ndarray]:
+    """The unrolled RK4 with effects' forces and servo in plain floats (their scalar twins).
+
+    Same arithmetic as the vectorised right-hand side; a fifth component is the servo
+    state when there is one (otherwise carried as a dummy).
+    """
+    forces, servo = terms
+    (g0, g1, g2, g3), (d0, d1), (n0, n1, n2, n3) = dyn.base_constants()
+    offset = dyn.fin_offset
+    v = dyn.model.vehicle
+    mzg, wb, wzg, wxg, gam = v.m * v.zg, v.W - v.B, v.W * v.zg, v.W * v.xg, v.Gamma
+    sin, cos = math.sin, math.cos
+    n_x = x0.size
+    has_servo = servo is not None
+
+    def f(t: float, c: float, th: float, q: float, xi: float, s: float, u: float) -> tuple[float, float, float, float, float]:
+        delta = (s if has_servo else u) + offset
+        st, ct = sin(th), cos(th)
+        h1 = mzg * q * q + wb * ct
+        h2 = -mzg * c * q - wzg * st - wxg * ct
+        for force in forces:
+            fz, fm = force(t, c, th, q, delta)
+            h1 += fz
+            h2 += fm
+        return (g0 * c + g1 * q + d0 * delta + n0 * h1 + n1 * h2, q,
+                g2 * c + g3 * q + d1 * delta + n2 * h1 + n3 * h2, -gam * st + c * ct,
+                servo(u, s) if has_servo else 0.0)
+
+    states = np.empty((times.size, n_x))
+    states[0] = x0
+    x = [float(a) for a in x0] + ([] if has_servo else [0.0])
+    chi_lim, th_lim, q_lim = lim['chi'], lim['theta'], lim['q']
+    row_end_list = row_end.tolist()
+    stage_list: list = []
+    row = 0
+    hs, ts, us = h_step.tolist(), t_step.tolist(), u_stage.tolist()
+    for j in range(len(hs)):
+        h, t = hs[j], ts[j]
+        ua, um, ub = us[j]
+        x1 = tuple(x)
+        k1 = f(t, *x1, ua)
+        x2 = tuple(a + h / 2 * b for a, b in zip(x1, k1))
+        k2 = f(t + h / 2, *x2, um)
+        x3 = tuple(a + h / 2 * b for a, b in zip(x1, k2))
+        k3 = f(t + h / 2, *x3, um)
+        x4 = tuple(a + h * b for a, b in zip(x1, k3))
+        k4 = f(t + h, *x4, ub)
+        if keep_stages:
+            stage_list.append((x1[:n_x], x2[:n_x], x3[:n_x], x4[:n_x]))
+        w = h / 6
+        x = [a + w * (b1 + 2 * b2 + 2 * b3 + b4) for a, b1, b2, b3, b4 in zip(x1, k1, k2, k3, k4)]
+        if j + 1 == row_end_list[row]:
+            row += 1
+            states[row] = x[:n_x]
+            if not (abs(x[0]) <= chi_lim and abs(x[1]) <= th_lim and abs(x[2]) <= q_lim and abs(x[3]) < math.inf):
+                _check_limits(states[row], float(times[row]), lim, names)
+    stage_x = np.array(stage_list) if keep_stages else None
     return states, stage_x, stage_t, h_step
 
 
@@ -302,6 +371,18 @@ def _integrate(
     _check_limits(x0, float(times[0]), lim, names)
     steps = _grid_steps(times, max_step)
     u_stage = _stage_inputs(elevator, steps, hold == 'linear')
+    du_stage = None
+    if dyn.reshapes_command:
+        # The fins' command (a delay) is known before integrating: compute it at every
+        # stage once; the states then integrate like the base model's.
+        rows = np.repeat(np.arange(steps.size), steps)
+        h = np.repeat(np.diff(times) / steps, steps)
+        t0 = np.repeat(times[:-1], steps) + h * np.concatenate([np.arange(n) for n in steps])
+        t3 = np.stack([t0, t0 + h / 2, t0 + h], axis=1)
+        interval = np.repeat(np.stack([times[rows], times[rows + 1]], axis=1), 3, axis=0)
+        u_flat, du_flat = dyn.fin_command(t3.ravel(), interval, signal)
+        u_stage = u_flat.reshape(-1, 3)
+        du_stage = du_flat.reshape(-1, 3, model.n_parameters)
     states, stage_x, stage_t, h_step = _integrate_states(dyn, times, steps, u_stage, x0, lim, names, signal, sensitivities)
     outputs = model.outputs(states, p)
     if not sensitivities:
@@ -312,7 +393,8 @@ def _integrate(
     # per-step Phi, Psi composed with batched matmuls; only S+ = Phi S + Psi is sequential.
     n_steps, n_x, n_p = h_step.size, model.n_states, model.n_parameters
     u4 = u_stage[:, [0, 1, 1, 2]]
-    _, a, b, _ = dyn.evaluate(stage_t.ravel(), stage_x.reshape(-1, n_x), u4.ravel(), signal)
+    du4 = None if du_stage is None else du_stage[:, [0, 1, 1, 2]].reshape(-1, n_p)
+    _, a, b, _ = dyn.evaluate(stage_t.ravel(), stage_x.reshape(-1, n_x), u4.ravel(), signal, du_dp=du4)
     a = a.reshape(n_steps, 4, n_x, n_x)
     b = b.reshape(n_steps, 4, n_x, n_p)
     h = h_step[:, None, None]
