@@ -9,6 +9,8 @@ Run:  .venv/bin/python benchmarks/bench_fit.py [--repeats 7]
 
 from __future__ import annotations
 
+import vehicle_sysid  # noqa: F401  (first: it keeps BLAS single-threaded; see its __init__)
+
 import argparse
 import statistics
 import time

@@ -11,6 +11,8 @@ Run (ROS environment needed):  . scripts/ros_env.sh && python benchmarks/bench_i
 
 from __future__ import annotations
 
+import vehicle_sysid  # noqa: F401  (first: it keeps BLAS single-threaded; see its __init__)
+
 import argparse
 import os
 import signal

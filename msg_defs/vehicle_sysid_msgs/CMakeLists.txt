@@ -8,6 +8,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/ElevatorCommand.msg"
   "msg/PitchDepth.msg"
   "msg/CoefficientEstimate.msg"
+  "msg/Diagnosis.msg"
   DEPENDENCIES std_msgs builtin_interfaces)
 
 # ROS 2 wheels from PyPI export the Python include path of the machine that built them

@@ -96,6 +96,7 @@ def simulate_closed_loop(
     duration: float,
     *,
     depth_change: float = SEED_DEPTH_CHANGE_M,
+    depth_change_at: float = 0.0,
     excitation: Callable[[float], float] | None = None,
     noise_std: Sequence[float] = (0.0, 0.0),
     sample_every: int = 1,
@@ -103,10 +104,13 @@ def simulate_closed_loop(
     seed: int = 0,
     name: str = 'closed loop',
 ) -> ClosedLoopRun:
-    """Fly ``autopilot`` on ``truth`` from trim, commanding ``depth_change`` (m) at t = 0.
+    """Fly ``autopilot`` on ``truth`` from trim, commanding ``depth_change`` (m) at ``depth_change_at`` (s).
 
     Parameters
     ----------
+    depth_change_at : float
+        When the new depth is commanded; before, the autopilot holds the start depth (a
+        log that starts in steady flight, as logs usually do).
     excitation : callable(t) -> rad, optional
         Added to the autopilot's command (identification input).
     noise_std : (pitch rad, depth m)
@@ -124,11 +128,10 @@ def simulate_closed_loop(
     x = truth.initial_state(op.state, op.elevator)
     states = np.empty((n, truth.n_states))
     elevator = np.empty(n)
-    setpoint = depth_change
     looks_back = any('command' in e.hooks() for e in truth.effects)
     for i in range(n):
         states[i] = x
-        u = autopilot.command(x[:4], setpoint)
+        u = autopilot.command(x[:4], depth_change if times[i] >= depth_change_at else 0.0)
         if excitation is not None:
             u = float(np.clip(u + excitation(times[i]), -autopilot.elevator_limit, autopilot.elevator_limit))
         elevator[i] = u

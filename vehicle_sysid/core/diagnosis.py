@@ -40,7 +40,7 @@ from .record import Record, split_record
 from .residuals import ResidualAnalysis, analyse_residual
 from .simulation import simulate_with_sensitivities
 
-__all__ = ['Candidate', 'Diagnosis', 'diagnose', 'VERDICTS']
+__all__ = ['Candidate', 'Diagnosis', 'diagnose', 'diagnosis_summary', 'VERDICTS']
 
 VERDICTS = ('adequate', 'explained', 'unexplained')
 
@@ -95,7 +95,8 @@ class Diagnosis:
 
     @property
     def effect(self) -> str | None:
-        return self.effects[0].name if self.effects else None
+        """The first effect chosen, when the verdict is ``explained``; None otherwise."""
+        return self.effects[0].name if self.effects and self.verdict == 'explained' else None
 
 
 def _gaussian_terms(result: FitResult, records: Sequence[Record]) -> tuple[float, int]:
@@ -175,8 +176,18 @@ def diagnose(
 
     Parameters
     ----------
+    records : Record or sequence of Record
+    model : PitchPlaneModel, optional
+        The base model (vehicle, parametrisation, effects already known); default the seed torpedo's.
+    initial : mapping name -> value, optional
+        Starting coefficients (the user's best guess); candidates are also refitted from here.
     candidates : names of library effects or Effect instances; default the whole library.
     alpha : whiteness and significance level.
+    max_effects : most effects added by forward selection.
+    estimator_options : keyword arguments of :class:`OutputErrorEstimator` (``free``,
+        ``weights`` ...).  Without ``weights``, each output is weighted by the inverse of its
+        residual variance after a first fit with the paper's weights (maximum likelihood
+        with an unknown noise level per output).
     segment : seconds, or None
         Records are fitted as consecutive segments of this length, each with its own
         estimated initial state (multiple shooting; :func:`~vehicle_sysid.core.record.split_record`).
@@ -187,8 +198,16 @@ def diagnose(
     base_model = model or PitchPlaneModel()
     if not 0 < alpha < 1:
         raise SysidError(f'alpha must be between 0 and 1, got {alpha!r}')
+    if not (isinstance(max_effects, int) and max_effects >= 1):
+        raise SysidError(f'max_effects must be an integer >= 1, got {max_effects!r}')
     options = dict(estimator_options or {})
     options.setdefault('estimate_initial_state', ('chi0', 'theta0', 'q0', 'xi0'))
+    cold_start = dict(initial) if initial is not None else None
+    if 'weights' not in options:
+        first = OutputErrorEstimator(base_model, **options).fit(recs, initial)
+        options['weights'] = _noise_weights(first, recs)
+        initial = dict(zip(first.parameter_names, first.values))
+        recs = _with_initial_states(recs, first.initial_states)
     base_est = OutputErrorEstimator(base_model, **options)
     base = base_est.fit(recs, initial)
     before = _summary(base, recs, max_lag, alpha)
@@ -208,12 +227,11 @@ def diagnose(
             effect = spec if isinstance(spec, Effect) else make_effect(spec, **({'omega': omega} if spec == 'periodic_disturbance' else {}))
             if effect.name in used:
                 continue
-            cand = _try_effect(effect, current, current_model, recs, options, round_no, base_est.weights,
-                               cold_start=dict(initial) if initial is not None else None)
-            round_candidates.append(cand)
+            round_candidates.append(_fit_candidate(effect, current, current_model, recs, options, round_no,
+                                                   base_est.weights, cold_start))
         evidence.extend(round_candidates)
         threshold = alpha / max(len(round_candidates), 1)
-        ok = [c for c in round_candidates if c.p_value < threshold and c.bic < current_summary.bic and c.fit is not None]
+        ok = [c for c in round_candidates if c.fit is not None and c.p_value < threshold and c.bic < current_summary.bic]
         if not ok:
             break
         best = min(ok, key=lambda c: (c.p_value, c.bic))
@@ -239,56 +257,118 @@ def diagnose(
             break
     if not chosen and current_summary.white:
         return Diagnosis('adequate', [], base, current, before, current_summary, evidence, current_model, recs)
-    verdict = 'explained' if chosen else 'unexplained'
+    # Effects that help but leave the residual coloured do not explain it: say so.
+    verdict = 'explained' if chosen and current_summary.white else 'unexplained'
     return Diagnosis(verdict, chosen, base, current, before, current_summary, evidence, current_model, recs)
+
+
+def _noise_weights(result: FitResult, recs: Sequence[Record]) -> tuple[float, float]:
+    """1 / residual variance per output (pitch, depth) of a fit."""
+    weights = []
+    for o in (0, 1):
+        parts = [tr.outputs[:, o] - rec.measurements[:, o] for rec, tr in zip(recs, result.trajectories)]
+        d = np.concatenate(parts)
+        d = d[np.isfinite(d)]
+        var = float(d @ d / d.size) if d.size else 0.0
+        if not var > 0:
+            raise SysidError(f'cannot weight the {("pitch", "depth")[o]} residual: its variance is {var:g}; pass weights')
+        weights.append(1.0 / var)
+    return weights[0], weights[1]
+
+
+def _with_initial_states(recs: Sequence[Record], states: Sequence[np.ndarray]) -> list[Record]:
+    """The records with these starting states (the estimator refines estimated ones)."""
+    return [Record(r.time, r.elevator, r.pitch, r.depth, initial_state=x0, name=r.name, extra=r.extra) for r, x0 in zip(recs, states)]
 
 
 def _refit_without(cand: Candidate, current: FitResult, current_model: PitchPlaneModel, recs: Sequence[Record],
                    options: Mapping[str, object]) -> FitResult | None:
     values = {n: v for n, v in zip(cand.fit.parameter_names, cand.fit.values) if n in current_model.parameter_names}
-    starts = [Record(r.time, r.elevator, r.pitch, r.depth, initial_state=x0, name=r.name) for r, x0 in zip(recs, cand.fit.initial_states)]
+    starts = _with_initial_states(recs, cand.fit.initial_states)
     try:
         return OutputErrorEstimator(current_model, **{**options, 'horizons': None}).fit(starts, current_model.parameter_vector(values))
     except SysidError:
         return None
 
 
-def _try_effect(effect: Effect, current: FitResult, current_model: PitchPlaneModel, recs: Sequence[Record],
-                options: Mapping[str, object], round_no: int, weights: tuple[float, float],
-                cold_start: Mapping[str, float] | None = None) -> Candidate:
+def _judge(cand: Candidate, fit: FitResult, current: FitResult, recs: Sequence[Record]) -> None:
+    """Fill in the candidate's likelihood-ratio statistic, p-value, cost and BIC from ``fit``."""
+    m2ll_before, _ = _gaussian_terms(current, recs)
+    m2ll_after, n = _gaussian_terms(fit, recs)
+    cand.statistic = max(m2ll_before - m2ll_after, 0.0)
+    cand.p_value = float(stats.chi2.sf(cand.statistic, len(cand.parameters)))
+    cand.cost = fit.cost
+    cand.bic = m2ll_after + len(fit.free) * math.log(max(n, 1))
+    cand.fit = fit
+    cand.message = fit.message
+
+
+def _fit_candidate(effect: Effect, current: FitResult, current_model: PitchPlaneModel, recs: Sequence[Record],
+                   options: Mapping[str, object], round_no: int, weights: tuple[float, float],
+                   cold_start: Mapping[str, float] | None) -> Candidate:
+    """Fit the current model with ``effect`` added, from the current fit and from the user's start.
+
+    Both are needed: the current fit has bent its coefficients to mimic the missing effect,
+    and there the effect's direction is often flat (measured: a delay refitted from the
+    base fit stalls at its first step, from the user's start it is found); the user's start
+    alone can miss what the current fit has already learnt.
+    """
     model = current_model.with_effects([effect])
-    start = model.parameter_vector(dict(zip(current.parameter_names, current.values)))
     names = tuple(effect.parameter_names)
     try:
         corr = _residual_correlation(model, current, recs, names, weights)
     except SysidError:
         corr = float('nan')
-    # warm start at the current fit; the whole record at once (no continuation needed)
-    est_options = {**options, 'horizons': None}
-    est_options.setdefault('free', [*current.free[: sum(1 for n in current.free if n in current_model.parameter_names)], *names])
-    starts = [Record(r.time, r.elevator, r.pitch, r.depth, initial_state=x0, name=r.name) for r, x0 in zip(recs, current.initial_states)]
+    cand = Candidate(effect.name, names, corr, float('nan'), 1.0, float('nan'), float('nan'), round_no, None, effect)
+    # what was free in the current fit stays free, and the effect's parameters join it
+    free = [*(n for n in current.free if n in current_model.parameter_names), *names]
     fits, errors = [], []
+    warm = model.parameter_vector(dict(zip(current.parameter_names, current.values)))
     try:
-        fits.append(OutputErrorEstimator(model, **est_options).fit(starts, start))
+        fits.append(OutputErrorEstimator(model, **{**options, 'horizons': None, 'free': free}).fit(
+            _with_initial_states(recs, current.initial_states), warm))
     except SysidError as err:
         errors.append(str(err))
     if cold_start is not None:
-        # The current fit has bent its coefficients to mimic the missing effect, and the
-        # effect's direction can be flat there: also start from the user's guess.
-        cold = model.parameter_vector({**dict(cold_start), **dict(zip(model.parameter_names[-len(names):], effect.default_parameters))})
-        for name, value in zip(current.parameter_names, current.values):
-            if name not in model.parameter_names[: model.n_base_parameters] and name in model.parameter_names:
-                cold[model.index(name)] = value  # effects chosen in earlier rounds keep their fit
+        cold = model.parameter_vector(dict(cold_start))
+        for name in model.parameter_names[model.n_base_parameters:]:
+            if name not in names:
+                cold[model.index(name)] = warm[model.index(name)]  # effects of earlier rounds keep their fit
         try:
-            fits.append(OutputErrorEstimator(model, **{**options, 'free': est_options['free']}).fit(recs, cold))
+            fits.append(OutputErrorEstimator(model, **{**options, 'free': free}).fit(recs, cold))
         except SysidError as err:
             errors.append(str(err))
-    if not fits:
-        return Candidate(effect.name, names, corr, float('nan'), 1.0, float('nan'), float('nan'), round_no, None, effect, '; '.join(errors))
-    fit = min(fits, key=lambda f: f.cost)
-    m2ll_before, _ = _gaussian_terms(current, recs)
-    m2ll_after, n = _gaussian_terms(fit, recs)
-    lr = max(m2ll_before - m2ll_after, 0.0)
-    p = float(stats.chi2.sf(lr, len(names)))
-    bic = m2ll_after + len(fit.free) * math.log(max(n, 1))
-    return Candidate(effect.name, names, corr, lr, p, fit.cost, bic, round_no, fit, effect, fit.message)
+    if fits:
+        _judge(cand, min(fits, key=lambda f: f.cost), current, recs)
+    else:
+        cand.message = '; '.join(errors)
+    return cand
+
+
+def diagnosis_summary(d: Diagnosis) -> dict:
+    """The diagnosis as plain numbers and names (picklable, JSON-ready apart from NaN).
+
+    Keys: ``verdict``, ``effect``, ``effects``, ``parameters`` (the chosen effects'
+    parameters: name -> (value, standard error)), ``cost_before``, ``cost_after``,
+    ``rms_before`` / ``rms_after`` and ``whiteness_p_before`` / ``whiteness_p_after``
+    (per output: pitch in rad, depth in m), ``candidates`` (first round: name, statistic,
+    p-value, cost).
+    """
+    params = {}
+    for effect in d.effects:
+        for name in effect.parameter_names:
+            k = d.final.parameter_names.index(name)
+            params[name] = (float(d.final.values[k]), float(d.final.std[k]))
+    return {
+        'verdict': d.verdict,
+        'effect': d.effect,
+        'effects': [e.name for e in d.effects],
+        'parameters': params,
+        'cost_before': float(d.before.cost),
+        'cost_after': float(d.after.cost),
+        'rms_before': dict(d.before.rms),
+        'rms_after': dict(d.after.rms),
+        'whiteness_p_before': dict(d.before.p_value),
+        'whiteness_p_after': dict(d.after.p_value),
+        'candidates': [(c.name, float(c.statistic), float(c.p_value), float(c.cost)) for c in d.candidates if c.round == 1],
+    }

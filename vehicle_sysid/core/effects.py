@@ -80,6 +80,20 @@ class ActuatorLag(Effect):
         return err / tau, np.full(n, 1 / tau), np.full(n, -1 / tau), (-err / tau**2)[:, None]
 
 
+    def settle(self, times: np.ndarray, values: np.ndarray, p: np.ndarray) -> tuple[float, np.ndarray]:
+        """Fin angle after the held commands ``values`` at ``times`` (the last row is the
+        start being settled), from rest at the first command, and its derivative (1,) with
+        respect to tau_servo: exact for a zero-order hold."""
+        tau = float(p[0])
+        if times.size < 2 or not tau > 0:
+            return float(values[-1]), np.zeros(1)
+        spans = np.diff(times)
+        decay = np.exp(-spans / tau)
+        s, ds = float(values[0]), 0.0
+        for u, a, span in zip(values[:-1].tolist(), decay.tolist(), spans.tolist()):
+            s, ds = u + (s - u) * a, ds * a + (s - u) * a * span / tau**2
+        return s, np.array([ds])
+
     def scalar_servo(self, u, s, p):
         if not p[0] > 0:
             msg = f'actuator_lag: tau_servo must be positive, got {p[0]:g}'

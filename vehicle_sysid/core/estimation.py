@@ -36,7 +36,7 @@ import numpy as np
 from .errors import DataError, ModelError, SimulationDiverged
 from .model import PitchPlaneModel
 from .record import Record
-from .simulation import HOLDS, Trajectory, simulate, simulate_with_sensitivities
+from .simulation import HOLDS, InputSignal, Trajectory, simulate, simulate_with_sensitivities
 
 __all__ = ['OutputErrorEstimator', 'FitResult', 'STEP_RULES', 'INITIAL_STATE_NAMES', 'fit_percent', 'paper_weights']
 
@@ -468,6 +468,13 @@ class OutputErrorEstimator:
 
         n_sims = 0
 
+        # commands before a record's first row (a segment of a longer log), for a delay
+        histories = [None if 'command_history' not in r.extra else InputSignal(*r.extra['command_history'], hold=self.hold)
+                     for r in recs]
+        # ... and up to its first row, for a servo's starting angle
+        starts_after = [None if h is None else (h.times[h.times <= r.time[0]], h.values[h.times <= r.time[0]])
+                        for h, r in zip(histories, recs)]
+
         def evaluate(theta: np.ndarray, jacobian: bool) -> tuple[np.ndarray, np.ndarray | None, list[Trajectory]]:
             nonlocal n_sims
             p, x0s = unpack(theta)
@@ -478,12 +485,13 @@ class OutputErrorEstimator:
                     raise _Unphysical(why)
             res_parts, jac_parts, trajs = [], [], []
             pos = free_idx.size
-            for rec, x0, mask, e in zip(recs, x0s, masks, est_states):
+            for rec_no, (rec, x0, mask, e) in enumerate(zip(recs, x0s, masks, est_states)):
                 n_sims += 1
-                full_x0 = model.initial_state(x0, float(rec.elevator[0]))
-                kw = dict(max_step=self.max_step, hold=self.hold)
+                full_x0, d_x0 = model.initial_state_with_sensitivity(x0, float(rec.elevator[0]), starts_after[rec_no], p)
+                kw = dict(max_step=self.max_step, hold=self.hold, command_history=histories[rec_no])
                 if jacobian:
-                    tr = simulate_with_sensitivities(model, p, rec.time, rec.elevator, full_x0, initial_state_columns=bool(e), **kw)
+                    tr = simulate_with_sensitivities(model, p, rec.time, rec.elevator, full_x0, initial_state_columns=bool(e),
+                                                     initial_sensitivity=d_x0 if d_x0.any() else None, **kw)
                 else:
                     tr = simulate(model, p, rec.time, rec.elevator, full_x0, **kw)
                 trajs.append(tr)
@@ -668,7 +676,7 @@ def _head(record: Record, span: float) -> Record:
     """The first ``span`` seconds of ``record``."""
     keep = record.time <= record.time[0] + span + 1e-9
     return Record(record.time[keep], record.elevator[keep], record.pitch[keep], record.depth[keep],
-                  record.initial_state, record.name)
+                  record.initial_state, record.name, extra=record.extra)
 
 
 def _covariance(r: np.ndarray, jac: np.ndarray, masks: list[np.ndarray], n_free: int) -> tuple[np.ndarray, np.ndarray]:

@@ -224,13 +224,33 @@ class PitchPlaneModel:
             raise ModelError(msg)
         return ModelAtParameters(self, p)
 
-    def initial_state(self, base_state: Sequence[float], first_command: float = 0.0) -> np.ndarray:
-        """Full initial state from [chi, theta, q, xi]; a servo starts at the first command."""
+    def initial_state(self, base_state: Sequence[float], first_command: float = 0.0,
+                      history: tuple[np.ndarray, np.ndarray] | None = None, p: np.ndarray | None = None) -> np.ndarray:
+        """Full initial state from [chi, theta, q, xi].
+
+        A servo starts at the first command, or, given the command ``history`` (times,
+        values) up to this start and the parameters ``p``, where that history has driven it
+        (the servo effect's ``settle``, which also gives the derivative that
+        :meth:`initial_state_with_sensitivity` returns).
+        """
+        return self.initial_state_with_sensitivity(base_state, first_command, history, p)[0]
+
+    def initial_state_with_sensitivity(self, base_state: Sequence[float], first_command: float = 0.0,
+                                       history: tuple[np.ndarray, np.ndarray] | None = None,
+                                       p: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`initial_state` and its derivative with respect to the parameters (n_states, n_parameters)."""
         x0 = np.zeros(self.n_states)
         x0[:4] = base_state
+        d_x0 = np.zeros((self.n_states, self.n_parameters))
         if self._servo_index is not None:
             x0[self._servo_index] = first_command
-        return x0
+            servo = next(e for e, h in zip(self.effects, self._effect_hooks) if 'servo' in h)
+            if history is not None and p is not None and hasattr(servo, 'settle'):
+                sl = self._effect_slices[self.effects.index(servo)]
+                value, derivative = servo.settle(np.asarray(history[0]), np.asarray(history[1]), p[sl])
+                x0[self._servo_index] = value
+                d_x0[self._servo_index, sl] = derivative
+        return x0, d_x0
 
     def outputs(self, states: np.ndarray, p: np.ndarray) -> np.ndarray:
         """Pitch (rad) and depth (m) for states (..., n_states); shape (..., 2)."""

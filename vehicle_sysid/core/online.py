@@ -70,6 +70,32 @@ class WindowFitter:
                 self._last = (record.time + origin, result.trajectories[0].states[:, :4].copy())
         return result, result.message
 
+    def diagnose(self, record: Record, candidates: Sequence[str] | None = None) -> tuple[dict | None, str]:
+        """Residual diagnosis of one window: (summary, message).
+
+        Starts from the user's initial coefficients, not the last estimate: a window's fit
+        bends the coefficients to mimic a missing effect, and the diagnosis needs a start
+        that has not.  Windows longer than 7.5 s are fitted as 5-s segments.  The summary
+        is :func:`~vehicle_sysid.core.diagnosis.diagnosis_summary`'s; None when the window
+        could not be diagnosed (the message says why).
+        """
+        args = (self.model, self._start_state(record), self.model.as_dict(self.initial), self.estimator.free, candidates)
+        try:
+            if self.executor is None:
+                return _diagnose(*args), ''
+            return self.executor.submit(_diagnose, *args).result(), ''
+        except SysidError as err:
+            return None, str(err)
+
+
+def _diagnose(model: PitchPlaneModel, record: Record, start: Mapping[str, float], free: Sequence[str],
+              candidates: Sequence[str] | None) -> dict:
+    """Module-level so that a process pool can run it."""
+    from .diagnosis import diagnose, diagnosis_summary
+
+    return diagnosis_summary(diagnose(record, model, start, candidates=candidates, segment=5.0,
+                                      estimator_options={'free': list(free)}))
+
 
 def _fit(estimator: OutputErrorEstimator, record: Record, start: np.ndarray) -> FitResult:
     """Module-level so that a process pool can run it."""

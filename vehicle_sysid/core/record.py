@@ -97,7 +97,9 @@ def split_record(record: Record, span: float) -> list[Record]:
     for any model error; fitting short segments jointly, each with its own initial state,
     keeps every simulation short.  The last segment absorbs a remainder shorter than half
     a span.  Each row belongs to exactly one segment (a shared row would count a
-    measurement twice and correlate neighbouring residuals).
+    measurement twice and correlate neighbouring residuals).  Each segment keeps the
+    commands up to its end in ``extra['command_history']`` (times, values) for effects
+    that look back in time.
     """
     if not span > 0:
         msg = f'segment span must be positive, got {span!r}'
@@ -112,6 +114,8 @@ def split_record(record: Record, span: float) -> list[Record]:
         hi = int(np.searchsorted(t, edges[k + 1] - 1e-9)) if k + 1 < count else t.size
         sl = slice(lo, max(hi, lo + 2))
         start = record.initial_state if k == 0 else None
+        # effects that look back in time (a transport delay) need the commands before the segment
+        extra = {**record.extra, 'command_history': (t[: sl.stop], record.elevator[: sl.stop])}
         parts.append(Record(t[sl], record.elevator[sl], record.pitch[sl], record.depth[sl], initial_state=start,
-                            name=f'{record.name} [{t[lo]:.1f}-{t[sl][-1]:.1f} s]', extra=dict(record.extra)))
+                            name=f'{record.name} [{t[lo]:.1f}-{t[sl][-1]:.1f} s]', extra=extra))
     return parts

@@ -169,12 +169,18 @@ def simulate_with_sensitivities(
     hold: str = 'zoh',
     limits: dict[str, float] | None = None,
     initial_state_columns: bool = False,
+    command_history: InputSignal | None = None,
+    initial_sensitivity: np.ndarray | None = None,
 ) -> Trajectory:
     """As :func:`simulate`, also integrating the forward sensitivity equations (Eq. 11).
 
     ``initial_state_columns`` appends the sensitivities to [chi0, theta0, q0, xi0].
+    ``initial_sensitivity`` (n_states, n_parameters) is d x0 / d p when the start depends
+    on the parameters (a servo settled by the command history); default zero.
     """
-    return _integrate(model, p, times, elevator, x0, max_step, hold, limits, sensitivities=True, initial_state_columns=initial_state_columns)
+    return _integrate(model, p, times, elevator, x0, max_step, hold, limits, sensitivities=True,
+                      initial_state_columns=initial_state_columns, command_history=command_history,
+                      initial_sensitivity=initial_sensitivity)
 
 
 def _stage_inputs(elevator: np.ndarray, steps: np.ndarray, linear: bool) -> np.ndarray:
@@ -359,6 +365,7 @@ def _integrate(
     sensitivities: bool,
     initial_state_columns: bool,
     command_history: InputSignal | None = None,
+    initial_sensitivity: np.ndarray | None = None,
 ) -> Trajectory:
     times = np.asarray(times, dtype=float)
     elevator = np.asarray(elevator, dtype=float)
@@ -424,6 +431,9 @@ def _integrate(
     n_cols = n_p + (4 if initial_state_columns else 0)
     sens = np.zeros((times.size, n_x, n_cols))
     sens[1:, :, :n_p] = big_q[at_rows]
+    if initial_sensitivity is not None:
+        sens[0, :, :n_p] = initial_sensitivity
+        sens[1:, :, :n_p] += big_p[at_rows] @ initial_sensitivity
     if initial_state_columns:
         sens[0, :4, n_p:] = np.eye(4)
         sens[1:, :, n_p:] = big_p[at_rows][:, :, :4]

@@ -34,9 +34,10 @@ from rclpy.node import Node
 from sensor_msgs.msg import FluidPressure, Imu
 from std_msgs.msg import Float64
 
-from vehicle_sysid_msgs.msg import CoefficientEstimate, ElevatorCommand, PitchDepth
+from vehicle_sysid_msgs.msg import CoefficientEstimate, Diagnosis, ElevatorCommand, PitchDepth
 
 from ..core.coefficients import COEFFICIENT_NAMES
+from ..core.effects import EFFECT_LIBRARY
 from ..core.errors import SysidError
 from ..core.online import WindowFitter
 from ..core.windowing import SampleWindows, Window
@@ -85,6 +86,12 @@ class IdentifierNode(Node):
         self.wait_subscribers = d('wait_for_subscribers', 0, 'in replay, wait for this many subscribers before publishing (max 10 s)', non_negative)
         estimates_file = d('estimates_file', '', 'append every estimate to this JSON-lines file')
         self.silence_timeout = d('silence_timeout', 2.0, 'wall seconds without any sample after which the buffer is flushed', positive)
+        self.diagnose = d('diagnose', False, 'also diagnose each window\'s residual (Diagnosis on diagnosis_topic)',
+                          lambda v: None if isinstance(v, bool) else 'must be true or false')
+        self.diagnosis_topic = d('diagnosis_topic', 'diagnosis', 'Diagnosis output topic')
+        candidates = d('diagnosis_candidates', [''], 'library effects to try (empty: all)',
+                       lambda v: next((f'unknown effect {n!r}; the library has {", ".join(EFFECT_LIBRARY)}' for n in v if n and n not in EFFECT_LIBRARY), None))
+        self.candidates = [n for n in candidates if n] or None
         reject_runtime_changes(self, {}, {n for n in self._parameters if n != 'use_sim_time'})
         try:
             self.windows = SampleWindows(window, step, min_samples, max_gap)
@@ -100,6 +107,7 @@ class IdentifierNode(Node):
         self.model = model
         self.pub = self.create_publisher(CoefficientEstimate, self.estimate_topic, 10)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.pub_diagnosis = self.create_publisher(Diagnosis, self.diagnosis_topic, 10) if self.diagnose else None
         self.last_converged: bool | None = None
         self.last_fit_seconds = math.nan
         self.lock = threading.Lock()
@@ -207,6 +215,9 @@ class IdentifierNode(Node):
             else:
                 self.windows.mark_failed(window, 'not converged' if result is not None else message.split(':')[0][:60])
         self.publish(window, result, message)
+        if self.pub_diagnosis is not None:
+            summary, why = self.fitter.diagnose(window.record, self.candidates)
+            self.publish_diagnosis(window, summary, why)
 
     # ------------------------------------------------------------------ replay
     def replay(self) -> None:
@@ -269,6 +280,37 @@ class IdentifierNode(Node):
             self.get_logger().info(text)
         else:
             self.get_logger().warning(text)
+
+    def publish_diagnosis(self, window: Window, summary: dict | None, why: str) -> None:
+        msg = Diagnosis()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.window_start = to_time_msg(window.start)
+        msg.window_end = to_time_msg(window.end)
+        if summary is None:
+            msg.verdict, msg.message = 'failed', why
+            nan = math.nan
+            msg.cost_before = msg.cost_after = msg.rms_pitch_before = msg.rms_pitch_after = nan
+            msg.rms_depth_before = msg.rms_depth_after = nan
+            msg.whiteness_p_pitch_before = msg.whiteness_p_pitch_after = msg.whiteness_p_depth_before = msg.whiteness_p_depth_after = nan
+        else:
+            msg.verdict = summary['verdict']
+            msg.effects = list(summary['effects'])
+            msg.parameter_names = list(summary['parameters'])
+            msg.parameter_values = [v for v, _ in summary['parameters'].values()]
+            msg.parameter_standard_errors = [s for _, s in summary['parameters'].values()]
+            msg.cost_before, msg.cost_after = summary['cost_before'], summary['cost_after']
+            msg.rms_pitch_before, msg.rms_pitch_after = summary['rms_before']['pitch'], summary['rms_after']['pitch']
+            msg.rms_depth_before, msg.rms_depth_after = summary['rms_before']['depth'], summary['rms_after']['depth']
+            msg.whiteness_p_pitch_before = summary['whiteness_p_before']['pitch']
+            msg.whiteness_p_pitch_after = summary['whiteness_p_after']['pitch']
+            msg.whiteness_p_depth_before = summary['whiteness_p_before']['depth']
+            msg.whiteness_p_depth_after = summary['whiteness_p_after']['depth']
+            msg.candidate_names = [c[0] for c in summary['candidates']]
+            msg.candidate_statistics = [c[1] for c in summary['candidates']]
+            msg.candidate_p_values = [c[2] for c in summary['candidates']]
+        self.pub_diagnosis.publish(msg)
+        effects = f' ({", ".join(msg.effects)})' if msg.effects else ''
+        self.get_logger().info(f'window {window.start:.2f}-{window.end:.2f} s diagnosis: {msg.verdict}{effects} {msg.message}')
 
     def append_to_file(self, msg: CoefficientEstimate) -> None:
         if self.estimates_handle is None:
