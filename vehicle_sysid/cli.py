@@ -204,10 +204,12 @@ def cmd_diagnose(args: argparse.Namespace) -> int:
     record = load_log(args.log, args)
     initial = _initial(args.init, model)
     candidates = _names(args.candidates, tuple(_library()), '--candidates') or None
+    free = _names(args.free, model.parameter_names, '--free')
+    options = {'free': free} if free else None
     print(f'diagnosing {args.log}: base fit, residual tests, candidate effects ...', file=sys.stderr, flush=True)
     t0 = time.perf_counter()
     d = diagnose(record, model, initial, candidates=candidates, alpha=args.alpha, max_effects=args.max_effects,
-                 segment=args.segment if args.segment > 0 else None)
+                 estimator_options=options, segment=args.segment if args.segment > 0 else None)
     elapsed = time.perf_counter() - t0
     print(_format_diagnosis(d))
     print(f'({elapsed:.1f} s)')
@@ -351,6 +353,8 @@ def build_parser() -> argparse.ArgumentParser:
     diag.add_argument('log')
     diag.add_argument('--vehicle')
     diag.add_argument('--init', default='seed')
+    diag.add_argument('--free', help='comma-separated coefficients to estimate (default: all 10; hold the added-mass terms '
+                      'Z_wdot,Z_qdot,M_wdot,M_qdot at --init when known, or constant forces are absorbed by them)')
     diag.add_argument('--candidates', help='comma-separated library effects to consider (default: all)')
     diag.add_argument('--alpha', type=float, default=0.05)
     diag.add_argument('--max-effects', type=int, default=3)

@@ -1,37 +1,153 @@
-"""Residual tracing.  What is asserted here works; what does not yet is in the issue notes."""
+"""Residual tracing on simulated logs with an effect the base model lacks.
+
+Every log is a seeded 30-s closed loop (LQR depth autopilot, PRBS on the elevator,
+a depth change at 1 s, noise 5e-4 rad and 5e-3 m).  The added-mass group is held at
+its known value (the user's strip-theory numbers, as a user would): with all ten
+coefficients free, a constant force (elevator_bias, buoyancy_offset) is absorbed by the
+inertia terms acting on the vehicle's weight and buoyancy, and the diagnosis honestly
+says 'adequate' while the coefficients come out biased (see the README).
+"""
 
 import numpy as np
 import pytest
 
 from vehicle_sysid.core.autopilot import simulate_closed_loop
-from vehicle_sysid.core.coefficients import SEED_TRUE
-from vehicle_sysid.core.diagnosis import diagnose
+from vehicle_sysid.core.coefficients import COEFFICIENT_NAMES, INERTIA_NAMES, SEED_TRUE
+from vehicle_sysid.core.diagnosis import diagnose, diagnosis_summary
+from vehicle_sysid.core.effect_base import Effect
+from vehicle_sysid.core.effects import EFFECT_LIBRARY, make_effect
+from vehicle_sysid.core.errors import SysidError
 from vehicle_sysid.core.excitation import make_excitation
+from vehicle_sysid.core.model import PitchPlaneModel
 from vehicle_sysid.core.record import split_record
 
 NOISE = (5e-4, 5e-3)
-WEIGHTS = {'weights': (1 / NOISE[0] ** 2, 1 / NOISE[1] ** 2)}
+OPTIONS = {'weights': (1 / NOISE[0] ** 2, 1 / NOISE[1] ** 2), 'free': [n for n in COEFFICIENT_NAMES if n not in INERTIA_NAMES]}
+
+# magnitudes at which the residual of the base fit is visibly not white
+TRUTH = {
+    'quadratic_drag': {'Z_wabsw': -0.5, 'M_wabsw': 0.2, 'Z_qabsq': -0.05, 'M_qabsq': -0.02},
+    'actuator_lag': {'tau_servo': 0.15},
+    'actuator_delay': {'delay': 0.12},
+    'elevator_bias': {'elevator_bias': 0.02},
+    'pitch_sensor_bias': {'pitch_bias': 0.01},
+    'buoyancy_offset': {'delta_WB': 0.002},
+    'periodic_disturbance': {'Z_wave_c': 0.002, 'Z_wave_s': -0.001, 'M_wave_c': 0.0005, 'M_wave_s': 0.0003, 'omega_wave': 2.0},
+}
 
 
-def _log(model, p, autopilot, seed, duration=30.0):
-    return simulate_closed_loop(model, p, autopilot, duration, excitation=make_excitation('prbs', 0.03, 0.5, 1.0, seed=seed),
-                                noise_std=NOISE, seed=seed).record
+def _log(truth: PitchPlaneModel, p: np.ndarray, autopilot, seed: int = 3):
+    return simulate_closed_loop(truth, p, autopilot, 30.0, excitation=make_excitation('prbs', 0.03, 0.5, 1.0, seed=seed),
+                                noise_std=NOISE, seed=seed, depth_change_at=1.0).record
+
+
+def _log_with(name: str, autopilot):
+    effect = make_effect(name, **({'omega': 2.0} if name == 'periodic_disturbance' else {}))
+    truth = PitchPlaneModel(effects=[effect])
+    return _log(truth, truth.parameter_vector(TRUTH[name]), autopilot)
+
+
+def test_every_library_effect_has_a_tracing_test():
+    assert set(TRUTH) == set(EFFECT_LIBRARY)
+
+
+@pytest.mark.parametrize('name', sorted(TRUTH))
+def test_an_undeclared_effect_is_named_first_explains_the_residual_and_is_recovered(name, autopilot):
+    record = _log_with(name, autopilot)
+    d = diagnose(record, initial=dict(SEED_TRUE), estimator_options=OPTIONS)
+    assert d.verdict == 'explained', [(c.name, c.statistic, c.message) for c in d.candidates]
+    assert d.effect == name
+    assert not d.before.white  # the base model's residual shows it
+    assert d.after.white  # Ljung-Box p >= 2.5 % on each output (5 % over the two)
+    n_cells = record.n_measurements
+    assert d.after.cost <= 1.05 * n_cells  # at the noise floor (weights are 1 / noise variance)
+    assert d.before.cost >= 1.1 * d.after.cost
+    for parameter, true_value in TRUTH[name].items():
+        k = d.final.parameter_names.index(parameter)
+        value, std = d.final.values[k], d.final.std[k]
+        assert abs(value - true_value) <= 3 * std, (parameter, value, std, true_value)
+
+
+class CubicFinLift(Effect):
+    """Fin lift growing with the cube of the fin angle: physics the library does not have."""
+
+    name = 'cubic_fin_lift'
+    parameter_names = ('Z_de3', 'M_de3')
+    default_parameters = (0.0, 0.0)
+
+    def forces(self, t, x, delta, p, vehicle):
+        k, d3 = x.shape[0], delta**3
+        dfdp = np.zeros((k, 2, 2))
+        dfdp[:, 0, 0] = dfdp[:, 1, 1] = d3
+        return (np.stack([p[0] * d3, p[1] * d3], axis=1), np.zeros((k, 2, 4)),
+                np.stack([3 * p[0] * delta**2, 3 * p[1] * delta**2], axis=1), dfdp)
+
+    def scalar_forces(self, t, chi, theta, q, delta, p):  # optional: the fast integrator path
+        return p[0] * delta**3, p[1] * delta**3
+
+
+@pytest.fixture(scope='module')
+def cubic_lift_log(autopilot):
+    truth = PitchPlaneModel(effects=[CubicFinLift()])
+    return _log(truth, truth.parameter_vector(Z_de3=-0.5, M_de3=-0.2), autopilot)
+
+
+def test_an_effect_outside_the_library_is_unexplained_not_the_least_bad_name(cubic_lift_log):
+    d = diagnose(cubic_lift_log, initial=dict(SEED_TRUE), estimator_options=OPTIONS, max_effects=1)
+    assert d.verdict == 'unexplained'
+    assert d.effect is None
+    assert not d.after.white
+    # library effects can be significant without explaining it; they are listed, not named
+    assert all(c.round == 1 for c in d.candidates) and len(d.candidates) == len(EFFECT_LIBRARY)
+
+
+def test_a_users_own_effect_explains_what_the_library_could_not(cubic_lift_log):
+    d = diagnose(cubic_lift_log, initial=dict(SEED_TRUE), estimator_options=OPTIONS, candidates=[CubicFinLift()])
+    assert d.verdict == 'explained' and d.effect == 'cubic_fin_lift'
+    assert d.after.white
+    for name, true_value in (('Z_de3', -0.5), ('M_de3', -0.2)):
+        k = d.final.parameter_names.index(name)
+        assert abs(d.final.values[k] - true_value) <= 3 * d.final.std[k]
 
 
 def test_clean_data_are_adequate_in_seeded_runs(model, p_true, autopilot):
-    verdicts = [diagnose(_log(model, p_true, autopilot, seed), initial=dict(SEED_TRUE), estimator_options=WEIGHTS).verdict
-                for seed in range(4)]
+    verdicts = [diagnose(_log(model, p_true, autopilot, seed), initial=dict(SEED_TRUE), estimator_options=OPTIONS).verdict
+                for seed in range(6)]
     false_alarms = sum(v != 'adequate' for v in verdicts)
-    # whiteness at 5 % on two outputs (alpha/2 each): about 5 % false alarms expected
+    # whiteness at 5 % on two outputs: about 5 % false alarms expected, so 0 or 1 in 6
     assert false_alarms <= 1, verdicts
 
 
 def test_adequate_adds_nothing_and_reports_before_equal_after(model, p_true, autopilot):
-    d = diagnose(_log(model, p_true, autopilot, 1), initial=dict(SEED_TRUE), estimator_options=WEIGHTS)
+    d = diagnose(_log(model, p_true, autopilot, 1), initial=dict(SEED_TRUE), estimator_options=OPTIONS)
     assert d.verdict == 'adequate' and d.effects == [] and d.effect is None
     assert d.after.cost == d.before.cost
     assert d.before.rms['pitch'] == pytest.approx(NOISE[0], rel=0.2)
     assert d.before.rms['depth'] == pytest.approx(NOISE[1], rel=0.2)
+
+
+def test_noise_weights_are_estimated_when_not_given(model, p_true, autopilot):
+    d = diagnose(_log(model, p_true, autopilot, 2), initial=dict(SEED_TRUE), estimator_options={'free': OPTIONS['free']})
+    assert d.verdict == 'adequate'
+    # weighted by 1 / residual variance, the cost is the number of measurements
+    assert d.before.cost == pytest.approx(_log(model, p_true, autopilot, 2).n_measurements, rel=0.05)
+
+
+def test_summary_is_plain_numbers(model, p_true, autopilot):
+    s = diagnosis_summary(diagnose(_log(model, p_true, autopilot, 1), initial=dict(SEED_TRUE), estimator_options=OPTIONS))
+    assert s['verdict'] == 'adequate' and s['effect'] is None and s['effects'] == [] and s['parameters'] == {}
+    assert set(s['rms_before']) == {'pitch', 'depth'} and isinstance(s['cost_before'], float)
+
+
+def test_bad_arguments_are_named(table1_exact):
+    with pytest.raises(SysidError, match='alpha must be between 0 and 1, got 1.5'):
+        diagnose(table1_exact, alpha=1.5)
+    with pytest.raises(SysidError, match='max_effects must be an integer >= 1, got 0'):
+        diagnose(table1_exact, max_effects=0)
+    with pytest.raises(SysidError, match='records: need at least one Record, got none'):
+        diagnose([])
+    with pytest.raises(SysidError, match="unknown effect 'waves'"):
+        diagnose(table1_exact, candidates=['waves'])
 
 
 def test_segments_cover_every_row_once(table1_exact):
@@ -39,4 +155,7 @@ def test_segments_cover_every_row_once(table1_exact):
     assert len(parts) == 5
     assert sum(len(p) for p in parts) == len(table1_exact)
     np.testing.assert_array_equal(np.concatenate([p.time for p in parts]), table1_exact.time)
-
+    # every segment knows the commands up to its end (for effects that look back)
+    times, values = parts[2].extra['command_history']
+    np.testing.assert_array_equal(times, table1_exact.time[: times.size])
+    assert times[-1] == parts[2].time[-1]

@@ -193,13 +193,18 @@ def diagnose(
         estimated initial state (multiple shooting; :func:`~vehicle_sysid.core.record.split_record`).
     """
     recs = [records] if isinstance(records, Record) else list(records)
-    if segment is not None:
-        recs = [part for r in recs for part in split_record(r, segment)]
-    base_model = model or PitchPlaneModel()
+    if not recs or not all(isinstance(r, Record) for r in recs):
+        raise SysidError(f'records: need at least one Record, got {"none" if not recs else type(recs[0]).__name__}')
     if not 0 < alpha < 1:
         raise SysidError(f'alpha must be between 0 and 1, got {alpha!r}')
     if not (isinstance(max_effects, int) and max_effects >= 1):
         raise SysidError(f'max_effects must be an integer >= 1, got {max_effects!r}')
+    for spec in candidates or ():
+        if not isinstance(spec, Effect):
+            make_effect(spec)  # names an unknown effect before any fitting
+    if segment is not None:
+        recs = [part for r in recs for part in split_record(r, segment)]
+    base_model = model or PitchPlaneModel()
     options = dict(estimator_options or {})
     options.setdefault('estimate_initial_state', ('chi0', 'theta0', 'q0', 'xi0'))
     cold_start = dict(initial) if initial is not None else None
