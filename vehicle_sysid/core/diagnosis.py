@@ -1,25 +1,32 @@
 """Close the loop on measured data: residual -> missing effect -> refit -> before and after.
 
 1. Fit the base model and analyse each output's residual (whiteness, input
-   cross-correlation, spectrum; :mod:`vehicle_sysid.core.residuals`).
+   cross-correlation, spectrum; :mod:`vehicle_sysid.core.residuals`).  Without given
+   weights each output is weighted by 1 / its residual variance after a first fit.
 2. If both residuals are white (Ljung-Box p >= alpha/2 each), the verdict is
    ``adequate``: nothing is added.
-3. Otherwise every candidate effect of the library is scored by the correlation of the
-   residual with its sensitivity directions at the base fit (projected off the base
-   parameters'), then refitted with the effect added, warm-started at the base fit.
-   The refit is judged by the likelihood-ratio statistic for Gaussian errors with an
-   unknown variance per output,
+3. Otherwise every candidate effect is scored by the correlation of the residual with
+   its sensitivity directions at the current fit (projected off the base parameters'),
+   then refitted with the effect added twice: warm-started at the current fit, and from
+   the user's initial coefficients (the current fit has often bent its coefficients to
+   mimic the effect, and there the effect's direction is flat).  The better refit is
+   judged by the likelihood-ratio statistic for Gaussian errors with an unknown variance
+   per output,
 
        LR = sum_o N_o ln(SS_o(base) / SS_o(with effect))  ~  chi^2(k),
 
    k being the effect's parameter count, and by BIC.  The best candidate is accepted
-   when its p-value is below alpha / (number of candidates) (Bonferroni) and BIC drops.
+   when its p-value is below alpha / (number of candidates) (Bonferroni) and BIC drops;
+   a refit of the current model from the candidate's values guards against crediting
+   the effect with what was only a better optimum.
 4. Forward selection repeats 3 on the augmented model until the residual is white,
-   nothing is significant, or ``max_effects`` are in.  If the first round accepts
-   nothing the verdict is ``unexplained``: the least bad candidate is not named.
+   nothing is significant, or ``max_effects`` are in.  The verdict is ``explained`` only
+   when the residual is white at the end; if nothing was significant, or the significant
+   effects leave it coloured, it is ``unexplained`` (the effects tried and found
+   significant are still listed, but no effect is named).
 
-The periodic disturbance's frequency is the peak of the residual spectrum of the output
-whose residual is least white.
+The periodic disturbance's frequency starts at the peak of the residual spectrum of the
+output whose residual is least white, and is refined with its amplitudes.
 """
 
 from __future__ import annotations
@@ -83,6 +90,20 @@ class Summary:
 
 @dataclass
 class Diagnosis:
+    """Outcome of :func:`diagnose`.
+
+    Attributes
+    ----------
+    verdict : 'adequate', 'explained' or 'unexplained'
+    effects : effects found significant, in the order chosen (with 'unexplained' they
+        helped but left the residual coloured)
+    base, final : the base model's fit and the fit with ``effects`` added
+    before, after : error measures of ``base`` and ``final``
+    candidates : evidence for every candidate of every round
+    model : the model with ``effects`` added
+    records : the segments fitted
+    """
+
     verdict: str
     effects: list[Effect]
     base: FitResult

@@ -6,7 +6,9 @@ geometry_msgs/PoseStamped, nav_msgs/Odometry), keeps time-aligned windows
 (core.windowing), fits each in a worker thread (core.online, warm-started) so the
 subscription callbacks never wait for a fit, and publishes a
 vehicle_sysid_msgs/CoefficientEstimate per window.  Every estimate is also appended,
-flushed, to ``estimates_file`` (JSON lines) when set.
+flushed, to ``estimates_file`` (JSON lines) when set.  With ``diagnose`` each window's
+residual is also traced (core.diagnosis, in the same fitting process) and a
+vehicle_sysid_msgs/Diagnosis is published on ``diagnosis_topic``.
 
 With ``bag`` set it replays that rosbag2 directory or .mcap file instead of
 subscribing, publishes one estimate per window, and exits.
