@@ -1,7 +1,7 @@
 """Benchmark of residual tracing: `diagnose` on a 30-s log at 20 Hz with the full library.
 
     python benchmarks/bench_diagnose.py                    # every library effect once, then a clean log
-    python benchmarks/bench_diagnose.py --effect actuator_lag
+    python benchmarks/bench_diagnose.py --effect actuator_lag --workers 2
     python benchmarks/bench_diagnose.py --false-alarms 40  # clean seeded logs: how often not 'adequate'
 
 The logs are the tests' (tests/core/test_diagnosis.py): a seeded closed loop with a PRBS
@@ -21,20 +21,12 @@ import time
 from vehicle_sysid.core.autopilot import DepthAutopilot, simulate_closed_loop
 from vehicle_sysid.core.coefficients import COEFFICIENT_NAMES, INERTIA_NAMES, SEED_TRUE
 from vehicle_sysid.core.diagnosis import diagnose
-from vehicle_sysid.core.effects import EFFECT_LIBRARY, make_effect
+from vehicle_sysid.core.effects import EFFECT_LIBRARY, VISIBLE_EXAMPLES, make_effect
 from vehicle_sysid.core.excitation import make_excitation
 from vehicle_sysid.core.model import PitchPlaneModel
 
 NOISE = (5e-4, 5e-3)
-TRUTH = {
-    'quadratic_drag': {'Z_wabsw': -0.5, 'M_wabsw': 0.2, 'Z_qabsq': -0.05, 'M_qabsq': -0.02},
-    'actuator_lag': {'tau_servo': 0.15},
-    'actuator_delay': {'delay': 0.12},
-    'elevator_bias': {'elevator_bias': 0.02},
-    'pitch_sensor_bias': {'pitch_bias': 0.01},
-    'buoyancy_offset': {'delta_WB': 0.002},
-    'periodic_disturbance': {'Z_wave_c': 0.002, 'Z_wave_s': -0.001, 'M_wave_c': 0.0005, 'M_wave_s': 0.0003, 'omega_wave': 2.0},
-}
+TRUTH = VISIBLE_EXAMPLES
 OPTIONS = {'weights': (1 / NOISE[0] ** 2, 1 / NOISE[1] ** 2), 'free': [n for n in COEFFICIENT_NAMES if n not in INERTIA_NAMES]}
 
 
@@ -48,10 +40,10 @@ def log(effect: str | None, seed: int):
                                 noise_std=NOISE, seed=seed, depth_change_at=1.0).record
 
 
-def run(effect: str | None, seed: int) -> tuple[str, float]:
+def run(effect: str | None, seed: int, workers: int = 1) -> tuple[str, float]:
     record = log(effect, seed)
     t0 = time.perf_counter()
-    d = diagnose(record, initial=dict(SEED_TRUE), estimator_options=OPTIONS)
+    d = diagnose(record, initial=dict(SEED_TRUE), estimator_options=OPTIONS, workers=workers)
     elapsed = time.perf_counter() - t0
     found = ', '.join(e.name for e in d.effects) or '-'
     print(f'{effect or "(clean)":<22} seed {seed}: {d.verdict:<11} {found:<22} cost {d.before.cost:9.4g} -> {d.after.cost:9.4g}'
@@ -67,11 +59,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument('--effect', choices=sorted(EFFECT_LIBRARY), help='one effect (default: each in turn, then a clean log)')
     parser.add_argument('--seed', type=int, default=3)
+    parser.add_argument('--workers', type=int, default=1, help='processes refitting candidates (vehicle-sysid diagnose uses 2)')
     parser.add_argument('--false-alarms', type=int, default=0, metavar='N', help='also diagnose N clean logs (seeds 100...)')
     args = parser.parse_args()
     times = []
     for effect in [args.effect] if args.effect else [*sorted(TRUTH), None]:
-        times.append(run(effect, args.seed)[1])
+        times.append(run(effect, args.seed, args.workers)[1])
     print(f'wall time per diagnosis: median {statistics.median(times):.1f} s, max {max(times):.1f} s')
     if args.false_alarms:
         verdicts = [run(None, 100 + k)[0] for k in range(args.false_alarms)]

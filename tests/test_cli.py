@@ -116,3 +116,26 @@ def test_diagnose_writes_the_documented_json_and_plot(tmp_path, model, p_true, a
     assert doc['verdict'] in ('adequate', 'explained', 'unexplained')
     assert (doc['effect'] is None) == (doc['effects'] == [])
     assert png.stat().st_size > 20_000
+
+
+def test_diagnose_names_an_undeclared_fin_offset_with_two_workers(tmp_path, autopilot):
+    from vehicle_sysid.core.autopilot import simulate_closed_loop
+    from vehicle_sysid.core.effects import EFFECT_LIBRARY, make_effect
+    from vehicle_sysid.core.excitation import make_excitation
+    from vehicle_sysid.core.model import PitchPlaneModel
+
+    truth = PitchPlaneModel(effects=[make_effect('elevator_bias')])
+    rec = simulate_closed_loop(truth, truth.parameter_vector(elevator_bias=0.02), autopilot, 30.0, depth_change_at=1.0,
+                               excitation=make_excitation('prbs', 0.03, 0.5, 1.0, seed=3), noise_std=(5e-4, 5e-3), seed=3).record
+    log = tmp_path / 'log.csv'
+    write_csv_log(log, rec)
+    out = tmp_path / 'd.json'
+    proc = run('diagnose', str(log), '--init', 'true', '--free', 'Z_w,Z_q,M_w,M_q,Z_de,M_de', '--workers', '2', '--json', str(out))
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.startswith('verdict: explained (effects: elevator_bias)')
+    doc = json.loads(out.read_text())
+    assert doc['effect'] == 'elevator_bias' and doc['alternatives'] == {'elevator_bias': []}
+    fitted = doc['coefficients']['elevator_bias']
+    assert abs(fitted['value'] - 0.02) <= 3 * fitted['std']
+    assert doc['cost_after'] < doc['cost_before']
+    assert {c['name'] for c in doc['candidates'] if c['round'] == 1} == set(EFFECT_LIBRARY)

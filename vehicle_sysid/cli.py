@@ -209,7 +209,7 @@ def cmd_diagnose(args: argparse.Namespace) -> int:
     print(f'diagnosing {args.log}: base fit, residual tests, candidate effects ...', file=sys.stderr, flush=True)
     t0 = time.perf_counter()
     d = diagnose(record, model, initial, candidates=candidates, alpha=args.alpha, max_effects=args.max_effects,
-                 estimator_options=options, segment=args.segment if args.segment > 0 else None)
+                 estimator_options=options, segment=args.segment if args.segment > 0 else None, workers=args.workers)
     elapsed = time.perf_counter() - t0
     print(_format_diagnosis(d))
     print(f'({elapsed:.1f} s)')
@@ -231,6 +231,9 @@ def _library() -> list[str]:
 def _format_diagnosis(d) -> str:
     b, a = d.before, d.after
     lines = [f'verdict: {d.verdict}' + (f" (effects: {', '.join(e.name for e in d.effects)})" if d.effects else '')]
+    for name, others in d.alternatives.items():
+        if others:
+            lines.append(f'  {name}: these data cannot tell it from {", ".join(others)} (BIC within 2)')
     lines.append(f'{"":<22}{"before":>14}{"after":>14}')
     lines.append(f'{"cost (Eq. 8)":<22}{b.cost:>14.5g}{a.cost:>14.5g}')
     for name, unit, scale in (('pitch', 'deg', 57.29577951308232), ('depth', 'm', 1.0)):
@@ -262,6 +265,7 @@ def _diagnosis_json(d, model: PitchPlaneModel, elapsed: float) -> dict[str, Any]
         'verdict': d.verdict,
         'effect': d.effect,
         'effects': [e.name for e in d.effects],
+        'alternatives': d.alternatives,
         'cost_before': json_number(d.before.cost),
         'cost_after': json_number(d.after.cost),
         'before': summary(d.before),
@@ -358,6 +362,7 @@ def build_parser() -> argparse.ArgumentParser:
     diag.add_argument('--candidates', help='comma-separated library effects to consider (default: all)')
     diag.add_argument('--alpha', type=float, default=0.05)
     diag.add_argument('--max-effects', type=int, default=3)
+    diag.add_argument('--workers', type=int, default=2, help='processes refitting candidates in parallel (default 2)')
     diag.add_argument('--segment', type=float, default=5.0, help='fit the log as segments of this many seconds (0: whole)')
     diag.add_argument('--json')
     diag.add_argument('--plot')

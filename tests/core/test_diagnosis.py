@@ -15,7 +15,7 @@ from vehicle_sysid.core.autopilot import simulate_closed_loop
 from vehicle_sysid.core.coefficients import COEFFICIENT_NAMES, INERTIA_NAMES, SEED_TRUE
 from vehicle_sysid.core.diagnosis import diagnose, diagnosis_summary
 from vehicle_sysid.core.effect_base import Effect
-from vehicle_sysid.core.effects import EFFECT_LIBRARY, make_effect
+from vehicle_sysid.core.effects import EFFECT_LIBRARY, VISIBLE_EXAMPLES, make_effect
 from vehicle_sysid.core.errors import SysidError
 from vehicle_sysid.core.excitation import make_excitation
 from vehicle_sysid.core.model import PitchPlaneModel
@@ -24,16 +24,7 @@ from vehicle_sysid.core.record import split_record
 NOISE = (5e-4, 5e-3)
 OPTIONS = {'weights': (1 / NOISE[0] ** 2, 1 / NOISE[1] ** 2), 'free': [n for n in COEFFICIENT_NAMES if n not in INERTIA_NAMES]}
 
-# magnitudes at which the residual of the base fit is visibly not white
-TRUTH = {
-    'quadratic_drag': {'Z_wabsw': -0.5, 'M_wabsw': 0.2, 'Z_qabsq': -0.05, 'M_qabsq': -0.02},
-    'actuator_lag': {'tau_servo': 0.15},
-    'actuator_delay': {'delay': 0.12},
-    'elevator_bias': {'elevator_bias': 0.02},
-    'pitch_sensor_bias': {'pitch_bias': 0.01},
-    'buoyancy_offset': {'delta_WB': 0.002},
-    'periodic_disturbance': {'Z_wave_c': 0.002, 'Z_wave_s': -0.001, 'M_wave_c': 0.0005, 'M_wave_s': 0.0003, 'omega_wave': 2.0},
-}
+TRUTH = VISIBLE_EXAMPLES
 
 
 def _log(truth: PitchPlaneModel, p: np.ndarray, autopilot, seed: int = 3):
@@ -57,6 +48,7 @@ def test_an_undeclared_effect_is_named_first_explains_the_residual_and_is_recove
     d = diagnose(record, initial=dict(SEED_TRUE), estimator_options=OPTIONS)
     assert d.verdict == 'explained', [(c.name, c.statistic, c.message) for c in d.candidates]
     assert d.effect == name
+    assert d.alternatives[name] == []  # and no other candidate explains the data as well
     assert not d.before.white  # the base model's residual shows it
     assert d.after.white  # Ljung-Box p >= 2.5 % on each output (5 % over the two)
     n_cells = record.n_measurements

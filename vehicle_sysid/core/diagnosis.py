@@ -32,6 +32,8 @@ output whose residual is least white, and is refined with its amplitudes.
 from __future__ import annotations
 
 import math
+import multiprocessing
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from typing import Mapping, Sequence
 
@@ -50,6 +52,8 @@ from .simulation import simulate_with_sensitivities
 __all__ = ['Candidate', 'Diagnosis', 'diagnose', 'diagnosis_summary', 'VERDICTS']
 
 VERDICTS = ('adequate', 'explained', 'unexplained')
+#: BIC difference below which two candidates are reported as indistinguishable
+BIC_INDISTINGUISHABLE = 2.0
 
 
 @dataclass
@@ -102,6 +106,8 @@ class Diagnosis:
     candidates : evidence for every candidate of every round
     model : the model with ``effects`` added
     records : the segments fitted
+    alternatives : for each chosen effect, the significant candidates of its round whose
+        BIC is within 2 of it: the data cannot tell them apart
     """
 
     verdict: str
@@ -113,6 +119,7 @@ class Diagnosis:
     candidates: list[Candidate]
     model: PitchPlaneModel = field(repr=False)
     records: list[Record] = field(repr=False, default_factory=list)
+    alternatives: dict[str, list[str]] = field(default_factory=dict)
 
     @property
     def effect(self) -> str | None:
@@ -192,6 +199,8 @@ def diagnose(
     max_lag: int = 20,
     estimator_options: Mapping[str, object] | None = None,
     segment: float | None = 5.0,
+    candidate_iterations: int = 60,
+    workers: int = 1,
 ) -> Diagnosis:
     """Fit, test the residual, and trace a non-white residual to library effects.
 
@@ -212,14 +221,23 @@ def diagnose(
     segment : seconds, or None
         Records are fitted as consecutive segments of this length, each with its own
         estimated initial state (multiple shooting; :func:`~vehicle_sysid.core.record.split_record`).
+    candidate_iterations : int
+        Iteration cap (per continuation stage) of each candidate's refits.  A wrong effect
+        crawls along a valley for hundreds of iterations; the right one converged within
+        60 in every test log.  A capped refit is judged where it stopped.
+    workers : int
+        Candidates are refitted in this many forked processes (1: in this process).
+        Forking copies this process, so effects defined in a script work; use 1 inside
+        programs with threads.
     """
     recs = [records] if isinstance(records, Record) else list(records)
     if not recs or not all(isinstance(r, Record) for r in recs):
         raise SysidError(f'records: need at least one Record, got {"none" if not recs else type(recs[0]).__name__}')
     if not 0 < alpha < 1:
         raise SysidError(f'alpha must be between 0 and 1, got {alpha!r}')
-    if not (isinstance(max_effects, int) and max_effects >= 1):
-        raise SysidError(f'max_effects must be an integer >= 1, got {max_effects!r}')
+    for label, value in (('max_effects', max_effects), ('candidate_iterations', candidate_iterations), ('workers', workers)):
+        if not (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
+            raise SysidError(f'{label} must be an integer >= 1, got {value!r}')
     for spec in candidates or ():
         if not isinstance(spec, Effect):
             make_effect(spec)  # names an unknown effect before any fitting
@@ -241,51 +259,62 @@ def diagnose(
     if before.white:
         return Diagnosis('adequate', [], base, base, before, before, [], base_model, recs)
 
-    chosen: list[Effect] = []
-    evidence: list[Candidate] = []
-    current, current_model, current_summary = base, base_model, before
-    for round_no in range(1, max_effects + 1):
-        worst = min(current_summary.p_value, key=current_summary.p_value.get)
-        omega = max(current_summary.residuals[worst].peak_omega, 1e-3)
-        used = {e.name for e in chosen}
-        round_candidates: list[Candidate] = []
-        for spec in pool:
-            effect = spec if isinstance(spec, Effect) else make_effect(spec, **({'omega': omega} if spec == 'periodic_disturbance' else {}))
-            if effect.name in used:
-                continue
-            round_candidates.append(_fit_candidate(effect, current, current_model, recs, options, round_no,
-                                                   base_est.weights, cold_start))
-        evidence.extend(round_candidates)
-        threshold = alpha / max(len(round_candidates), 1)
-        ok = [c for c in round_candidates if c.fit is not None and c.p_value < threshold and c.bic < current_summary.bic]
-        if not ok:
-            break
-        best = min(ok, key=lambda c: (c.p_value, c.bic))
-        # Was it the effect, or did the refit just find a better optimum of the current model?
-        # Refit the current model from the candidate's values without the effect: if that
-        # explains the data as well, the current fit is replaced and the round repeated.
-        rebased = _refit_without(best, current, current_model, recs, options)
-        if rebased is not None and rebased.cost < current.cost:
-            m2ll_re, _ = _gaussian_terms(rebased, recs)
-            m2ll_best, _ = _gaussian_terms(best.fit, recs)
-            if stats.chi2.sf(max(m2ll_re - m2ll_best, 0.0), len(best.parameters)) >= threshold:
-                current = rebased
-                current_summary = _summary(current, recs, max_lag, alpha)
-                if round_no == 1:
-                    base, before = current, current_summary
-                if current_summary.white:
-                    break
-                continue
-        chosen.append(best.effect)
-        current, current_model = best.fit, current_model.with_effects([best.effect])
-        current_summary = _summary(current, recs, max_lag, alpha)
-        if current_summary.white:
-            break
-    if not chosen and current_summary.white:
-        return Diagnosis('adequate', [], base, current, before, current_summary, evidence, current_model, recs)
-    # Effects that help but leave the residual coloured do not explain it: say so.
-    verdict = 'explained' if chosen and current_summary.white else 'unexplained'
-    return Diagnosis(verdict, chosen, base, current, before, current_summary, evidence, current_model, recs)
+    # forked workers copy this process (effects defined in a script included)
+    executor = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context('fork')) if workers > 1 else None
+    try:
+        chosen: list[Effect] = []
+        alternatives: dict[str, list[str]] = {}
+        evidence: list[Candidate] = []
+        current, current_model, current_summary = base, base_model, before
+        for round_no in range(1, max_effects + 1):
+            worst = min(current_summary.p_value, key=current_summary.p_value.get)
+            omega = max(current_summary.residuals[worst].peak_omega, 1e-3)
+            used = {e.name for e in chosen}
+            effects = [spec if isinstance(spec, Effect) else make_effect(spec, **({'omega': omega} if spec == 'periodic_disturbance' else {}))
+                       for spec in pool]
+            jobs = [(effect, current, current_model, recs, {**options, 'max_iterations': candidate_iterations}, round_no,
+                     base_est.weights, cold_start) for effect in effects if effect.name not in used]
+            if executor is None:
+                round_candidates = [_fit_candidate(*job) for job in jobs]
+            else:
+                round_candidates = [f.result() for f in [executor.submit(_fit_candidate, *job) for job in jobs]]
+            evidence.extend(round_candidates)
+            threshold = alpha / max(len(round_candidates), 1)
+            ok = [c for c in round_candidates if c.fit is not None and c.p_value < threshold and c.bic < current_summary.bic]
+            if not ok:
+                break
+            best = min(ok, key=lambda c: (c.p_value, c.bic))
+            # Was it the effect, or did the refit just find a better optimum of the current model?
+            # Refit the current model from the candidate's values without the effect: if that
+            # explains the data as well, the current fit is replaced and the round repeated.
+            rebased = _refit_without(best, current, current_model, recs, {**options, 'max_iterations': candidate_iterations})
+            if rebased is not None and rebased.cost < current.cost:
+                m2ll_re, _ = _gaussian_terms(rebased, recs)
+                m2ll_best, _ = _gaussian_terms(best.fit, recs)
+                if stats.chi2.sf(max(m2ll_re - m2ll_best, 0.0), len(best.parameters)) >= threshold:
+                    current = rebased
+                    current_summary = _summary(current, recs, max_lag, alpha)
+                    if round_no == 1:
+                        base, before = current, current_summary
+                    if current_summary.white:
+                        break
+                    continue
+            chosen.append(best.effect)
+            # candidates the data cannot tell from the chosen one (BIC within 2: "not worth
+            # more than a bare mention"), e.g. a pitch sensor bias and a fin offset in level flight
+            alternatives[best.name] = [c.name for c in ok if c is not best and c.bic - best.bic < BIC_INDISTINGUISHABLE]
+            current, current_model = best.fit, current_model.with_effects([best.effect])
+            current_summary = _summary(current, recs, max_lag, alpha)
+            if current_summary.white:
+                break
+        if not chosen and current_summary.white:
+            return Diagnosis('adequate', [], base, current, before, current_summary, evidence, current_model, recs)
+        # Effects that help but leave the residual coloured do not explain it: say so.
+        verdict = 'explained' if chosen and current_summary.white else 'unexplained'
+        return Diagnosis(verdict, chosen, base, current, before, current_summary, evidence, current_model, recs, alternatives)
+    finally:
+        if executor is not None:
+            executor.shutdown(cancel_futures=True)
 
 
 def _noise_weights(result: FitResult, recs: Sequence[Record]) -> tuple[float, float]:
@@ -376,6 +405,7 @@ def diagnosis_summary(d: Diagnosis) -> dict:
 
     Keys: ``verdict``, ``effect``, ``effects``, ``parameters`` (the chosen effects'
     parameters: name -> (value, standard error)), ``cost_before``, ``cost_after``,
+    ``alternatives`` (chosen effect -> indistinguishable candidates),
     ``rms_before`` / ``rms_after`` and ``whiteness_p_before`` / ``whiteness_p_after``
     (per output: pitch in rad, depth in m), ``candidates`` (first round: name, statistic,
     p-value, cost).
@@ -389,6 +419,7 @@ def diagnosis_summary(d: Diagnosis) -> dict:
         'verdict': d.verdict,
         'effect': d.effect,
         'effects': [e.name for e in d.effects],
+        'alternatives': {k: list(v) for k, v in d.alternatives.items()},
         'parameters': params,
         'cost_before': float(d.before.cost),
         'cost_after': float(d.after.cost),

@@ -33,7 +33,7 @@ from .errors import ModelError
 
 __all__ = [
     'QuadraticDrag', 'ActuatorLag', 'ActuatorDelay', 'ElevatorBias', 'PitchSensorBias', 'BuoyancyOffset',
-    'PeriodicDisturbance', 'EFFECT_LIBRARY', 'make_effect',
+    'PeriodicDisturbance', 'EFFECT_LIBRARY', 'VISIBLE_EXAMPLES', 'make_effect',
 ]
 
 
@@ -221,6 +221,19 @@ class PeriodicDisturbance(Effect):
     def __repr__(self) -> str:
         return f'PeriodicDisturbance(omega={self.omega:g})'
 
+
+#: Parameter values at which each effect, undeclared, leaves a visibly non-white residual
+#: in a 30-s closed-loop PRBS log of the seed torpedo with 5e-4 rad / 5e-3 m noise
+#: (the tracing tests and benchmarks/bench_diagnose.py use them as the truth).
+VISIBLE_EXAMPLES: dict[str, dict[str, float]] = {
+    'quadratic_drag': {'Z_wabsw': -0.5, 'M_wabsw': 0.2, 'Z_qabsq': -0.05, 'M_qabsq': -0.02},
+    'actuator_lag': {'tau_servo': 0.15},
+    'actuator_delay': {'delay': 0.12},
+    'elevator_bias': {'elevator_bias': 0.02},
+    'pitch_sensor_bias': {'pitch_bias': 0.01},
+    'buoyancy_offset': {'delta_WB': 0.002},
+    'periodic_disturbance': {'Z_wave_c': 0.002, 'Z_wave_s': -0.001, 'M_wave_c': 0.0005, 'M_wave_s': 0.0003, 'omega_wave': 2.0},
+}
 
 EFFECT_LIBRARY: dict[str, type[Effect]] = {
     cls.name: cls
