@@ -52,3 +52,10 @@ def test_replayed_window_with_an_undeclared_delay_is_diagnosed_on_the_topic(node
     after = float(re.search(r'^cost_after: (\S+)$', out, re.M).group(1))
     assert after < before / 2
     assert np.isfinite(float(re.search(r'^whiteness_p_pitch_after: (\S+)$', out, re.M).group(1)))
+
+
+def test_an_unknown_candidate_effect_is_refused_with_one_line(nodes):
+    proc = nodes.start('identifier', diagnose=True, diagnosis_candidates='[actuator_delay,waves]')
+    assert proc.wait(30) == 2
+    lines = [line for line in nodes.log(proc).splitlines() if line.startswith('ERROR')]
+    assert len(lines) == 1 and "unknown effect 'waves'; the library has quadratic_drag" in lines[0], lines

@@ -363,10 +363,11 @@ def _fit_candidate(effect: Effect, current: FitResult, current_model: PitchPlane
                    cold_start: Mapping[str, float] | None) -> Candidate:
     """Fit the current model with ``effect`` added, from the current fit and from the user's start.
 
-    Both are needed: the current fit has bent its coefficients to mimic the missing effect,
-    and there the effect's direction is often flat (measured: a delay refitted from the
-    base fit stalls at its first step, from the user's start it is found); the user's start
-    alone can miss what the current fit has already learnt.
+    Both are needed (measured on the tests' logs): the current fit has bent its
+    coefficients to mimic the missing effect, and there the effect's direction can be
+    flat (an undeclared delay or servo lag is found only from the user's start), while
+    from the user's start an effect can fail to reach what the current fit already
+    learnt (an undeclared quadratic drag is found only from the current fit).
     """
     model = current_model.with_effects([effect])
     names = tuple(effect.parameter_names)
