@@ -25,8 +25,9 @@
    effects leave it coloured, it is ``unexplained`` (the effects tried and found
    significant are still listed, but no effect is named).
 
-The periodic disturbance's frequency starts at the peak of the residual spectrum of the
-output whose residual is least white, and is refined with its amplitudes.
+The periodic disturbance is tried from the spectral peak of each output's residual
+(located on a zero-padded transform) and the better fit kept; its frequency is refined
+with its amplitudes.
 """
 
 from __future__ import annotations
@@ -267,17 +268,23 @@ def diagnose(
         evidence: list[Candidate] = []
         current, current_model, current_summary = base, base_model, before
         for round_no in range(1, max_effects + 1):
-            worst = min(current_summary.p_value, key=current_summary.p_value.get)
-            omega = max(current_summary.residuals[worst].peak_omega, 1e-3)
             used = {e.name for e in chosen}
-            effects = [spec if isinstance(spec, Effect) else make_effect(spec, **({'omega': omega} if spec == 'periodic_disturbance' else {}))
-                       for spec in pool]
+            effects = []
+            for spec in pool:
+                if isinstance(spec, Effect):
+                    effects.append(spec)
+                elif spec == 'periodic_disturbance':
+                    # one start per output's spectral peak; the better fit stands for the effect
+                    effects.extend(make_effect(spec, omega=w) for w in _peak_omegas(current_summary))
+                else:
+                    effects.append(make_effect(spec))
             jobs = [(effect, current, current_model, recs, {**options, 'max_iterations': candidate_iterations}, round_no,
                      base_est.weights, cold_start) for effect in effects if effect.name not in used]
             if executor is None:
                 round_candidates = [_fit_candidate(*job) for job in jobs]
             else:
                 round_candidates = [f.result() for f in [executor.submit(_fit_candidate, *job) for job in jobs]]
+            round_candidates = _best_per_effect(round_candidates)
             evidence.extend(round_candidates)
             threshold = alpha / max(len(round_candidates), 1)
             ok = [c for c in round_candidates if c.fit is not None and c.p_value < threshold and c.bic < current_summary.bic]
@@ -315,6 +322,28 @@ def diagnose(
     finally:
         if executor is not None:
             executor.shutdown(cancel_futures=True)
+
+
+def _peak_omegas(summary: Summary) -> list[float]:
+    """Angular frequencies (rad/s) of the residual spectra's peaks, least white output first,
+    without near-duplicates (within 0.1 rad/s)."""
+    order = sorted(summary.p_value, key=summary.p_value.get)
+    omegas: list[float] = []
+    for name in order:
+        w = max(summary.residuals[name].peak_omega, 1e-3)
+        if all(abs(w - v) > 0.1 for v in omegas):
+            omegas.append(w)
+    return omegas
+
+
+def _best_per_effect(candidates: list[Candidate]) -> list[Candidate]:
+    """One candidate per effect name (several starts of one effect: the lowest cost)."""
+    best: dict[str, Candidate] = {}
+    for c in candidates:
+        held = best.get(c.name)
+        if held is None or (c.fit is not None and (held.fit is None or c.cost < held.cost)):
+            best[c.name] = c
+    return list(best.values())
 
 
 def _noise_weights(result: FitResult, recs: Sequence[Record]) -> tuple[float, float]:

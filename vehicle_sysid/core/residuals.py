@@ -8,7 +8,8 @@ output was measured, assumed evenly spaced) and the input ``u`` on the same rows
 - cross-correlation ``r_eu(k)``, k = -max_lag..max_lag, with the same bound;
 - the Ljung-Box statistic ``Q = N (N + 2) sum_k r_ee(k)^2 / (N - k)`` and its p-value
   from chi^2 with max_lag degrees of freedom (small p: not white);
-- the periodogram and its peak (frequency in Hz and angular rad/s).
+- the periodogram and its peak (frequency in Hz and angular rad/s; the peak located on an
+  8x zero-padded transform, the periodogram itself on the record's own grid).
 """
 
 from __future__ import annotations
@@ -86,5 +87,9 @@ def analyse_residual(residual: np.ndarray, inputs: np.ndarray, dt: float, max_la
     p = float(stats.chi2.sf(q, max_lag))
     freqs = np.fft.rfftfreq(n, dt)
     power = np.abs(np.fft.rfft(e0)) ** 2 / n
-    peak = float(freqs[1:][np.argmax(power[1:])]) if n > 2 else 0.0
+    # the peak from an 8x zero-padded transform: the raw grid (1 / record length) is too
+    # coarse to start a sinusoid's frequency from (its phase drifts by the error x length)
+    fine = np.fft.rfftfreq(8 * n, dt)
+    fine_power = np.abs(np.fft.rfft(e0, 8 * n)) ** 2
+    peak = float(fine[8:][np.argmax(fine_power[8:])]) if n > 2 else 0.0
     return ResidualAnalysis(lags, acf, cross_lags, ccf, 2.58 / np.sqrt(n), q, p, freqs, power, peak, float(np.sqrt(np.mean(e**2))))
