@@ -17,6 +17,10 @@ Hooks, each optional (the base class contributes nothing):
 
 All derivatives are with respect to the effect's own parameters, in the order of
 ``parameter_names``.  Hooks are vectorised over K evaluation points (float64 arrays).
+``scalar_forces`` / ``scalar_servo`` are optional plain-float twins (values only) that
+let the integrator's state pass run without NumPy; a servo effect may also offer
+``settle(times, values, p) -> (state, d state / d p)``, the servo's state after a
+command history, used where a log segment starts mid-manoeuvre.
 """
 
 from __future__ import annotations
