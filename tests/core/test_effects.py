@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from vehicle_sysid.core.effect_base import Effect
-from vehicle_sysid.core.effects import EFFECT_LIBRARY, make_effect
+from vehicle_sysid.core.effects import EFFECT_LIBRARY, VISIBLE_EXAMPLES, make_effect
 from vehicle_sysid.core.errors import ModelError
 from vehicle_sysid.core.linear import trim
 from vehicle_sysid.core.model import PitchPlaneModel
@@ -11,16 +11,9 @@ from vehicle_sysid.core.simulation import simulate, simulate_with_sensitivities
 TIMES = np.arange(0, 4.0001, 0.05)
 ELEVATOR = 0.0305 + 0.01 * np.sin(3 * TIMES)
 
-# magnitudes at which each effect visibly changes the response
-VALUES = {
-    'quadratic_drag': {'Z_wabsw': -0.5, 'M_wabsw': 0.2, 'Z_qabsq': -0.05, 'M_qabsq': -0.02},
-    'actuator_lag': {'tau_servo': 0.15},
-    'actuator_delay': {'delay': 0.12},
-    'elevator_bias': {'elevator_bias': 0.004},
-    'pitch_sensor_bias': {'pitch_bias': 0.01},
-    'buoyancy_offset': {'delta_WB': 0.0004},
-    'periodic_disturbance': {'Z_wave_c': 0.002, 'Z_wave_s': -0.001, 'M_wave_c': 0.0005, 'M_wave_s': 0.0003, 'omega_wave': 2.0},
-}
+# magnitudes at which each effect visibly changes the response over 4 s: the library's
+# examples, the two constant forces at the smaller values these tests were written with
+VALUES = {**VISIBLE_EXAMPLES, 'elevator_bias': {'elevator_bias': 0.004}, 'buoyancy_offset': {'delta_WB': 0.0004}}
 
 
 def _model_with(name):

@@ -183,6 +183,14 @@ def simulate_with_sensitivities(
                       initial_sensitivity=initial_sensitivity)
 
 
+def _step_grid(times: np.ndarray, steps: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per RK4 step: its size h (s), its start time (s) and the log interval (row) it lies in."""
+    rows = np.repeat(np.arange(steps.size), steps)
+    h_step = np.repeat(np.diff(times) / steps, steps)
+    t_step = times[rows] + h_step * np.concatenate([np.arange(n) for n in steps])
+    return h_step, t_step, rows
+
+
 def _stage_inputs(elevator: np.ndarray, steps: np.ndarray, linear: bool) -> np.ndarray:
     """Held command at the 3 distinct RK4 stage times (start, middle, end) of every step; (n_steps, 3)."""
     rows = np.repeat(np.arange(steps.size), steps)
@@ -203,8 +211,7 @@ def _integrate_states(
     (n_steps, 4, n_x) and stage times (n_steps, 4) the sensitivity pass re-uses; also the step sizes."""
     n_rows, n_x = times.size, x0.size
     n_steps = int(steps.sum())
-    h_step = np.repeat(np.diff(times) / steps, steps)
-    t_step = np.repeat(times[:-1], steps) + h_step * np.concatenate([np.arange(n) for n in steps])
+    h_step, t_step, _ = _step_grid(times, steps)
     states = np.empty((n_rows, n_x))
     states[0] = x0
     stage_x = np.empty((n_steps, 4, n_x)) if keep_stages else None
@@ -382,9 +389,7 @@ def _integrate(
     if dyn.reshapes_command:
         # The fins' command (a delay) is known before integrating: compute it at every
         # stage once; the states then integrate like the base model's.
-        rows = np.repeat(np.arange(steps.size), steps)
-        h = np.repeat(np.diff(times) / steps, steps)
-        t0 = np.repeat(times[:-1], steps) + h * np.concatenate([np.arange(n) for n in steps])
+        h, t0, rows = _step_grid(times, steps)
         t3 = np.stack([t0, t0 + h / 2, t0 + h], axis=1)
         interval = np.repeat(np.stack([times[rows], times[rows + 1]], axis=1), 3, axis=0)
         u_flat, du_flat = dyn.fin_command(t3.ravel(), interval, signal)
