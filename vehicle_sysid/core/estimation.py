@@ -36,7 +36,7 @@ import numpy as np
 from .errors import DataError, ModelError, SimulationDiverged
 from .model import PitchPlaneModel
 from .record import Record
-from .simulation import HOLDS, InputSignal, Trajectory, simulate, simulate_with_sensitivities
+from .simulation import HOLDS, InputSignal, Trajectory, simulate, simulate_with_sensitivities, with_sensitivities
 
 __all__ = ['OutputErrorEstimator', 'FitResult', 'STEP_RULES', 'INITIAL_STATE_NAMES', 'fit_percent', 'paper_weights']
 
@@ -475,6 +475,10 @@ class OutputErrorEstimator:
         starts_after = [None if h is None else (h.times[h.times <= r.time[0]], h.values[h.times <= r.time[0]])
                         for h, r in zip(histories, recs)]
 
+        # The last trial's trajectories with their stage states: when the step rule accepts
+        # the trial, its Jacobian is computed from them without integrating the states again.
+        last_trial: dict[str, object] = {'theta': None}
+
         def evaluate(theta: np.ndarray, jacobian: bool) -> tuple[np.ndarray, np.ndarray | None, list[Trajectory]]:
             nonlocal n_sims
             p, x0s = unpack(theta)
@@ -483,17 +487,23 @@ class OutputErrorEstimator:
                 if why is not None:
                     # an unphysical trial is rejected like a divergent one
                     raise _Unphysical(why)
+            reuse = jacobian and last_trial['theta'] is not None and np.array_equal(last_trial['theta'], theta)
             res_parts, jac_parts, trajs = [], [], []
             pos = free_idx.size
             for rec_no, (rec, x0, mask, e) in enumerate(zip(recs, x0s, masks, est_states)):
-                n_sims += 1
                 full_x0, d_x0 = model.initial_state_with_sensitivity(x0, float(rec.elevator[0]), starts_after[rec_no], p)
                 kw = dict(max_step=self.max_step, hold=self.hold, command_history=histories[rec_no])
-                if jacobian:
+                d_x0 = d_x0 if d_x0.any() else None
+                if reuse:
+                    tr = with_sensitivities(model, last_trial['trajectories'][rec_no], initial_state_columns=bool(e),
+                                            initial_sensitivity=d_x0)
+                elif jacobian:
+                    n_sims += 1
                     tr = simulate_with_sensitivities(model, p, rec.time, rec.elevator, full_x0, initial_state_columns=bool(e),
-                                                     initial_sensitivity=d_x0 if d_x0.any() else None, **kw)
+                                                     initial_sensitivity=d_x0, **kw)
                 else:
-                    tr = simulate(model, p, rec.time, rec.elevator, full_x0, **kw)
+                    n_sims += 1
+                    tr = simulate(model, p, rec.time, rec.elevator, full_x0, keep_stages=True, **kw)
                 trajs.append(tr)
                 diff = (tr.outputs - rec.measurements) * sqrt_w
                 res_parts.append(diff[mask])
@@ -507,6 +517,8 @@ class OutputErrorEstimator:
                         pos += len(e)
                     jac_parts.append(block)
             r = np.concatenate(res_parts)
+            if not jacobian:
+                last_trial['theta'], last_trial['trajectories'] = theta.copy(), trajs
             return r, (np.concatenate(jac_parts) if jacobian else None), trajs
 
         # weighted sum of squared measurements: residuals below 1e-12 of it are round-off

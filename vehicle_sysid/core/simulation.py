@@ -13,7 +13,7 @@ O(h^4) and matches finite differences of the simulator closely.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Sequence
 
 import numpy as np
@@ -21,7 +21,7 @@ import numpy as np
 from .errors import DataError, SimulationDiverged
 from .model import PitchPlaneModel
 
-__all__ = ['InputSignal', 'Trajectory', 'simulate', 'simulate_with_sensitivities', 'DEFAULT_STATE_LIMITS', 'HOLDS']
+__all__ = ['InputSignal', 'Trajectory', 'simulate', 'simulate_with_sensitivities', 'with_sensitivities', 'DEFAULT_STATE_LIMITS', 'HOLDS']
 
 HOLDS = ('zoh', 'linear')
 
@@ -83,6 +83,12 @@ class Trajectory:
     states: np.ndarray
     outputs: np.ndarray
     output_sensitivities: np.ndarray | None = None
+    # the stage states of a ``keep_stages`` simulation, for :func:`with_sensitivities`
+    _path: object = field(default=None, repr=False, compare=False)
+
+    def __getstate__(self) -> dict:
+        # the stage states hold the model evaluated at p (closures): not sent between processes
+        return {**self.__dict__, '_path': None}
 
 
 def _grid_steps(times: np.ndarray, max_step: float) -> np.ndarray:
@@ -134,6 +140,7 @@ def simulate(
     hold: str = 'zoh',
     limits: dict[str, float] | None = None,
     command_history: InputSignal | None = None,
+    keep_stages: bool = False,
 ) -> Trajectory:
     """Simulate ``model`` at parameters ``p`` over the log rows ``times``.
 
@@ -148,6 +155,9 @@ def simulate(
         What effects that look back in time (a transport delay) read; default the
         command of these rows.  A closed loop stepping one row at a time passes its
         whole history here.
+    keep_stages : bool
+        Keep the RK4 stage states, so that :func:`with_sensitivities` can add the
+        sensitivities later without integrating again.
 
     Raises
     ------
@@ -155,7 +165,7 @@ def simulate(
         When the state leaves ``limits`` (default :data:`DEFAULT_STATE_LIMITS`).
     """
     return _integrate(model, p, times, elevator, x0, max_step, hold, limits, sensitivities=False, initial_state_columns=False,
-                      command_history=command_history)
+                      command_history=command_history, keep_stages=keep_stages)
 
 
 def simulate_with_sensitivities(
@@ -359,6 +369,22 @@ def _integrate_states_scalar_effects(
     return states, stage_x, stage_t, h_step
 
 
+@dataclass
+class _Path:
+    """What the sensitivity pass needs from a state integration: the model at ``p``, the
+    grid, the stage commands and the stage states."""
+
+    dyn: object
+    p: np.ndarray
+    steps: np.ndarray
+    u_stage: np.ndarray
+    du_stage: np.ndarray | None
+    stage_x: np.ndarray
+    stage_t: np.ndarray
+    h_step: np.ndarray
+    signal: InputSignal
+
+
 def _integrate(
     model: PitchPlaneModel,
     p: np.ndarray,
@@ -373,6 +399,7 @@ def _integrate(
     initial_state_columns: bool,
     command_history: InputSignal | None = None,
     initial_sensitivity: np.ndarray | None = None,
+    keep_stages: bool = False,
 ) -> Trajectory:
     times = np.asarray(times, dtype=float)
     elevator = np.asarray(elevator, dtype=float)
@@ -395,11 +422,46 @@ def _integrate(
         u_flat, du_flat = dyn.fin_command(t3.ravel(), interval, signal)
         u_stage = u_flat.reshape(-1, 3)
         du_stage = du_flat.reshape(-1, 3, model.n_parameters)
-    states, stage_x, stage_t, h_step = _integrate_states(dyn, times, steps, u_stage, x0, lim, names, signal, sensitivities)
+    keep = sensitivities or keep_stages
+    states, stage_x, stage_t, h_step = _integrate_states(dyn, times, steps, u_stage, x0, lim, names, signal, keep)
     outputs = model.outputs(states, p)
-    if not sensitivities:
-        return Trajectory(times, states, outputs)
+    trajectory = Trajectory(times, states, outputs)
+    if keep:
+        trajectory._path = _Path(dyn, np.array(p, dtype=float), steps, u_stage, du_stage, stage_x, stage_t, h_step, signal)
+    if sensitivities:
+        trajectory.output_sensitivities = _output_sensitivities(model, trajectory._path, times.size, initial_state_columns,
+                                                                initial_sensitivity)
+    return trajectory
 
+
+def with_sensitivities(
+    model: PitchPlaneModel,
+    trajectory: Trajectory,
+    *,
+    initial_state_columns: bool = False,
+    initial_sensitivity: np.ndarray | None = None,
+) -> Trajectory:
+    """The sensitivities of a trajectory simulated with ``simulate(..., keep_stages=True)``.
+
+    The same result as :func:`simulate_with_sensitivities` at the same arguments, without
+    integrating the states again (an estimator that accepts a trial point needs its
+    Jacobian there).
+    """
+    path = getattr(trajectory, '_path', None)
+    if path is None:
+        msg = 'this trajectory kept no stage states: simulate it with keep_stages=True'
+        raise DataError(msg)
+    sens = _output_sensitivities(model, path, trajectory.times.size, initial_state_columns, initial_sensitivity)
+    result = Trajectory(trajectory.times, trajectory.states, trajectory.outputs, sens)
+    result._path = path
+    return result
+
+
+def _output_sensitivities(model: PitchPlaneModel, path: _Path, n_rows: int, initial_state_columns: bool,
+                          initial_sensitivity: np.ndarray | None) -> np.ndarray:
+    """d outputs / d (parameters, initial states) at the rows; (n_rows, 2, n_columns)."""
+    dyn, p, steps, u_stage, du_stage = path.dyn, path.p, path.steps, path.u_stage, path.du_stage
+    stage_x, stage_t, h_step, signal = path.stage_x, path.stage_t, path.h_step, path.signal
     # Sensitivities: the exact derivative of the RK4 map, step n: S+ = Phi_n S + Psi_n.
     # Jacobians at all 4 stages of all steps are evaluated in one vectorised call, the
     # per-step Phi, Psi composed with batched matmuls; only S+ = Phi S + Psi is sequential.
@@ -434,7 +496,7 @@ def _integrate(
         d *= 2
     at_rows = np.cumsum(steps) - 1
     n_cols = n_p + (4 if initial_state_columns else 0)
-    sens = np.zeros((times.size, n_x, n_cols))
+    sens = np.zeros((n_rows, n_x, n_cols))
     sens[1:, :, :n_p] = big_q[at_rows]
     if initial_sensitivity is not None:
         sens[0, :, :n_p] = initial_sensitivity
@@ -446,4 +508,4 @@ def _integrate(
     _, d_offset = model.output_offset(p)
     out_sens = np.einsum('ij,njk->nik', c, sens)
     out_sens[:, :, :n_p] += d_offset
-    return Trajectory(times, states, outputs, out_sens)
+    return out_sens
