@@ -9,9 +9,13 @@
    its sensitivity directions at the current fit (projected off the base parameters'),
    then refitted with the effect added twice: warm-started at the current fit, and from
    the user's initial coefficients (the current fit has often bent its coefficients to
-   mimic the effect, and there the effect's direction is flat).  The better refit is
-   judged by the likelihood-ratio statistic for Gaussian errors with an unknown variance
-   per output,
+   mimic the effect, and there the effect's direction is flat).  These screening refits
+   are short (``screen_iterations``); the contenders -- candidates whose screened BIC is
+   within a margin of the best one's -- are then refitted to convergence from where
+   they stopped, so that the effect chosen and its alternatives are judged converged
+   while a wrong effect is not followed along its valley.  The better refit is judged
+   by the likelihood-ratio statistic for Gaussian errors with an unknown variance per
+   output,
 
        LR = sum_o N_o ln(SS_o(base) / SS_o(with effect))  ~  chi^2(k),
 
@@ -55,6 +59,12 @@ __all__ = ['Candidate', 'Diagnosis', 'diagnose', 'diagnosis_summary', 'VERDICTS'
 VERDICTS = ('adequate', 'explained', 'unexplained')
 #: BIC difference below which two candidates are reported as indistinguishable
 BIC_INDISTINGUISHABLE = 2.0
+#: A screened candidate is refitted to convergence when its BIC is within
+#: max(CONTENTION_FLOOR, CONTENTION_FRACTION x (current BIC - best screened BIC)) of the
+#: best screened one's.  On the tests' logs a wrong effect still moved by at most 8 % of
+#: that drop between 10 and 60 iterations (buoyancy_offset on the drag log).
+CONTENTION_FLOOR = 10.0
+CONTENTION_FRACTION = 0.25
 
 
 @dataclass
@@ -200,6 +210,7 @@ def diagnose(
     max_lag: int = 20,
     estimator_options: Mapping[str, object] | None = None,
     segment: float | None = 5.0,
+    screen_iterations: int = 10,
     candidate_iterations: int = 60,
     workers: int = 1,
 ) -> Diagnosis:
@@ -222,10 +233,14 @@ def diagnose(
     segment : seconds, or None
         Records are fitted as consecutive segments of this length, each with its own
         estimated initial state (multiple shooting; :func:`~vehicle_sysid.core.record.split_record`).
+    screen_iterations : int
+        Iteration cap (per continuation stage) of every candidate's screening refits.
+        A wrong effect crawls along a valley for hundreds of iterations; the right one
+        led the screening in every test log.  A candidate that is not a contender is
+        judged where its screening stopped.
     candidate_iterations : int
-        Iteration cap (per continuation stage) of each candidate's refits.  A wrong effect
-        crawls along a valley for hundreds of iterations; the right one converged within
-        60 in every test log.  A capped refit is judged where it stopped.
+        Iteration cap of the refit that finishes each contender (the right effect
+        converged within 60 in every test log).
     workers : int
         Candidates are refitted in this many forked processes (1: in this process).
         Forking copies this process, so effects defined in a script work; use 1 inside
@@ -236,7 +251,8 @@ def diagnose(
         raise SysidError(f'records: need at least one Record, got {"none" if not recs else type(recs[0]).__name__}')
     if not 0 < alpha < 1:
         raise SysidError(f'alpha must be between 0 and 1, got {alpha!r}')
-    for label, value in (('max_effects', max_effects), ('candidate_iterations', candidate_iterations), ('workers', workers)):
+    for label, value in (('max_effects', max_effects), ('screen_iterations', screen_iterations),
+                         ('candidate_iterations', candidate_iterations), ('workers', workers)):
         if not (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
             raise SysidError(f'{label} must be an integer >= 1, got {value!r}')
     for spec in candidates or ():
@@ -278,13 +294,13 @@ def diagnose(
                     effects.extend(make_effect(spec, omega=w) for w in _peak_omegas(current_summary))
                 else:
                     effects.append(make_effect(spec))
-            jobs = [(effect, current, current_model, recs, {**options, 'max_iterations': candidate_iterations}, round_no,
+            jobs = [(effect, current, current_model, recs, {**options, 'max_iterations': screen_iterations}, round_no,
                      base_est.weights, cold_start) for effect in effects if effect.name not in used]
-            if executor is None:
-                round_candidates = [_fit_candidate(*job) for job in jobs]
-            else:
-                round_candidates = [f.result() for f in [executor.submit(_fit_candidate, *job) for job in jobs]]
-            round_candidates = _best_per_effect(round_candidates)
+            round_candidates = _best_per_effect(_run(executor, _fit_candidate, jobs))
+            contenders = _contenders(round_candidates, current_summary.bic)
+            finish = [(c, current, current_model, recs, {**options, 'max_iterations': candidate_iterations}) for c in contenders]
+            finished = {id(c): f for c, f in zip(contenders, _run(executor, _finish_candidate, finish))}
+            round_candidates = [finished.get(id(c), c) for c in round_candidates]
             evidence.extend(round_candidates)
             threshold = alpha / max(len(round_candidates), 1)
             ok = [c for c in round_candidates if c.fit is not None and c.p_value < threshold and c.bic < current_summary.bic]
@@ -294,7 +310,7 @@ def diagnose(
             # Was it the effect, or did the refit just find a better optimum of the current model?
             # Refit the current model from the candidate's values without the effect: if that
             # explains the data as well, the current fit is replaced and the round repeated.
-            rebased = _refit_without(best, current, current_model, recs, {**options, 'max_iterations': candidate_iterations})
+            rebased = _refit_without(best, current, current_model, recs, options, screen_iterations, candidate_iterations)
             if rebased is not None and rebased.cost < current.cost:
                 m2ll_re, _ = _gaussian_terms(rebased, recs)
                 m2ll_best, _ = _gaussian_terms(best.fit, recs)
@@ -322,6 +338,23 @@ def diagnose(
     finally:
         if executor is not None:
             executor.shutdown(cancel_futures=True)
+
+
+def _run(executor: ProcessPoolExecutor | None, function, jobs: list[tuple]) -> list:
+    """``function(*job)`` for every job, in order: in the worker processes, or here."""
+    if executor is None:
+        return [function(*job) for job in jobs]
+    return [f.result() for f in [executor.submit(function, *job) for job in jobs]]
+
+
+def _contenders(candidates: list[Candidate], current_bic: float) -> list[Candidate]:
+    """Screened candidates worth refitting to convergence: BIC near the best screened one's."""
+    fitted = [c for c in candidates if c.fit is not None and math.isfinite(c.bic)]
+    if not fitted:
+        return []
+    best = min(c.bic for c in fitted)
+    margin = max(CONTENTION_FLOOR, CONTENTION_FRACTION * (current_bic - best))
+    return [c for c in fitted if c.bic <= best + margin]
 
 
 def _peak_omegas(summary: Summary) -> list[float]:
@@ -366,11 +399,22 @@ def _with_initial_states(recs: Sequence[Record], states: Sequence[np.ndarray]) -
 
 
 def _refit_without(cand: Candidate, current: FitResult, current_model: PitchPlaneModel, recs: Sequence[Record],
-                   options: Mapping[str, object]) -> FitResult | None:
+                   options: Mapping[str, object], screen_iterations: int, candidate_iterations: int) -> FitResult | None:
+    """The current model refitted from the candidate's values, without its effect.
+
+    Screened like a candidate: finished only when, after ``screen_iterations``, it is
+    within the contention margin of the candidate's cost (otherwise the effect clearly
+    did more than move to a better optimum).
+    """
     values = {n: v for n, v in zip(cand.fit.parameter_names, cand.fit.values) if n in current_model.parameter_names}
     starts = _with_initial_states(recs, cand.fit.initial_states)
     try:
-        return OutputErrorEstimator(current_model, **{**options, 'horizons': None}).fit(starts, current_model.parameter_vector(values))
+        screened = OutputErrorEstimator(current_model, **{**options, 'horizons': None, 'max_iterations': screen_iterations}).fit(
+            starts, current_model.parameter_vector(values))
+        if screened.converged or screened.cost > cand.cost + max(CONTENTION_FLOOR, CONTENTION_FRACTION * (current.cost - cand.cost)):
+            return screened
+        return OutputErrorEstimator(current_model, **{**options, 'horizons': None, 'max_iterations': candidate_iterations}).fit(
+            _with_initial_states(recs, screened.initial_states), screened.values)
     except SysidError:
         return None
 
@@ -405,8 +449,7 @@ def _fit_candidate(effect: Effect, current: FitResult, current_model: PitchPlane
     except SysidError:
         corr = float('nan')
     cand = Candidate(effect.name, names, corr, float('nan'), 1.0, float('nan'), float('nan'), round_no, None, effect)
-    # what was free in the current fit stays free, and the effect's parameters join it
-    free = [*(n for n in current.free if n in current_model.parameter_names), *names]
+    free = _free_with(effect, current, current_model)
     fits, errors = [], []
     warm = model.parameter_vector(dict(zip(current.parameter_names, current.values)))
     try:
@@ -427,6 +470,25 @@ def _fit_candidate(effect: Effect, current: FitResult, current_model: PitchPlane
         _judge(cand, min(fits, key=lambda f: f.cost), current, recs)
     else:
         cand.message = '; '.join(errors)
+    return cand
+
+
+def _free_with(effect: Effect, current: FitResult, current_model: PitchPlaneModel) -> list[str]:
+    """What was free in the current fit stays free, and the effect's parameters join it."""
+    return [*(n for n in current.free if n in current_model.parameter_names), *effect.parameter_names]
+
+
+def _finish_candidate(cand: Candidate, current: FitResult, current_model: PitchPlaneModel, recs: Sequence[Record],
+                      options: Mapping[str, object]) -> Candidate:
+    """Refit a screened candidate to convergence from where its screening stopped."""
+    model = current_model.with_effects([cand.effect])
+    try:
+        fit = OutputErrorEstimator(model, **{**options, 'horizons': None, 'free': _free_with(cand.effect, current, current_model)}).fit(
+            _with_initial_states(recs, cand.fit.initial_states), cand.fit.values)
+    except SysidError:
+        return cand  # judged where the screening stopped
+    if fit.cost <= cand.cost:
+        _judge(cand, fit, current, recs)
     return cand
 
 

@@ -36,7 +36,7 @@ import numpy as np
 from .errors import DataError, ModelError, SimulationDiverged
 from .model import PitchPlaneModel
 from .record import Record
-from .simulation import HOLDS, InputSignal, Trajectory, simulate, simulate_with_sensitivities, with_sensitivities
+from .simulation import HOLDS, InputSignal, Trajectory, simulate, with_sensitivities
 
 __all__ = ['OutputErrorEstimator', 'FitResult', 'STEP_RULES', 'INITIAL_STATE_NAMES', 'fit_percent', 'paper_weights']
 
@@ -488,23 +488,23 @@ class OutputErrorEstimator:
                     # an unphysical trial is rejected like a divergent one
                     raise _Unphysical(why)
             reuse = jacobian and last_trial['theta'] is not None and np.array_equal(last_trial['theta'], theta)
-            res_parts, jac_parts, trajs = [], [], []
+            if reuse:
+                trajs = last_trial['trajectories']
+            else:
+                trajs = []
+                for rec_no, (rec, x0) in enumerate(zip(recs, x0s)):
+                    n_sims += 1
+                    full_x0, _ = model.initial_state_with_sensitivity(x0, float(rec.elevator[0]), starts_after[rec_no], p)
+                    trajs.append(simulate(model, p, rec.time, rec.elevator, full_x0, max_step=self.max_step, hold=self.hold,
+                                          command_history=histories[rec_no], keep_stages=True))
+            if jacobian:
+                d_x0s = [model.initial_state_with_sensitivity(x0, float(rec.elevator[0]), after, p)[1]
+                         for rec, x0, after in zip(recs, x0s, starts_after)]
+                trajs = with_sensitivities(model, trajs, initial_state_columns=[bool(e) for e in est_states],
+                                           initial_sensitivities=[d if d.any() else None for d in d_x0s])
+            res_parts, jac_parts = [], []
             pos = free_idx.size
-            for rec_no, (rec, x0, mask, e) in enumerate(zip(recs, x0s, masks, est_states)):
-                full_x0, d_x0 = model.initial_state_with_sensitivity(x0, float(rec.elevator[0]), starts_after[rec_no], p)
-                kw = dict(max_step=self.max_step, hold=self.hold, command_history=histories[rec_no])
-                d_x0 = d_x0 if d_x0.any() else None
-                if reuse:
-                    tr = with_sensitivities(model, last_trial['trajectories'][rec_no], initial_state_columns=bool(e),
-                                            initial_sensitivity=d_x0)
-                elif jacobian:
-                    n_sims += 1
-                    tr = simulate_with_sensitivities(model, p, rec.time, rec.elevator, full_x0, initial_state_columns=bool(e),
-                                                     initial_sensitivity=d_x0, **kw)
-                else:
-                    n_sims += 1
-                    tr = simulate(model, p, rec.time, rec.elevator, full_x0, keep_stages=True, **kw)
-                trajs.append(tr)
+            for rec, tr, mask, e in zip(recs, trajs, masks, est_states):
                 diff = (tr.outputs - rec.measurements) * sqrt_w
                 res_parts.append(diff[mask])
                 if jacobian:

@@ -353,23 +353,23 @@ class ModelAtParameters:
             return None
         return self._fin_offset
 
-    def scalar_effect_terms(self) -> tuple[list, object] | None:
-        """Plain-float force functions f(t, chi, theta, q, delta) -> (heave, pitch) and the
-        servo function g(u, s) -> d fin/dt (or None) of this model's effects, for the
-        unrolled RK4; None when some effect lacks its scalar twin."""
+    def scalar_effect_terms(self) -> tuple[list, tuple | None] | None:
+        """The plain-float twins of this model's effects with their parameters, for the
+        unrolled RK4: forces as [(f, p)] with f(t, chi, theta, q, delta, p) -> (heave, pitch),
+        the servo as (g, p) with g(u, s, p) -> d fin/dt, or None.  None when some effect
+        lacks its scalar twin.  (Bound methods and tuples, not closures: one call less per
+        stage, which is measurable in the RK4 loop.)"""
         forces = []
         for e, pe, _ in self._force_effects:
             if not e.has_scalar_twin('forces'):
                 return None
-            pt = tuple(float(a) for a in pe)
-            forces.append(lambda t, c, th, q, d, e=e, pt=pt: e.scalar_forces(t, c, th, q, d, pt))
+            forces.append((e.scalar_forces, tuple(float(a) for a in pe)))
         servo = None
         if self._servo_effect is not None:
             e, pe, _ = self._servo_effect
             if not e.has_scalar_twin('servo'):
                 return None
-            pt = tuple(float(a) for a in pe)
-            servo = lambda u, s, e=e, pt=pt: e.scalar_servo(u, s, pt)  # noqa: E731
+            servo = (e.scalar_servo, tuple(float(a) for a in pe))
         return forces, servo
 
     @property

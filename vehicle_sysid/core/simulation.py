@@ -197,8 +197,14 @@ def _step_grid(times: np.ndarray, steps: np.ndarray) -> tuple[np.ndarray, np.nda
     """Per RK4 step: its size h (s), its start time (s) and the log interval (row) it lies in."""
     rows = np.repeat(np.arange(steps.size), steps)
     h_step = np.repeat(np.diff(times) / steps, steps)
-    t_step = times[rows] + h_step * np.concatenate([np.arange(n) for n in steps])
+    t_step = times[rows] + h_step * _step_in_row(steps, rows)
     return h_step, t_step, rows
+
+
+def _step_in_row(steps: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """0, 1, ... steps[i] - 1 for each log interval i, concatenated (as floats)."""
+    first = np.cumsum(steps) - steps
+    return (np.arange(rows.size) - first[rows]).astype(float)
 
 
 def _stage_inputs(elevator: np.ndarray, steps: np.ndarray, linear: bool) -> np.ndarray:
@@ -206,7 +212,7 @@ def _stage_inputs(elevator: np.ndarray, steps: np.ndarray, linear: bool) -> np.n
     rows = np.repeat(np.arange(steps.size), steps)
     if not linear:
         return np.repeat(elevator[rows][:, None], 3, axis=1)
-    k = np.concatenate([np.arange(n) for n in steps]).astype(float)
+    k = _step_in_row(steps, rows)
     n_sub = steps[rows].astype(float)
     u0, du = elevator[rows], (elevator[rows + 1] - elevator[rows])
     frac = np.stack([k / n_sub, (k + 0.5) / n_sub, (k + 1) / n_sub], axis=1)
@@ -315,7 +321,8 @@ def _integrate_states_scalar_effects(
     Same arithmetic as the vectorised right-hand side; a fifth component is the servo
     state when there is one (otherwise carried as a dummy).
     """
-    forces, servo = terms
+    forces, servo_term = terms
+    servo, servo_p = servo_term if servo_term is not None else (None, ())
     (g0, g1, g2, g3), (d0, d1), (n0, n1, n2, n3) = dyn.base_constants()
     offset = dyn.fin_offset
     v = dyn.model.vehicle
@@ -329,41 +336,47 @@ def _integrate_states_scalar_effects(
         st, ct = sin(th), cos(th)
         h1 = mzg * q * q + wb * ct
         h2 = -mzg * c * q - wzg * st - wxg * ct
-        for force in forces:
-            fz, fm = force(t, c, th, q, delta)
+        for force, pf in forces:
+            fz, fm = force(t, c, th, q, delta, pf)
             h1 += fz
             h2 += fm
         return (g0 * c + g1 * q + d0 * delta + n0 * h1 + n1 * h2, q,
                 g2 * c + g3 * q + d1 * delta + n2 * h1 + n3 * h2, -gam * st + c * ct,
-                servo(u, s) if has_servo else 0.0)
+                servo(u, s, servo_p) if has_servo else 0.0)
 
     states = np.empty((times.size, n_x))
     states[0] = x0
-    x = [float(a) for a in x0] + ([] if has_servo else [0.0])
+    c, th, q, xi = (float(a) for a in x0[:4])
+    s = float(x0[4]) if has_servo else 0.0
     chi_lim, th_lim, q_lim = lim['chi'], lim['theta'], lim['q']
     row_end_list = row_end.tolist()
     stage_list: list = []
     row = 0
     hs, ts, us = h_step.tolist(), t_step.tolist(), u_stage.tolist()
+    # written out per state: zip/tuple comprehensions cost more than the arithmetic here
     for j in range(len(hs)):
         h, t = hs[j], ts[j]
+        h2 = h / 2
         ua, um, ub = us[j]
-        x1 = tuple(x)
-        k1 = f(t, *x1, ua)
-        x2 = tuple(a + h / 2 * b for a, b in zip(x1, k1))
-        k2 = f(t + h / 2, *x2, um)
-        x3 = tuple(a + h / 2 * b for a, b in zip(x1, k2))
-        k3 = f(t + h / 2, *x3, um)
-        x4 = tuple(a + h * b for a, b in zip(x1, k3))
-        k4 = f(t + h, *x4, ub)
+        a0, a1, a2, a3, a4 = f(t, c, th, q, xi, s, ua)
+        x2 = (c + h2 * a0, th + h2 * a1, q + h2 * a2, xi + h2 * a3, s + h2 * a4)
+        b0, b1, b2, b3, b4 = f(t + h2, *x2, um)
+        x3 = (c + h2 * b0, th + h2 * b1, q + h2 * b2, xi + h2 * b3, s + h2 * b4)
+        e0, e1, e2, e3, e4 = f(t + h2, *x3, um)
+        x4 = (c + h * e0, th + h * e1, q + h * e2, xi + h * e3, s + h * e4)
+        g0_, g1_, g2_, g3_, g4_ = f(t + h, *x4, ub)
         if keep_stages:
-            stage_list.append((x1[:n_x], x2[:n_x], x3[:n_x], x4[:n_x]))
+            stage_list.append(((c, th, q, xi, s)[:n_x], x2[:n_x], x3[:n_x], x4[:n_x]))
         w = h / 6
-        x = [a + w * (b1 + 2 * b2 + 2 * b3 + b4) for a, b1, b2, b3, b4 in zip(x1, k1, k2, k3, k4)]
+        c += w * (a0 + 2 * b0 + 2 * e0 + g0_)
+        th += w * (a1 + 2 * b1 + 2 * e1 + g1_)
+        q += w * (a2 + 2 * b2 + 2 * e2 + g2_)
+        xi += w * (a3 + 2 * b3 + 2 * e3 + g3_)
+        s += w * (a4 + 2 * b4 + 2 * e4 + g4_)
         if j + 1 == row_end_list[row]:
             row += 1
-            states[row] = x[:n_x]
-            if not (abs(x[0]) <= chi_lim and abs(x[1]) <= th_lim and abs(x[2]) <= q_lim and abs(x[3]) < math.inf):
+            states[row] = (c, th, q, xi, s)[:n_x]
+            if not (abs(c) <= chi_lim and abs(th) <= th_lim and abs(q) <= q_lim and abs(xi) < math.inf):
                 _check_limits(states[row], float(times[row]), lim, names)
     stage_x = np.array(stage_list) if keep_stages else None
     return states, stage_x, stage_t, h_step
@@ -429,45 +442,75 @@ def _integrate(
     if keep:
         trajectory._path = _Path(dyn, np.array(p, dtype=float), steps, u_stage, du_stage, stage_x, stage_t, h_step, signal)
     if sensitivities:
-        trajectory.output_sensitivities = _output_sensitivities(model, trajectory._path, times.size, initial_state_columns,
-                                                                initial_sensitivity)
+        trajectory.output_sensitivities = _output_sensitivities(model, [trajectory._path], [times.size], [initial_state_columns],
+                                                                [initial_sensitivity])[0]
     return trajectory
 
 
 def with_sensitivities(
     model: PitchPlaneModel,
-    trajectory: Trajectory,
+    trajectories: Sequence[Trajectory],
     *,
-    initial_state_columns: bool = False,
-    initial_sensitivity: np.ndarray | None = None,
-) -> Trajectory:
-    """The sensitivities of a trajectory simulated with ``simulate(..., keep_stages=True)``.
+    initial_state_columns: bool | Sequence[bool] = False,
+    initial_sensitivities: Sequence[np.ndarray | None] | None = None,
+) -> list[Trajectory]:
+    """The sensitivities of trajectories simulated with ``simulate(..., keep_stages=True)``.
 
-    The same result as :func:`simulate_with_sensitivities` at the same arguments, without
+    The same results as :func:`simulate_with_sensitivities` at the same arguments, without
     integrating the states again (an estimator that accepts a trial point needs its
-    Jacobian there).
+    Jacobian there), and for several trajectories of one model at one parameter vector
+    (the segments of a log) in one vectorised pass.
+
+    Parameters
+    ----------
+    trajectories : sequence of Trajectory
+        Simulated with ``keep_stages=True`` at the same parameters.
+    initial_state_columns : bool or one per trajectory
+    initial_sensitivities : one (n_states, n_parameters) array or None per trajectory
     """
-    path = getattr(trajectory, '_path', None)
-    if path is None:
-        msg = 'this trajectory kept no stage states: simulate it with keep_stages=True'
+    trajectories = list(trajectories)
+    paths = [getattr(tr, '_path', None) for tr in trajectories]
+    if any(path is None for path in paths):
+        msg = 'a trajectory kept no stage states: simulate it with keep_stages=True'
         raise DataError(msg)
-    sens = _output_sensitivities(model, path, trajectory.times.size, initial_state_columns, initial_sensitivity)
-    result = Trajectory(trajectory.times, trajectory.states, trajectory.outputs, sens)
-    result._path = path
+    if any(not np.array_equal(path.p, paths[0].p) for path in paths):
+        msg = 'trajectories simulated at different parameters: give them one at a time'
+        raise DataError(msg)
+    columns = [initial_state_columns] * len(paths) if isinstance(initial_state_columns, bool) else list(initial_state_columns)
+    starts = [None] * len(paths) if initial_sensitivities is None else list(initial_sensitivities)
+    if len(columns) != len(paths) or len(starts) != len(paths):
+        msg = f'{len(paths)} trajectories, {len(columns)} initial_state_columns, {len(starts)} initial_sensitivities'
+        raise DataError(msg)
+    sens = _output_sensitivities(model, paths, [tr.times.size for tr in trajectories], columns, starts)
+    result = []
+    for tr, path, s in zip(trajectories, paths, sens):
+        out = Trajectory(tr.times, tr.states, tr.outputs, s)
+        out._path = path
+        result.append(out)
     return result
 
 
-def _output_sensitivities(model: PitchPlaneModel, path: _Path, n_rows: int, initial_state_columns: bool,
-                          initial_sensitivity: np.ndarray | None) -> np.ndarray:
-    """d outputs / d (parameters, initial states) at the rows; (n_rows, 2, n_columns)."""
-    dyn, p, steps, u_stage, du_stage = path.dyn, path.p, path.steps, path.u_stage, path.du_stage
-    stage_x, stage_t, h_step, signal = path.stage_x, path.stage_t, path.h_step, path.signal
+def _output_sensitivities(model: PitchPlaneModel, paths: Sequence[_Path], n_rows: Sequence[int],
+                          initial_state_columns: Sequence[bool], initial_sensitivities: Sequence[np.ndarray | None]) -> list[np.ndarray]:
+    """d outputs / d (parameters, initial states) at the rows of each path; (n_rows, 2, n_columns) each.
+
+    The paths share the model and parameters; their steps are evaluated together, which
+    for the 5-s segments of a log saves most of NumPy's per-call overhead.
+    """
+    dyn, p, signal = paths[0].dyn, paths[0].p, paths[0].signal
     # Sensitivities: the exact derivative of the RK4 map, step n: S+ = Phi_n S + Psi_n.
     # Jacobians at all 4 stages of all steps are evaluated in one vectorised call, the
     # per-step Phi, Psi composed with batched matmuls; only S+ = Phi S + Psi is sequential.
-    n_steps, n_x, n_p = h_step.size, model.n_states, model.n_parameters
-    u4 = u_stage[:, [0, 1, 1, 2]]
-    du4 = None if du_stage is None else du_stage[:, [0, 1, 1, 2]].reshape(-1, n_p)
+    n_x, n_p = model.n_states, model.n_parameters
+    h_step = np.concatenate([path.h_step for path in paths])
+    stage_t = np.concatenate([path.stage_t for path in paths])
+    stage_x = np.concatenate([path.stage_x for path in paths])
+    n_steps = h_step.size
+    u4 = np.concatenate([path.u_stage for path in paths])[:, [0, 1, 1, 2]]
+    du4 = None
+    if paths[0].du_stage is not None:
+        du4 = np.concatenate([path.du_stage for path in paths])[:, [0, 1, 1, 2]].reshape(-1, n_p)
+    # the evaluation does not read the signal (a reshaped command arrives as u4, du4)
     _, a, b, _ = dyn.evaluate(stage_t.ravel(), stage_x.reshape(-1, n_x), u4.ravel(), signal, du_dp=du4)
     a = a.reshape(n_steps, 4, n_x, n_x)
     b = b.reshape(n_steps, 4, n_x, n_p)
@@ -484,28 +527,39 @@ def _output_sensitivities(model: PitchPlaneModel, path: _Path, n_rows: int, init
     phi = eye + h / 6 * (p1 + 2 * p2 + 2 * p3 + p4)
     psi = h / 6 * (q1 + 2 * q2 + 2 * q3 + q4)
 
+    # One row per path, padded with identity maps (they leave a prefix unchanged).
+    counts = [path.h_step.size for path in paths]
+    longest = max(counts)
+    big_p = np.broadcast_to(eye, (len(paths), longest, n_x, n_x)).copy()
+    big_q = np.zeros((len(paths), longest, n_x, n_p))
+    first = 0
+    for k, n in enumerate(counts):
+        big_p[k, :n], big_q[k, :n] = phi[first:first + n], psi[first:first + n]
+        first += n
     # Prefix-compose the affine step maps (Hillis-Steele scan, log2(n_steps) batched
     # matmuls instead of n_steps small ones): after the scan, S_after_step_j = P_j S_0 + Q_j.
-    big_p, big_q = phi, psi
     d = 1
-    while d < n_steps:
+    while d < longest:
         new_q = big_q.copy()
-        new_q[d:] = big_p[d:] @ big_q[:-d] + big_q[d:]
-        big_p = np.concatenate([big_p[:d], big_p[d:] @ big_p[:-d]])
+        new_q[:, d:] = big_p[:, d:] @ big_q[:, :-d] + big_q[:, d:]
+        big_p = np.concatenate([big_p[:, :d], big_p[:, d:] @ big_p[:, :-d]], axis=1)
         big_q = new_q
         d *= 2
-    at_rows = np.cumsum(steps) - 1
-    n_cols = n_p + (4 if initial_state_columns else 0)
-    sens = np.zeros((n_rows, n_x, n_cols))
-    sens[1:, :, :n_p] = big_q[at_rows]
-    if initial_sensitivity is not None:
-        sens[0, :, :n_p] = initial_sensitivity
-        sens[1:, :, :n_p] += big_p[at_rows] @ initial_sensitivity
-    if initial_state_columns:
-        sens[0, :4, n_p:] = np.eye(4)
-        sens[1:, :, n_p:] = big_p[at_rows][:, :, :4]
     c = model.output_state_jacobian()
     _, d_offset = model.output_offset(p)
-    out_sens = np.einsum('ij,njk->nik', c, sens)
-    out_sens[:, :, :n_p] += d_offset
-    return out_sens
+    result = []
+    for k, (path, rows, columns, start) in enumerate(zip(paths, n_rows, initial_state_columns, initial_sensitivities)):
+        at_rows = np.cumsum(path.steps) - 1
+        n_cols = n_p + (4 if columns else 0)
+        sens = np.zeros((rows, n_x, n_cols))
+        sens[1:, :, :n_p] = big_q[k, at_rows]
+        if start is not None:
+            sens[0, :, :n_p] = start
+            sens[1:, :, :n_p] += big_p[k, at_rows] @ start
+        if columns:
+            sens[0, :4, n_p:] = np.eye(4)
+            sens[1:, :, n_p:] = big_p[k, at_rows][:, :, :4]
+        out_sens = c @ sens
+        out_sens[:, :, :n_p] += d_offset
+        result.append(out_sens)
+    return result
