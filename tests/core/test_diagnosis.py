@@ -49,6 +49,7 @@ def test_an_undeclared_effect_is_named_first_explains_the_residual_and_is_recove
     assert d.verdict == 'explained', [(c.name, c.statistic, c.message) for c in d.candidates]
     assert d.effect == name
     assert d.alternatives[name] == []  # and no other candidate explains the data as well
+    assert d.final.converged, d.final.message  # the chosen effect's refit was finished, not left at its screening
     assert not d.before.white  # the base model's residual shows it
     assert d.after.white  # Ljung-Box p >= 2.5 % on each output (5 % over the two)
     n_cells = record.n_measurements
@@ -136,6 +137,8 @@ def test_bad_arguments_are_named(table1_exact):
         diagnose(table1_exact, alpha=1.5)
     with pytest.raises(SysidError, match='max_effects must be an integer >= 1, got 0'):
         diagnose(table1_exact, max_effects=0)
+    with pytest.raises(SysidError, match='screen_iterations must be an integer >= 1, got 2.5'):
+        diagnose(table1_exact, screen_iterations=2.5)
     with pytest.raises(SysidError, match='records: need at least one Record, got none'):
         diagnose([])
     with pytest.raises(SysidError, match="unknown effect 'waves'"):

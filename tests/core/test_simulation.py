@@ -4,7 +4,7 @@ import pytest
 from vehicle_sysid.core.errors import DataError, SimulationDiverged
 from vehicle_sysid.core.linear import trim
 from vehicle_sysid.core.model import PitchPlaneModel
-from vehicle_sysid.core.simulation import simulate, simulate_with_sensitivities
+from vehicle_sysid.core.simulation import simulate, simulate_with_sensitivities, with_sensitivities
 
 TIMES = np.arange(0, 5.0001, 0.05)
 ELEVATOR = 0.0305 + 0.005 * np.sin(2 * TIMES)
@@ -68,3 +68,36 @@ def test_bad_inputs_are_named(model, p_true):
         simulate(model, p_true, np.array([0.0, 1.0, 1.0]), np.zeros(3), np.zeros(4))
     with pytest.raises(DataError, match='hold must be one of'):
         simulate(model, p_true, TIMES, ELEVATOR, np.zeros(4), hold='cubic')
+
+
+def test_sensitivities_of_several_kept_trajectories_equal_one_at_a_time():
+    # segments of unequal length, a servo (5 states, a started servo's d x0 / d p) and
+    # initial-state columns on some only: the batched pass must pad and split exactly
+    from vehicle_sysid.core.effects import make_effect
+
+    model = PitchPlaneModel(effects=[make_effect('actuator_lag'), make_effect('quadratic_drag')])
+    p = model.parameter_vector({'tau_servo': 0.15, 'Z_wabsw': -0.5, 'M_qabsq': -0.02})
+    x0 = model.initial_state(trim(model, p).state[:4], ELEVATOR[0])
+    spans = [(TIMES, ELEVATOR), (TIMES[:37], ELEVATOR[:37] + 0.01), (TIMES[:2], ELEVATOR[:2])]
+    columns = [True, False, True]
+    start = np.zeros((model.n_states, model.n_parameters))
+    start[4, model.index('tau_servo')] = 0.3
+    starts = [None, start, None]
+    kept = [simulate(model, p, t, u, x0, keep_stages=True) for t, u in spans]
+    batched = with_sensitivities(model, kept, initial_state_columns=columns, initial_sensitivities=starts)
+    for (t, u), col, s, tr in zip(spans, columns, starts, batched):
+        one = simulate_with_sensitivities(model, p, t, u, x0, initial_state_columns=col, initial_sensitivity=s)
+        np.testing.assert_array_equal(tr.outputs, one.outputs)
+        np.testing.assert_allclose(tr.output_sensitivities, one.output_sensitivities, rtol=1e-12, atol=1e-14)
+
+
+def test_sensitivities_need_kept_stages_at_one_parameter_vector(model, p_true):
+    x0 = trim(model, p_true).state
+    plain = simulate(model, p_true, TIMES, ELEVATOR, x0)
+    with pytest.raises(DataError, match='kept no stage states: simulate it with keep_stages=True'):
+        with_sensitivities(model, [plain])
+    other = p_true.copy()
+    other[0] *= 1.01
+    kept = [simulate(model, q, TIMES, ELEVATOR, x0, keep_stages=True) for q in (p_true, other)]
+    with pytest.raises(DataError, match='different parameters'):
+        with_sensitivities(model, kept)

@@ -61,10 +61,13 @@ VERDICTS = ('adequate', 'explained', 'unexplained')
 BIC_INDISTINGUISHABLE = 2.0
 #: A screened candidate is refitted to convergence when its BIC is within
 #: max(CONTENTION_FLOOR, CONTENTION_FRACTION x (current BIC - best screened BIC)) of the
-#: best screened one's.  On the tests' logs a wrong effect still moved by at most 8 % of
-#: that drop between 10 and 60 iterations (buoyancy_offset on the drag log).
+#: best screened one's.  The floor is Kass and Raftery's "very strong" BIC difference.
+#: Measured on the tests' seven logs (seed 3, 49 candidates, 5 against 60 iterations):
+#: a wrong effect's BIC moved by up to 0.80 of that drop (actuator_lag on the buoyancy
+#: log, 2.28 drops behind after screening), but none overtook the best screened one;
+#: the nearest ended 0.40 drops behind (actuator_lag on the pitch-bias log).
 CONTENTION_FLOOR = 10.0
-CONTENTION_FRACTION = 0.25
+CONTENTION_FRACTION = 0.5
 
 
 @dataclass
@@ -210,8 +213,8 @@ def diagnose(
     max_lag: int = 20,
     estimator_options: Mapping[str, object] | None = None,
     segment: float | None = 5.0,
-    screen_iterations: int = 10,
-    candidate_iterations: int = 60,
+    screen_iterations: int = 5,
+    candidate_iterations: int = 100,
     workers: int = 1,
 ) -> Diagnosis:
     """Fit, test the residual, and trace a non-white residual to library effects.
@@ -239,8 +242,8 @@ def diagnose(
         led the screening in every test log.  A candidate that is not a contender is
         judged where its screening stopped.
     candidate_iterations : int
-        Iteration cap of the refit that finishes each contender (the right effect
-        converged within 60 in every test log).
+        Iteration cap of the refit that finishes each contender (the chosen effect's
+        refit converged within it in every test log; elevator_bias took 62).
     workers : int
         Candidates are refitted in this many forked processes (1: in this process).
         Forking copies this process, so effects defined in a script work; use 1 inside
@@ -353,8 +356,12 @@ def _contenders(candidates: list[Candidate], current_bic: float) -> list[Candida
     if not fitted:
         return []
     best = min(c.bic for c in fitted)
-    margin = max(CONTENTION_FLOOR, CONTENTION_FRACTION * (current_bic - best))
-    return [c for c in fitted if c.bic <= best + margin]
+    return [c for c in fitted if _in_contention(c.bic, best, current_bic)]
+
+
+def _in_contention(value: float, best: float, reference: float) -> bool:
+    """Is a screened fit's value (BIC or -2 log L) close enough to the best one's to be finished?"""
+    return value <= best + max(CONTENTION_FLOOR, CONTENTION_FRACTION * (reference - best))
 
 
 def _peak_omegas(summary: Summary) -> list[float]:
@@ -402,16 +409,16 @@ def _refit_without(cand: Candidate, current: FitResult, current_model: PitchPlan
                    options: Mapping[str, object], screen_iterations: int, candidate_iterations: int) -> FitResult | None:
     """The current model refitted from the candidate's values, without its effect.
 
-    Screened like a candidate: finished only when, after ``screen_iterations``, it is
-    within the contention margin of the candidate's cost (otherwise the effect clearly
-    did more than move to a better optimum).
-    """
+    Screened like a candidate: finished only when, after ``screen_iterations``, its
+    -2 log-likelihood is within the contention margin of the candidate's (otherwise the
+    effect clearly did more than move the fit to a better optimum)."""
     values = {n: v for n, v in zip(cand.fit.parameter_names, cand.fit.values) if n in current_model.parameter_names}
     starts = _with_initial_states(recs, cand.fit.initial_states)
     try:
         screened = OutputErrorEstimator(current_model, **{**options, 'horizons': None, 'max_iterations': screen_iterations}).fit(
             starts, current_model.parameter_vector(values))
-        if screened.converged or screened.cost > cand.cost + max(CONTENTION_FLOOR, CONTENTION_FRACTION * (current.cost - cand.cost)):
+        m2ll_screened, m2ll_cand, m2ll_current = (_gaussian_terms(f, recs)[0] for f in (screened, cand.fit, current))
+        if screened.converged or not _in_contention(m2ll_screened, m2ll_cand, m2ll_current):
             return screened
         return OutputErrorEstimator(current_model, **{**options, 'horizons': None, 'max_iterations': candidate_iterations}).fit(
             _with_initial_states(recs, screened.initial_states), screened.values)
