@@ -16,7 +16,7 @@ from vehicle_sysid.core.coefficients import COEFFICIENT_NAMES, INERTIA_NAMES, SE
 from vehicle_sysid.core.diagnosis import diagnose, diagnosis_summary
 from vehicle_sysid.core.effect_base import Effect
 from vehicle_sysid.core.effects import EFFECT_LIBRARY, VISIBLE_EXAMPLES, make_effect
-from vehicle_sysid.core.errors import SysidError
+from vehicle_sysid.core.errors import SimulationDiverged, SysidError
 from vehicle_sysid.core.excitation import make_excitation
 from vehicle_sysid.core.model import PitchPlaneModel
 from vehicle_sysid.core.record import split_record
@@ -154,3 +154,11 @@ def test_segments_cover_every_row_once(table1_exact):
     times, values = parts[2].extra['command_history']
     np.testing.assert_array_equal(times, table1_exact.time[: times.size])
     assert times[-1] == parts[2].time[-1]
+
+
+@pytest.mark.parametrize('workers', [1, 2])
+def test_a_divergent_start_is_the_same_error_in_a_worker(table1_exact, workers):
+    # with two workers the base fit runs in a worker process: its error must cross intact
+    with pytest.raises(SimulationDiverged, match=r'initial parameter set diverges \(simulation diverged at t = ') as info:
+        diagnose(table1_exact, initial={**SEED_TRUE, 'M_w': 0.2}, estimator_options={'weights': (25.0, 1.0)}, workers=workers)
+    assert info.value.time > 0 and info.value.state_name in ('chi', 'theta', 'q')

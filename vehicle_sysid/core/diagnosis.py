@@ -38,7 +38,7 @@ from __future__ import annotations
 
 import math
 import multiprocessing
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass, field
 from typing import Mapping, Sequence
 
@@ -273,36 +273,55 @@ def diagnose(
         initial = dict(zip(first.parameter_names, first.values))
         recs = _with_initial_states(recs, first.initial_states)
     base_est = OutputErrorEstimator(base_model, **options)
-    base = base_est.fit(recs, initial)
-    before = _summary(base, recs, max_lag, alpha)
     pool = list(candidates) if candidates is not None else list(EFFECT_LIBRARY)
-    if before.white:
-        return Diagnosis('adequate', [], base, base, before, before, [], base_model, recs)
-
+    screen = {**options, 'max_iterations': screen_iterations}
     # forked workers copy this process (effects defined in a script included)
     executor = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context('fork')) if workers > 1 else None
     try:
+        early_cold: dict[str, Future] = {}
+        if executor is None:
+            base = base_est.fit(recs, initial)
+        else:
+            # The refits from the user's start do not need the base fit: they run beside it.
+            # (Not the periodic disturbance: its frequency comes from the base residual.)
+            base_future = executor.submit(_fit, base_est, recs, initial)
+            if cold_start is not None:
+                for effect in _candidate_effects([s for s in pool if s != 'periodic_disturbance'], None, set()):
+                    early_cold[effect.name] = executor.submit(_cold_refit, effect, base_model, {}, recs, screen,
+                                                              [*base_est.free, *effect.parameter_names], cold_start)
+            base = base_future.result()
+        before = _summary(base, recs, max_lag, alpha)
+        if before.white:
+            return Diagnosis('adequate', [], base, base, before, before, [], base_model, recs)
+
         chosen: list[Effect] = []
         alternatives: dict[str, list[str]] = {}
         evidence: list[Candidate] = []
         current, current_model, current_summary = base, base_model, before
         for round_no in range(1, max_effects + 1):
-            used = {e.name for e in chosen}
-            effects = []
-            for spec in pool:
-                if isinstance(spec, Effect):
-                    effects.append(spec)
-                elif spec == 'periodic_disturbance':
-                    # one start per output's spectral peak; the better fit stands for the effect
-                    effects.extend(make_effect(spec, omega=w) for w in _peak_omegas(current_summary))
-                else:
-                    effects.append(make_effect(spec))
-            jobs = [(effect, current, current_model, recs, {**options, 'max_iterations': screen_iterations}, round_no,
-                     base_est.weights, cold_start) for effect in effects if effect.name not in used]
-            round_candidates = _best_per_effect(_run(executor, _fit_candidate, jobs))
+            effects = _candidate_effects(pool, current_summary, {e.name for e in chosen})
+            kept = [n for n in current.free if n in current_model.parameter_names]
+            earlier = {n: v for n, v in zip(current.parameter_names, current.values) if n not in base_model.parameter_names}
+            warm_jobs = [(e, current, current_model, recs, screen, [*kept, *e.parameter_names], base_est.weights) for e in effects]
+            warm = _submit(executor, _warm_refit, warm_jobs)
+            if cold_start is None:
+                cold = [None] * len(effects)
+            else:
+                # the early ones only while the current fit is the base fit they were started beside
+                reuse = round_no == 1 and current is base
+                cold = [early_cold[e.name] if reuse and e.name in early_cold and early_cold[e.name] is not None
+                        else _submit(executor, _cold_refit, [(e, current_model, earlier, recs, screen, [*kept, *e.parameter_names],
+                                                              cold_start)])[0] for e in effects]
+            early_cold = {name: None for name in early_cold}  # used once
+            round_candidates = []
+            for effect, w, c in zip(effects, warm, cold):
+                corr, warm_fit = _result(w)
+                outcomes = [warm_fit] + ([] if c is None else [_result(c)])
+                round_candidates.append(_candidate_from(effect, round_no, corr, outcomes, current, recs))
+            round_candidates = _best_per_effect(round_candidates)
             contenders = _contenders(round_candidates, current_summary.bic)
             finish = [(c, current, current_model, recs, {**options, 'max_iterations': candidate_iterations}) for c in contenders]
-            finished = {id(c): f for c, f in zip(contenders, _run(executor, _finish_candidate, finish))}
+            finished = {id(c): _result(f) for c, f in zip(contenders, _submit(executor, _finish_candidate, finish))}
             round_candidates = [finished.get(id(c), c) for c in round_candidates]
             evidence.extend(round_candidates)
             threshold = alpha / max(len(round_candidates), 1)
@@ -340,14 +359,38 @@ def diagnose(
         return Diagnosis(verdict, chosen, base, current, before, current_summary, evidence, current_model, recs, alternatives)
     finally:
         if executor is not None:
-            executor.shutdown(cancel_futures=True)
+            # without waiting for refits started beside the base fit (a white residual needs none)
+            executor.shutdown(wait=False, cancel_futures=True)
 
 
-def _run(executor: ProcessPoolExecutor | None, function, jobs: list[tuple]) -> list:
-    """``function(*job)`` for every job, in order: in the worker processes, or here."""
+def _submit(executor: ProcessPoolExecutor | None, function, jobs: list[tuple]) -> list:
+    """``function(*job)`` for every job: futures of the worker processes, or (no executor) the results."""
     if executor is None:
         return [function(*job) for job in jobs]
-    return [f.result() for f in [executor.submit(function, *job) for job in jobs]]
+    return [executor.submit(function, *job) for job in jobs]
+
+
+def _result(outcome):
+    """The value of a future from :func:`_submit`, or the value itself."""
+    return outcome.result() if isinstance(outcome, Future) else outcome
+
+
+def _fit(estimator: OutputErrorEstimator, recs: Sequence[Record], initial: Mapping[str, float] | None) -> FitResult:
+    return estimator.fit(recs, initial)
+
+
+def _candidate_effects(pool: Sequence[str | Effect], summary: Summary | None, used: set[str]) -> list[Effect]:
+    """The effects to try: library names made into effects, the periodic disturbance once
+    per output's spectral peak (the better fit stands for the effect), chosen ones left out."""
+    effects: list[Effect] = []
+    for spec in pool:
+        if isinstance(spec, Effect):
+            effects.append(spec)
+        elif spec == 'periodic_disturbance':
+            effects.extend(make_effect(spec, omega=w) for w in _peak_omegas(summary))
+        else:
+            effects.append(make_effect(spec))
+    return [e for e in effects if e.name not in used]
 
 
 def _contenders(candidates: list[Candidate], current_bic: float) -> list[Candidate]:
@@ -438,10 +481,38 @@ def _judge(cand: Candidate, fit: FitResult, current: FitResult, recs: Sequence[R
     cand.message = fit.message
 
 
-def _fit_candidate(effect: Effect, current: FitResult, current_model: PitchPlaneModel, recs: Sequence[Record],
-                   options: Mapping[str, object], round_no: int, weights: tuple[float, float],
-                   cold_start: Mapping[str, float] | None) -> Candidate:
-    """Fit the current model with ``effect`` added, from the current fit and from the user's start.
+def _warm_refit(effect: Effect, current: FitResult, current_model: PitchPlaneModel, recs: Sequence[Record],
+                options: Mapping[str, object], free: Sequence[str], weights: tuple[float, float]) -> tuple[float, FitResult | str]:
+    """The residual's correlation with the effect's directions, and the current model with
+    ``effect`` fitted from the current fit (or why that failed)."""
+    model = current_model.with_effects([effect])
+    try:
+        corr = _residual_correlation(model, current, recs, tuple(effect.parameter_names), weights)
+    except SysidError:
+        corr = float('nan')
+    warm = model.parameter_vector(dict(zip(current.parameter_names, current.values)))
+    try:
+        return corr, OutputErrorEstimator(model, **{**options, 'horizons': None, 'free': list(free)}).fit(
+            _with_initial_states(recs, current.initial_states), warm)
+    except SysidError as err:
+        return corr, str(err)
+
+
+def _cold_refit(effect: Effect, current_model: PitchPlaneModel, earlier: Mapping[str, float], recs: Sequence[Record],
+                options: Mapping[str, object], free: Sequence[str], cold_start: Mapping[str, float]) -> FitResult | str:
+    """The current model with ``effect`` fitted from the user's start (effects of earlier
+    rounds at their fitted ``earlier`` values), or why that failed."""
+    model = current_model.with_effects([effect])
+    cold = model.parameter_vector({**dict(cold_start), **{n: v for n, v in earlier.items() if n not in effect.parameter_names}})
+    try:
+        return OutputErrorEstimator(model, **{**options, 'free': list(free)}).fit(recs, cold)
+    except SysidError as err:
+        return str(err)
+
+
+def _candidate_from(effect: Effect, round_no: int, corr: float, outcomes: Sequence[FitResult | str], current: FitResult,
+                    recs: Sequence[Record]) -> Candidate:
+    """A candidate judged by the better of its refits (from the current fit, from the user's start).
 
     Both are needed (measured on the tests' logs): the current fit has bent its
     coefficients to mimic the missing effect, and there the effect's direction can be
@@ -449,34 +520,13 @@ def _fit_candidate(effect: Effect, current: FitResult, current_model: PitchPlane
     from the user's start an effect can fail to reach what the current fit already
     learnt (an undeclared quadratic drag is found only from the current fit).
     """
-    model = current_model.with_effects([effect])
-    names = tuple(effect.parameter_names)
-    try:
-        corr = _residual_correlation(model, current, recs, names, weights)
-    except SysidError:
-        corr = float('nan')
-    cand = Candidate(effect.name, names, corr, float('nan'), 1.0, float('nan'), float('nan'), round_no, None, effect)
-    free = _free_with(effect, current, current_model)
-    fits, errors = [], []
-    warm = model.parameter_vector(dict(zip(current.parameter_names, current.values)))
-    try:
-        fits.append(OutputErrorEstimator(model, **{**options, 'horizons': None, 'free': free}).fit(
-            _with_initial_states(recs, current.initial_states), warm))
-    except SysidError as err:
-        errors.append(str(err))
-    if cold_start is not None:
-        cold = model.parameter_vector(dict(cold_start))
-        for name in model.parameter_names[model.n_base_parameters:]:
-            if name not in names:
-                cold[model.index(name)] = warm[model.index(name)]  # effects of earlier rounds keep their fit
-        try:
-            fits.append(OutputErrorEstimator(model, **{**options, 'free': free}).fit(recs, cold))
-        except SysidError as err:
-            errors.append(str(err))
+    cand = Candidate(effect.name, tuple(effect.parameter_names), corr, float('nan'), 1.0, float('nan'), float('nan'),
+                     round_no, None, effect)
+    fits = [o for o in outcomes if isinstance(o, FitResult)]
     if fits:
         _judge(cand, min(fits, key=lambda f: f.cost), current, recs)
     else:
-        cand.message = '; '.join(errors)
+        cand.message = '; '.join(o for o in outcomes if isinstance(o, str))
     return cand
 
 

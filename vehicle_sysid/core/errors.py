@@ -40,3 +40,7 @@ class SimulationDiverged(SysidError, ArithmeticError):
         super().__init__(message)
         self.time = time
         self.state_name = state_name
+
+    def __reduce__(self):
+        # rebuilt with all three arguments when it crosses from a worker process
+        return SimulationDiverged, (str(self), self.time, self.state_name)
