@@ -3,6 +3,7 @@
     python benchmarks/bench_diagnose.py                    # every library effect once, then a clean log
     python benchmarks/bench_diagnose.py --effect actuator_lag --workers 2
     python benchmarks/bench_diagnose.py --false-alarms 40  # clean seeded logs: how often not 'adequate'
+    python benchmarks/bench_diagnose.py --power 4          # each effect at 1, 1/2, 1/4, 1/8 of its size, seeds 1-4
 
 The logs are the tests' (tests/core/test_diagnosis.py): a seeded closed loop with a PRBS
 on the elevator, noise 5e-4 rad and 5e-3 m, added-mass terms held at their known values.
@@ -30,12 +31,17 @@ TRUTH = VISIBLE_EXAMPLES
 OPTIONS = {'weights': (1 / NOISE[0] ** 2, 1 / NOISE[1] ** 2), 'free': [n for n in COEFFICIENT_NAMES if n not in INERTIA_NAMES]}
 
 
-def log(effect: str | None, seed: int):
+def scaled_truth(effect: str | None, scale: float = 1.0) -> dict[str, float]:
+    """The effect's parameters at ``scale`` times their size in the tests (a wave's frequency kept)."""
+    return {k: v if k == 'omega_wave' else scale * v for k, v in TRUTH.get(effect, {}).items()}
+
+
+def log(effect: str | None, seed: int, scale: float = 1.0):
     base = PitchPlaneModel()
     autopilot = DepthAutopilot(base, base.parameter_vector())
     effects = [] if effect is None else [make_effect(effect, **({'omega': 2.0} if effect == 'periodic_disturbance' else {}))]
     truth = PitchPlaneModel(effects=effects)
-    p = truth.parameter_vector(TRUTH.get(effect, {}))
+    p = truth.parameter_vector(scaled_truth(effect, scale))
     return simulate_closed_loop(truth, p, autopilot, 30.0, excitation=make_excitation('prbs', 0.03, 0.5, 1.0, seed=seed),
                                 noise_std=NOISE, seed=seed, depth_change_at=1.0).record
 
@@ -61,7 +67,12 @@ def main() -> None:
     parser.add_argument('--seed', type=int, default=3)
     parser.add_argument('--workers', type=int, default=1, help='processes refitting candidates (vehicle-sysid diagnose uses 2)')
     parser.add_argument('--false-alarms', type=int, default=0, metavar='N', help='also diagnose N clean logs (seeds 100...)')
+    parser.add_argument('--power', type=int, default=0, metavar='N',
+                        help='only the detection power: each effect at 1, 1/2, 1/4, 1/8 of its size over seeds 1..N')
     args = parser.parse_args()
+    if args.power:
+        power(args.power, args.workers, [args.effect] if args.effect else sorted(TRUTH))
+        return
     times = []
     for effect in [args.effect] if args.effect else [*sorted(TRUTH), None]:
         times.append(run(effect, args.seed, args.workers)[1])
@@ -70,6 +81,19 @@ def main() -> None:
         verdicts = [run(None, 100 + k)[0] for k in range(args.false_alarms)]
         alarms = sum(v != 'adequate' for v in verdicts)
         print(f'false alarms on clean logs: {alarms} of {len(verdicts)} ({100 * alarms / len(verdicts):.1f} %)')
+
+
+def power(n_seeds: int, workers: int, effects: list[str]) -> None:
+    """How often each effect, made smaller, is still named first and leaves a white residual."""
+    print(f'{"effect":<22} {"size":>6}  named first  explained  (seeds 1-{n_seeds})')
+    for effect in effects:
+        for scale in (1.0, 0.5, 0.25, 0.125):
+            named = explained = 0
+            for seed in range(1, n_seeds + 1):
+                d = diagnose(log(effect, seed, scale), initial=dict(SEED_TRUE), estimator_options=OPTIONS, workers=workers)
+                named += bool(d.effects) and d.effects[0].name == effect
+                explained += d.effect == effect
+            print(f'{effect:<22} {scale:>6.3g}  {named:>5} of {n_seeds}  {explained:>4} of {n_seeds}', flush=True)
 
 
 if __name__ == '__main__':
