@@ -85,15 +85,18 @@ def main() -> None:
 
 def power(n_seeds: int, workers: int, effects: list[str]) -> None:
     """How often each effect, made smaller, is still named first and leaves a white residual."""
-    print(f'{"effect":<22} {"size":>6}  named first  explained  (seeds 1-{n_seeds})')
+    print(f'{"effect":<22} {"size":>6}  named first  explained  (seeds 1-{n_seeds})  the others: seed verdict effects')
     for effect in effects:
         for scale in (1.0, 0.5, 0.25, 0.125):
             named = explained = 0
+            misses = []
             for seed in range(1, n_seeds + 1):
                 d = diagnose(log(effect, seed, scale), initial=dict(SEED_TRUE), estimator_options=OPTIONS, workers=workers)
                 named += bool(d.effects) and d.effects[0].name == effect
                 explained += d.effect == effect
-            print(f'{effect:<22} {scale:>6.3g}  {named:>5} of {n_seeds}  {explained:>4} of {n_seeds}', flush=True)
+                if d.effect != effect:
+                    misses.append(f'{seed} {d.verdict} {"+".join(e.name for e in d.effects) or "-"}')
+            print(f'{effect:<22} {scale:>6.3g}  {named:>5} of {n_seeds}  {explained:>4} of {n_seeds}   {"; ".join(misses)}', flush=True)
 
 
 if __name__ == '__main__':

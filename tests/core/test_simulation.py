@@ -96,6 +96,8 @@ def test_sensitivities_need_kept_stages_at_one_parameter_vector(model, p_true):
     plain = simulate(model, p_true, TIMES, ELEVATOR, x0)
     with pytest.raises(DataError, match='kept no stage states: simulate it with keep_stages=True'):
         with_sensitivities(model, [plain])
+    with pytest.raises(DataError, match='no trajectories given'):
+        with_sensitivities(model, [])
     other = p_true.copy()
     other[0] *= 1.01
     kept = [simulate(model, q, TIMES, ELEVATOR, x0, keep_stages=True) for q in (p_true, other)]

@@ -469,6 +469,9 @@ def with_sensitivities(
     initial_sensitivities : one (n_states, n_parameters) array or None per trajectory
     """
     trajectories = list(trajectories)
+    if not trajectories:
+        msg = 'with_sensitivities: no trajectories given'
+        raise DataError(msg)
     paths = [getattr(tr, '_path', None) for tr in trajectories]
     if any(path is None for path in paths):
         msg = 'a trajectory kept no stage states: simulate it with keep_stages=True'
