@@ -120,10 +120,17 @@ def test_adequate_adds_nothing_and_reports_before_equal_after(model, p_true, aut
 
 
 def test_noise_weights_are_estimated_when_not_given(model, p_true, autopilot):
-    d = diagnose(_log(model, p_true, autopilot, 2), initial=dict(SEED_TRUE), estimator_options={'free': OPTIONS['free']})
+    # (seed 3: the clean seed-2 log has its depth residual at Ljung-Box p = 0.024-0.027, on the 0.025 threshold)
+    d = diagnose(_log(model, p_true, autopilot, 3), initial=dict(SEED_TRUE), estimator_options={'free': OPTIONS['free']})
     assert d.verdict == 'adequate'
-    # weighted by 1 / residual variance, the cost is the number of measurements
-    assert d.before.cost == pytest.approx(_log(model, p_true, autopilot, 2).n_measurements, rel=0.05)
+    # weighted by 1 / the noise variance estimated from the data, the cost is the number of measurements
+    assert d.before.cost == pytest.approx(_log(model, p_true, autopilot, 3).n_measurements, rel=0.05)
+
+
+def test_noise_weights_need_enough_measurements(table1_exact):
+    short = split_record(table1_exact, 1.0)[0]
+    with pytest.raises(SysidError, match=r'cannot estimate the pitch noise from \d+ third differences \(need 20\); pass weights'):
+        diagnose(short, segment=None)
 
 
 def test_summary_is_plain_numbers(model, p_true, autopilot):

@@ -17,7 +17,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import stats
+from scipy.special import chdtrc  # chi-square survival function (scipy.stats takes 1 s to import)
 
 from .errors import DataError
 
@@ -84,7 +84,7 @@ def analyse_residual(residual: np.ndarray, inputs: np.ndarray, dt: float, max_la
             for k in cross_lags
         ])
     q = float(n * (n + 2) * np.sum(acf[1:] ** 2 / (n - lags[1:])))
-    p = float(stats.chi2.sf(q, max_lag))
+    p = float(chdtrc(max_lag, q))
     freqs = np.fft.rfftfreq(n, dt)
     power = np.abs(np.fft.rfft(e0)) ** 2 / n
     # the peak from an 8x zero-padded transform: the raw grid (1 / record length) is too
