@@ -282,7 +282,7 @@ def diagnose(
         else:
             # The refits from the user's start do not need the base fit: they run beside it.
             # (Not the periodic disturbance: its frequency comes from the base residual.)
-            base_future = executor.submit(_fit, base_est, recs, initial)
+            base_future = executor.submit(base_est.fit, recs, initial)
             if cold_start is not None:
                 for effect in _candidate_effects([s for s in pool if s != 'periodic_disturbance'], None, set()):
                     early_cold[effect.name] = executor.submit(_cold_refit, effect, base_model, {}, recs, screen,
@@ -302,15 +302,15 @@ def diagnose(
             earlier = {n: v for n, v in zip(current.parameter_names, current.values) if n not in base_model.parameter_names}
             warm_jobs = [(e, current, current_model, recs, screen, [*kept, *e.parameter_names], base_est.weights) for e in effects]
             warm = _submit(executor, _warm_refit, warm_jobs)
-            if cold_start is None:
-                cold = [None] * len(effects)
-            else:
-                # the early ones only while the current fit is the base fit they were started beside
-                reuse = round_no == 1 and current is base
-                cold = [early_cold[e.name] if reuse and e.name in early_cold and early_cold[e.name] is not None
-                        else _submit(executor, _cold_refit, [(e, current_model, earlier, recs, screen, [*kept, *e.parameter_names],
-                                                              cold_start)])[0] for e in effects]
-            early_cold = {name: None for name in early_cold}  # used once
+            cold: list = []
+            for e in effects:
+                # a refit started beside the base fit serves only while the base fit is the current one
+                early = early_cold.pop(e.name, None) if round_no == 1 and current is base else None
+                if early is None and cold_start is not None:
+                    early = _submit(executor, _cold_refit, [(e, current_model, earlier, recs, screen, [*kept, *e.parameter_names],
+                                                             cold_start)])[0]
+                cold.append(early)
+            early_cold.clear()
             round_candidates = []
             for effect, w, c in zip(effects, warm, cold):
                 corr, warm_fit = _result(w)
@@ -371,10 +371,6 @@ def _submit(executor: ProcessPoolExecutor | None, function, jobs: list[tuple]) -
 def _result(outcome):
     """The value of a future from :func:`_submit`, or the value itself."""
     return outcome.result() if isinstance(outcome, Future) else outcome
-
-
-def _fit(estimator: OutputErrorEstimator, recs: Sequence[Record], initial: Mapping[str, float] | None) -> FitResult:
-    return estimator.fit(recs, initial)
 
 
 def _candidate_effects(pool: Sequence[str | Effect], summary: Summary | None, used: set[str]) -> list[Effect]:

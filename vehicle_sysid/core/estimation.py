@@ -487,21 +487,20 @@ class OutputErrorEstimator:
                 if why is not None:
                     # an unphysical trial is rejected like a divergent one
                     raise _Unphysical(why)
-            reuse = jacobian and last_trial['theta'] is not None and np.array_equal(last_trial['theta'], theta)
-            if reuse:
+            # full starting states (a servo settled by the command history) and their d / d p
+            full_starts = [model.initial_state_with_sensitivity(x0, float(rec.elevator[0]), after, p)
+                           for rec, x0, after in zip(recs, x0s, starts_after)]
+            if jacobian and last_trial['theta'] is not None and np.array_equal(last_trial['theta'], theta):
                 trajs = last_trial['trajectories']
             else:
                 trajs = []
-                for rec_no, (rec, x0) in enumerate(zip(recs, x0s)):
+                for rec, (full_x0, _), history in zip(recs, full_starts, histories):
                     n_sims += 1
-                    full_x0, _ = model.initial_state_with_sensitivity(x0, float(rec.elevator[0]), starts_after[rec_no], p)
                     trajs.append(simulate(model, p, rec.time, rec.elevator, full_x0, max_step=self.max_step, hold=self.hold,
-                                          command_history=histories[rec_no], keep_stages=True))
+                                          command_history=history, keep_stages=True))
             if jacobian:
-                d_x0s = [model.initial_state_with_sensitivity(x0, float(rec.elevator[0]), after, p)[1]
-                         for rec, x0, after in zip(recs, x0s, starts_after)]
                 trajs = with_sensitivities(model, trajs, initial_state_columns=[bool(e) for e in est_states],
-                                           initial_sensitivities=[d if d.any() else None for d in d_x0s])
+                                           initial_sensitivities=[d if d.any() else None for _, d in full_starts])
             res_parts, jac_parts = [], []
             pos = free_idx.size
             for rec, tr, mask, e in zip(recs, trajs, masks, est_states):
