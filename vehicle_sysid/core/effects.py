@@ -64,6 +64,12 @@ class QuadraticDrag(Effect):
         return 0.5 * (p[0] * cc + p[2] * qq), 0.5 * (p[1] * cc + p[3] * qq)
 
 class ActuatorLag(Effect):
+    """First-order servo.  Its time constant must be well above the RK4 step (``max_step``,
+    0.05 s by default): at tau = 0.019 s (|h / tau| = 2.7, near RK4's stability edge) the
+    fixed-step integration no longer represents the servo, and such a log was traced to
+    an ``actuator_delay`` of 0.020 s instead (``bench_diagnose.py --power``).  Use a
+    smaller ``max_step`` for faster servos."""
+
     name = 'actuator_lag'
     parameter_names = ('tau_servo',)
     default_parameters = (0.05,)  # tau = 0 is no lag, but not a valid state equation
