@@ -1,6 +1,7 @@
 import numpy as np
 import pytest
 
+from vehicle_sysid.core.effects import make_effect
 from vehicle_sysid.core.errors import DataError, SimulationDiverged
 from vehicle_sysid.core.linear import trim
 from vehicle_sysid.core.model import PitchPlaneModel
@@ -73,8 +74,6 @@ def test_bad_inputs_are_named(model, p_true):
 def test_sensitivities_of_several_kept_trajectories_equal_one_at_a_time():
     # segments of unequal length, a servo (5 states, a started servo's d x0 / d p) and
     # initial-state columns on some only: the batched pass must pad and split exactly
-    from vehicle_sysid.core.effects import make_effect
-
     model = PitchPlaneModel(effects=[make_effect('actuator_lag'), make_effect('quadratic_drag')])
     p = model.parameter_vector({'tau_servo': 0.15, 'Z_wabsw': -0.5, 'M_qabsq': -0.02})
     x0 = model.initial_state(trim(model, p).state[:4], ELEVATOR[0])

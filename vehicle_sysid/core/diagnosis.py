@@ -298,17 +298,18 @@ def diagnose(
         current, current_model, current_summary = base, base_model, before
         for round_no in range(1, max_effects + 1):
             effects = _candidate_effects(pool, current_summary, {e.name for e in chosen})
+            # what was free in the current fit stays free, and each effect's parameters join it
             kept = [n for n in current.free if n in current_model.parameter_names]
+            frees = [[*kept, *e.parameter_names] for e in effects]
             earlier = {n: v for n, v in zip(current.parameter_names, current.values) if n not in base_model.parameter_names}
-            warm_jobs = [(e, current, current_model, recs, screen, [*kept, *e.parameter_names], base_est.weights) for e in effects]
-            warm = _submit(executor, _warm_refit, warm_jobs)
+            warm = _submit(executor, _warm_refit, [(e, current, current_model, recs, screen, free, base_est.weights)
+                                                   for e, free in zip(effects, frees)])
             cold: list = []
-            for e in effects:
+            for e, free in zip(effects, frees):
                 # a refit started beside the base fit serves only while the base fit is the current one
                 early = early_cold.pop(e.name, None) if round_no == 1 and current is base else None
                 if early is None and cold_start is not None:
-                    early = _submit(executor, _cold_refit, [(e, current_model, earlier, recs, screen, [*kept, *e.parameter_names],
-                                                             cold_start)])[0]
+                    early = _submit(executor, _cold_refit, [(e, current_model, earlier, recs, screen, free, cold_start)])[0]
                 cold.append(early)
             early_cold.clear()
             round_candidates = []
@@ -464,17 +465,22 @@ def _refit_without(cand: Candidate, current: FitResult, current_model: PitchPlan
     -2 log-likelihood is within the contention margin of the candidate's (otherwise the
     effect clearly did more than move the fit to a better optimum)."""
     values = {n: v for n, v in zip(cand.fit.parameter_names, cand.fit.values) if n in current_model.parameter_names}
-    starts = _with_initial_states(recs, cand.fit.initial_states)
     try:
-        screened = OutputErrorEstimator(current_model, **{**options, 'horizons': None, 'max_iterations': screen_iterations}).fit(
-            starts, current_model.parameter_vector(values))
+        screened = _refit_from(current_model, recs, current_model.parameter_vector(values), cand.fit.initial_states, options,
+                               max_iterations=screen_iterations)
         m2ll_screened, m2ll_cand, m2ll_current = (_gaussian_terms(f, recs)[0] for f in (screened, cand.fit, current))
         if screened.converged or not _in_contention(m2ll_screened, m2ll_cand, m2ll_current):
             return screened
-        return OutputErrorEstimator(current_model, **{**options, 'horizons': None, 'max_iterations': candidate_iterations}).fit(
-            _with_initial_states(recs, screened.initial_states), screened.values)
+        return _refit_from(current_model, recs, screened.values, screened.initial_states, options, max_iterations=candidate_iterations)
     except SysidError:
         return None
+
+
+def _refit_from(model: PitchPlaneModel, recs: Sequence[Record], values: np.ndarray, initial_states: Sequence[np.ndarray],
+                options: Mapping[str, object], **overrides: object) -> FitResult:
+    """``model`` fitted over the whole records (no continuation stages) from ``values`` and
+    these initial states, with ``overrides`` of the estimator ``options``."""
+    return OutputErrorEstimator(model, **{**options, 'horizons': None, **overrides}).fit(_with_initial_states(recs, initial_states), values)
 
 
 def _judge(cand: Candidate, fit: FitResult, current: FitResult, recs: Sequence[Record]) -> None:
@@ -500,8 +506,7 @@ def _warm_refit(effect: Effect, current: FitResult, current_model: PitchPlaneMod
         corr = float('nan')
     warm = model.parameter_vector(dict(zip(current.parameter_names, current.values)))
     try:
-        return corr, OutputErrorEstimator(model, **{**options, 'horizons': None, 'free': list(free)}).fit(
-            _with_initial_states(recs, current.initial_states), warm)
+        return corr, _refit_from(model, recs, warm, current.initial_states, options, free=list(free))
     except SysidError as err:
         return corr, str(err)
 
@@ -538,18 +543,14 @@ def _candidate_from(effect: Effect, round_no: int, corr: float, outcomes: Sequen
     return cand
 
 
-def _free_with(effect: Effect, current: FitResult, current_model: PitchPlaneModel) -> list[str]:
-    """What was free in the current fit stays free, and the effect's parameters join it."""
-    return [*(n for n in current.free if n in current_model.parameter_names), *effect.parameter_names]
-
-
 def _finish_candidate(cand: Candidate, current: FitResult, current_model: PitchPlaneModel, recs: Sequence[Record],
                       options: Mapping[str, object]) -> Candidate:
     """Refit a screened candidate to convergence from where its screening stopped."""
     model = current_model.with_effects([cand.effect])
     try:
-        fit = OutputErrorEstimator(model, **{**options, 'horizons': None, 'free': _free_with(cand.effect, current, current_model)}).fit(
-            _with_initial_states(recs, cand.fit.initial_states), cand.fit.values)
+        # free as in its screening (the parameters among the fit's free names; the rest are initial states)
+        free = [n for n in cand.fit.free if n in model.parameter_names]
+        fit = _refit_from(model, recs, cand.fit.values, cand.fit.initial_states, options, free=free)
     except SysidError:
         return cand  # judged where the screening stopped
     if fit.cost <= cand.cost:
