@@ -158,7 +158,7 @@ def test_segments_cover_every_row_once(table1_exact):
     assert sum(len(p) for p in parts) == len(table1_exact)
     np.testing.assert_array_equal(np.concatenate([p.time for p in parts]), table1_exact.time)
     # every segment knows the commands up to its end (for effects that look back)
-    times, values = parts[2].extra['command_history']
+    times, values = parts[2].command_history
     np.testing.assert_array_equal(times, table1_exact.time[: times.size])
     assert times[-1] == parts[2].time[-1]
 

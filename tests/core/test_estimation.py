@@ -98,7 +98,7 @@ def test_divergent_initial_guess_names_the_set_and_the_time(table1_rounded):
 
 def test_too_few_samples_for_the_parameters():
     rec = Record(np.arange(3) * 0.2, np.zeros(3), np.zeros(3), np.zeros(3))
-    with pytest.raises(DataError, match='6 measured values for 10 free parameters'):
+    with pytest.raises(DataError, match='6 measured values for 14 free parameters'):
         OutputErrorEstimator().fit(rec)
 
 

@@ -21,7 +21,7 @@ def test_eq17_converges_in_fewer_iterations_near_the_minimum(table1_rounded):
 
 
 def test_eq17_without_continuation_finds_the_minimum_the_coefficient_form_misses(table1_rounded):
-    coefficient_fit = OutputErrorEstimator(horizons=None).fit(table1_rounded, SEED_INITIAL)
+    coefficient_fit = OutputErrorEstimator(horizons=None, segments=None).fit(table1_rounded, SEED_INITIAL)
     eq17 = fit_eq17(table1_rounded, inertia=SEED_TRUE, initial=SEED_INITIAL, horizons=None)
     assert eq17.result.cost < 1e-6 < 1e-3 < coefficient_fit.cost
 

@@ -70,4 +70,4 @@ def record_from_samples(
         msg = f'{name}: no pitch or depth measurement at or after the first elevator command (t = {start:g} s)'
         raise DataError(msg)
     return Record(rows - rows[0], elevator_rows, out['pitch'], out['depth'], name=name,
-                  extra={'time_origin': float(rows[0])})
+                  time_origin=float(rows[0]))

@@ -52,6 +52,7 @@ from .errors import SysidError
 from .estimation import FitResult, OutputErrorEstimator
 from .model import PitchPlaneModel
 from .record import Record, split_record
+from .noise import noise_weights
 from .residuals import ResidualAnalysis, analyse_residual
 from .simulation import simulate_with_sensitivities
 
@@ -267,9 +268,12 @@ def diagnose(
     base_model = model or PitchPlaneModel()
     options = dict(estimator_options or {})
     options.setdefault('estimate_initial_state', ('chi0', 'theta0', 'q0', 'xi0'))
+    # diagnose cuts the segments itself, and ranks candidates by cost: no intervals needed
+    options.setdefault('segments', None)
+    options.setdefault('intervals', 'linearised')
     cold_start = dict(initial) if initial is not None else None
     if 'weights' not in options:
-        options['weights'] = _noise_weights(recs)
+        options['weights'] = noise_weights(recs)
     base_est = OutputErrorEstimator(base_model, **options)
     pool = list(candidates) if candidates is not None else list(EFFECT_LIBRARY)
     screen = {**options, 'max_iterations': screen_iterations}
@@ -424,37 +428,9 @@ def _best_per_effect(candidates: list[Candidate]) -> list[Candidate]:
     return list(best.values())
 
 
-#: fewest third differences of an output from which its noise level is estimated
-MIN_NOISE_DIFFERENCES = 20
-
-
-def _noise_weights(recs: Sequence[Record]) -> tuple[float, float]:
-    """1 / noise variance per output (pitch, depth), estimated from the measurements alone.
-
-    The third difference of white noise of variance s^2 has variance 20 s^2, while that
-    of a trajectory sampled well inside its bandwidth is nearly zero.  On the tests'
-    closed-loop logs at 20 Hz this recovered the noise standard deviation to 0.3-2 %,
-    with or without an effect in the data (the residual variance of a first fit, used
-    before, also counts what the model misses, and cost a whole fit).
-    """
-    weights = []
-    for o, name in enumerate(('pitch', 'depth')):
-        parts = [np.diff(rec.measurements[:, o], 3) for rec in recs if len(rec) > 3]
-        d = np.concatenate(parts) if parts else np.zeros(0)
-        d = d[np.isfinite(d)]
-        if d.size < MIN_NOISE_DIFFERENCES:
-            raise SysidError(f'cannot estimate the {name} noise from {d.size} third differences '
-                             f'(need {MIN_NOISE_DIFFERENCES}); pass weights')
-        var = float(d @ d / d.size) / 20.0
-        if not var > 0:
-            raise SysidError(f'cannot weight {name}: its measurements have no noise or curvature (variance {var:g}); pass weights')
-        weights.append(1.0 / var)
-    return weights[0], weights[1]
-
-
 def _with_initial_states(recs: Sequence[Record], states: Sequence[np.ndarray]) -> list[Record]:
     """The records with these starting states (the estimator refines estimated ones)."""
-    return [Record(r.time, r.elevator, r.pitch, r.depth, initial_state=x0, name=r.name, extra=r.extra) for r, x0 in zip(recs, states)]
+    return [r.with_initial_state(x0) for r, x0 in zip(recs, states)]
 
 
 def _refit_without(cand: Candidate, current: FitResult, current_model: PitchPlaneModel, recs: Sequence[Record],

@@ -23,10 +23,12 @@ class WindowFitter:
     """
 
     def __init__(self, model: PitchPlaneModel, initial: Mapping[str, float], free: Sequence[str] | None = None,
-                 estimate_initial_state: Sequence[str] = ('chi0', 'q0'), warm_start: bool = True,
+                 estimate_initial_state: str | Sequence[str] = ('chi0', 'theta0', 'q0', 'xi0'), warm_start: bool = True,
                  max_iterations: int = 100, executor: Executor | None = None) -> None:
         self.model = model
-        self.estimator = OutputErrorEstimator(model, free=free, estimate_initial_state=estimate_initial_state,
+        # a window is short (no multiple shooting) and its intervals are linearised (cheap)
+        self.estimator = OutputErrorEstimator(model, free=free, estimate_initial_state=estimate_initial_state, segments=None,
+                                              intervals='linearised',
                                               max_iterations=max_iterations)
         self.initial = model.parameter_vector(initial)
         self.start = self.initial.copy()
@@ -42,7 +44,7 @@ class WindowFitter:
         diverging path; the last window's fitted trajectory knows where the vehicle was.
         Rates stay estimated; only their starting values come from here.
         """
-        origin = record.extra.get('time_origin')
+        origin = record.time_origin
         if record.initial_state is not None or self._last is None or origin is None:
             return record
         times, states = self._last
@@ -52,7 +54,7 @@ class WindowFitter:
         pitch0 = record.pitch[0] if np.isfinite(record.pitch[0]) else x0[1]
         depth0 = record.depth[0] / self.model.vehicle.length if np.isfinite(record.depth[0]) else x0[3]
         x0[1], x0[3] = pitch0, depth0
-        return Record(record.time, record.elevator, record.pitch, record.depth, initial_state=x0, name=record.name, extra=record.extra)
+        return record.with_initial_state(x0)
 
     def fit(self, record: Record) -> tuple[FitResult | None, str]:
         """(result, message); result is None when the window could not be fitted at all."""
@@ -65,7 +67,7 @@ class WindowFitter:
             return None, str(err)
         if result.converged and self.warm_start and np.all(np.isfinite(result.values)):
             self.start = result.values.copy()
-            origin = record.extra.get('time_origin')
+            origin = record.time_origin
             if origin is not None and result.trajectories:
                 self._last = (record.time + origin, result.trajectories[0].states[:, :4].copy())
         return result, result.message

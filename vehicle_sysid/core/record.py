@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -30,6 +30,16 @@ class Record:
         starts from the first measurements and estimates what is unknown.
     name : str
         Where the record came from (file name), for messages.
+    command_history : (times ndarray, values ndarray) or None
+        The elevator commands up to this record's end, from before its first row too (a
+        segment of a longer log): what effects that look back in time (a delay) and a
+        servo's starting angle read.  None: the record's own rows are all there is.
+    time_origin : float or None
+        Absolute time (s) of ``time[0]`` when ``time`` was shifted to start at 0 (a live
+        window); None when ``time`` is absolute.
+    segment_index : int
+        0 for a whole record or its first segment; k > 0 for the k-th later segment of a
+        longer log (:func:`split_record`), whose starting state nothing gives.
     """
 
     time: np.ndarray
@@ -38,7 +48,9 @@ class Record:
     depth: np.ndarray
     initial_state: np.ndarray | None = None
     name: str = 'record'
-    extra: dict = field(default_factory=dict)
+    command_history: tuple[np.ndarray, np.ndarray] | None = None
+    time_origin: float | None = None
+    segment_index: int = 0
 
     def __post_init__(self) -> None:
         self.time = np.asarray(self.time, dtype=float)
@@ -89,6 +101,20 @@ class Record:
     def __len__(self) -> int:
         return int(self.time.size)
 
+    @property
+    def duration(self) -> float:
+        """Seconds from the first row to the last."""
+        return float(self.time[-1] - self.time[0])
+
+    def with_initial_state(self, initial_state: np.ndarray | None) -> 'Record':
+        """The same record with this known starting state."""
+        return replace(self, initial_state=None if initial_state is None else np.array(initial_state, dtype=float))
+
+    def head(self, span: float) -> 'Record':
+        """The first ``span`` seconds of the record (all of it if it is shorter)."""
+        keep = self.time <= self.time[0] + span + 1e-9
+        return replace(self, time=self.time[keep], elevator=self.elevator[keep], pitch=self.pitch[keep], depth=self.depth[keep])
+
 
 def split_record(record: Record, span: float) -> list[Record]:
     """Cut a record into consecutive segments of about ``span`` seconds (multiple shooting).
@@ -98,8 +124,7 @@ def split_record(record: Record, span: float) -> list[Record]:
     keeps every simulation short.  The last segment absorbs a remainder shorter than half
     a span.  Each row belongs to exactly one segment (a shared row would count a
     measurement twice and correlate neighbouring residuals).  Each segment keeps the
-    commands up to its end in ``extra['command_history']`` (times, values) for effects
-    that look back in time.
+    commands up to its end in ``command_history`` for effects that look back in time.
     """
     if not span > 0:
         msg = f'segment span must be positive, got {span!r}'
@@ -115,7 +140,8 @@ def split_record(record: Record, span: float) -> list[Record]:
         sl = slice(lo, max(hi, lo + 2))
         start = record.initial_state if k == 0 else None
         # effects that look back in time (a transport delay) need the commands before the segment
-        extra = {**record.extra, 'command_history': (t[: sl.stop], record.elevator[: sl.stop])}
         parts.append(Record(t[sl], record.elevator[sl], record.pitch[sl], record.depth[sl], initial_state=start,
-                            name=f'{record.name} [{t[lo]:.1f}-{t[sl][-1]:.1f} s]', extra=extra))
+                            name=f'{record.name} [{t[lo]:.1f}-{t[sl][-1]:.1f} s]',
+                            command_history=(t[: sl.stop], record.elevator[: sl.stop]), time_origin=record.time_origin,
+                            segment_index=record.segment_index + k))
     return parts

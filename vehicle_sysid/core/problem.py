@@ -1,0 +1,260 @@
+"""The output-error problem: which numbers are estimated, and residuals with their Jacobian.
+
+A :class:`ParameterLayout` says how the estimated vector ``theta`` maps onto the model's
+parameters and the records' starting states; an :class:`OutputErrorProblem` evaluates
+the weighted residuals ``sqrt(A) (y_simulated - y_measured)`` over the measured cells
+and, on request, their exact Jacobian from the forward sensitivities.  Step rules
+(:mod:`.step_rules`) and the uncertainty methods (:mod:`.uncertainty`) only see
+``evaluate(theta, jacobian) -> Evaluation``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from .errors import DataError, ModelError, SimulationDiverged
+from .model import PitchPlaneModel
+from .record import Record
+from .simulation import InputSignal, Trajectory, simulate, with_sensitivities
+
+__all__ = ['INITIAL_STATE_NAMES', 'ParameterLayout', 'Evaluation', 'OutputErrorProblem', 'Unphysical', 'starting_states']
+
+INITIAL_STATE_NAMES = ('chi0', 'theta0', 'q0', 'xi0')
+
+
+class Unphysical(SimulationDiverged):
+    """A trial point whose mass matrix no real vehicle has (rejected like a divergence)."""
+
+    def __init__(self, why: str) -> None:
+        super().__init__(why, 0.0, 'parameters')
+
+    def __reduce__(self):
+        return Unphysical, (str(self),)
+
+
+def starting_states(records: Sequence[Record], estimate: Sequence[Sequence[str]], length: float) -> tuple[list[np.ndarray], list[list[str]]]:
+    """Starting [chi0, theta0, q0, xi0] per record and which of them are estimated.
+
+    ``estimate`` lists, per record, the states asked to be estimated.  A record's known
+    ``initial_state`` is used as given; otherwise theta0 and xi0 come
+    from the first measurements (a state whose first row is missing is always estimated)
+    and chi0, q0 start at zero.
+    """
+    starts, estimated = [], []
+    for rec, asked in zip(records, estimate):
+        est = list(asked)
+        if rec.initial_state is not None:
+            starts.append(rec.initial_state.copy())
+        else:
+            x0 = np.zeros(4)
+            for col, arr, scale, name in ((1, rec.pitch, 1.0, 'theta0'), (3, rec.depth, 1.0 / length, 'xi0')):
+                ok = np.flatnonzero(np.isfinite(arr))
+                x0[col] = arr[ok[0]] * scale if ok.size else 0.0
+                if (not ok.size or ok[0] != 0) and name not in est:
+                    est.append(name)
+            starts.append(x0)
+        estimated.append([s for s in INITIAL_STATE_NAMES if s in est])
+    return starts, estimated
+
+
+@dataclass(frozen=True)
+class ParameterLayout:
+    """Where each estimated number lives.
+
+    Attributes
+    ----------
+    p_start : ndarray (n_parameters,)
+        Every model parameter; the free ones are overwritten by ``theta``.
+    model_index : ndarray of int (n_model_free,)
+        Indices of the free model parameters in the model's order.
+    starts : tuple of ndarray (4,)
+        Starting [chi0, theta0, q0, xi0] per record; estimated entries are overwritten.
+    state_slots : tuple of tuple of int
+        Per record, which of the four starting states are estimated (0..3).
+    names : tuple of str
+        Names of theta's entries: model parameters, then ``chi0[k]`` ... per record
+        (no suffix for a single record).
+    """
+
+    p_start: np.ndarray
+    model_index: np.ndarray
+    starts: tuple[np.ndarray, ...]
+    state_slots: tuple[tuple[int, ...], ...]
+    names: tuple[str, ...]
+
+    @classmethod
+    def build(cls, model: PitchPlaneModel, free: Sequence[str], p_start: np.ndarray, starts: Sequence[np.ndarray],
+              estimated_states: Sequence[Sequence[str]]) -> 'ParameterLayout':
+        slots = tuple(tuple(INITIAL_STATE_NAMES.index(n) for n in e) for e in estimated_states)
+        names = list(free)
+        for k, e in enumerate(estimated_states):
+            suffix = '' if len(starts) == 1 else f'[{k}]'
+            names += [n + suffix for n in e]
+        return cls(np.array(p_start, dtype=float), np.array([model.index(n) for n in free], dtype=int),
+                   tuple(np.array(s, dtype=float) for s in starts), slots, tuple(names))
+
+    @property
+    def size(self) -> int:
+        return len(self.names)
+
+    @property
+    def n_model(self) -> int:
+        return int(self.model_index.size)
+
+    def pack(self, p: np.ndarray | None = None, starts: Sequence[np.ndarray] | None = None) -> np.ndarray:
+        """theta from full parameters and starting states (default: the layout's own)."""
+        p = self.p_start if p is None else p
+        starts = self.starts if starts is None else starts
+        return np.concatenate([p[self.model_index], *[np.asarray(s)[list(sl)] for s, sl in zip(starts, self.state_slots)]])
+
+    def unpack(self, theta: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
+        """(full parameter vector, starting state per record) at ``theta``."""
+        p = self.p_start.copy()
+        p[self.model_index] = theta[: self.n_model]
+        x0s, pos = [], self.n_model
+        for s, sl in zip(self.starts, self.state_slots):
+            x = s.copy()
+            x[list(sl)] = theta[pos : pos + len(sl)]
+            pos += len(sl)
+            x0s.append(x)
+        return p, x0s
+
+    def state_std(self, std_theta: np.ndarray) -> list[np.ndarray]:
+        """Per record, the four starting states' standard errors (0 where not estimated)."""
+        out, pos = [], self.n_model
+        for sl in self.state_slots:
+            s = np.zeros(4)
+            s[list(sl)] = std_theta[pos : pos + len(sl)]
+            pos += len(sl)
+            out.append(s)
+        return out
+
+
+@dataclass
+class Evaluation:
+    """Weighted residuals (n_cells,), their Jacobian (n_cells, n_theta) or None, and the trajectories."""
+
+    residuals: np.ndarray
+    jacobian: np.ndarray | None
+    trajectories: list[Trajectory]
+
+    @property
+    def cost(self) -> float:
+        return float(self.residuals @ self.residuals)
+
+
+class OutputErrorProblem:
+    """Residuals of a model against records, as a function of the estimated vector.
+
+    Parameters
+    ----------
+    model : PitchPlaneModel
+    records : sequence of Record
+    layout : ParameterLayout
+    weights : (w_pitch, w_depth)
+        Diagonal of A in Eq. (8), per rad^2 and per m^2.
+    max_step, hold : as :func:`~vehicle_sysid.core.simulation.simulate`.
+    physical_only : bool
+        Reject parameter sets whose mass matrix is not positive definite.
+    """
+
+    def __init__(self, model: PitchPlaneModel, records: Sequence[Record], layout: ParameterLayout,
+                 weights: tuple[float, float], max_step: float, hold: str, physical_only: bool = True) -> None:
+        self.model, self.records, self.layout = model, list(records), layout
+        self.max_step, self.hold, self.physical_only = max_step, hold, physical_only
+        self.sqrt_w = np.sqrt(np.asarray(weights, dtype=float))
+        self.masks = [np.isfinite(r.measurements) for r in self.records]
+        self.n_cells = int(sum(m.sum() for m in self.masks))
+        if self.n_cells <= layout.size:
+            msg = f'{self.n_cells} measured values for {layout.size} free parameters: need more samples than parameters'
+            raise DataError(msg)
+        #: which output (0 pitch, 1 depth) each residual cell belongs to
+        self.output_of_cell = np.concatenate([np.nonzero(m)[1] for m in self.masks])
+        # commands before a record's first row (a segment of a longer log), for a delay ...
+        self._histories = [None if r.command_history is None else InputSignal(*r.command_history, hold=hold) for r in self.records]
+        # ... and up to its first row, for a servo's starting angle
+        self._before = [None if h is None else (h.times[h.times <= r.time[0]], h.values[h.times <= r.time[0]])
+                        for h, r in zip(self._histories, self.records)]
+        #: weighted sum of squared measurements: residuals below 1e-12 of it are round-off
+        self.data_energy = float(sum(np.sum((np.nan_to_num(r.measurements) * self.sqrt_w) ** 2) for r in self.records))
+        self.n_simulations = 0
+        # The last trial's trajectories with their stage states: when a step rule accepts
+        # the trial, its Jacobian is computed from them without integrating the states again.
+        self._last_theta: np.ndarray | None = None
+        self._last_trajectories: list[Trajectory] = []
+
+    @property
+    def dof(self) -> int:
+        """Measured cells minus estimated numbers."""
+        return self.n_cells - self.layout.size
+
+    def evaluate(self, theta: np.ndarray, jacobian: bool = False) -> Evaluation:
+        """Residuals (and Jacobian) at ``theta``.
+
+        Raises
+        ------
+        SimulationDiverged
+            The simulation leaves the model's domain (:class:`Unphysical` for a mass
+            matrix no vehicle has); a step rule treats it as a rejected trial.
+        """
+        model, layout = self.model, self.layout
+        p, x0s = layout.unpack(theta)
+        if self.physical_only:
+            why = model.physical_violation(p)
+            if why is not None:
+                raise Unphysical(why)
+        # full starting states (a servo settled by the command history) and their d / d p
+        full_starts = [model.initial_state_with_sensitivity(x0, float(rec.elevator[0]), before, p)
+                       for rec, x0, before in zip(self.records, x0s, self._before)]
+        if jacobian and self._last_theta is not None and np.array_equal(self._last_theta, theta):
+            trajs = self._last_trajectories
+        else:
+            trajs = [self._simulate(rec, p, x0, history) for rec, (x0, _), history in zip(self.records, full_starts, self._histories)]
+        if jacobian:
+            trajs = with_sensitivities(model, trajs, initial_state_columns=[bool(sl) for sl in layout.state_slots],
+                                       initial_sensitivities=[d if d.any() else None for _, d in full_starts])
+        else:
+            self._last_theta, self._last_trajectories = theta.copy(), trajs
+        residuals = np.concatenate([((tr.outputs - rec.measurements) * self.sqrt_w)[mask]
+                                    for rec, tr, mask in zip(self.records, trajs, self.masks)])
+        return Evaluation(residuals, self._jacobian(trajs) if jacobian else None, trajs)
+
+    def _simulate(self, rec: Record, p: np.ndarray, x0: np.ndarray, history: InputSignal | None) -> Trajectory:
+        self.n_simulations += 1
+        return simulate(self.model, p, rec.time, rec.elevator, x0, max_step=self.max_step, hold=self.hold,
+                        command_history=history, keep_stages=True)
+
+    def _jacobian(self, trajs: Sequence[Trajectory]) -> np.ndarray:
+        layout, n_p = self.layout, self.model.n_parameters
+        blocks, pos = [], layout.n_model
+        for tr, mask, slots in zip(trajs, self.masks, layout.state_slots):
+            sens = tr.output_sensitivities * self.sqrt_w[None, :, None]
+            block = np.zeros((int(mask.sum()), layout.size))
+            block[:, : layout.n_model] = sens[:, :, layout.model_index][mask]
+            if slots:
+                block[:, pos : pos + len(slots)] = sens[:, :, [n_p + k for k in slots]][mask]
+                pos += len(slots)
+            blocks.append(block)
+        return np.concatenate(blocks)
+
+
+def check_initial(model: PitchPlaneModel, initial) -> np.ndarray:
+    """The full starting parameter vector from a mapping, an array or None (model defaults)."""
+    from collections.abc import Mapping
+
+    if initial is None:
+        p0 = model.parameter_vector()
+    elif isinstance(initial, Mapping):
+        p0 = model.parameter_vector(initial)
+    else:
+        p0 = np.array(initial, dtype=float)
+        if p0.shape != (model.n_parameters,):
+            msg = f'initial has {p0.size} values, model has {model.n_parameters} parameters'
+            raise ModelError(msg)
+    if not np.all(np.isfinite(p0)):
+        msg = 'initial parameter values must be finite'
+        raise ModelError(msg)
+    return p0

@@ -1,0 +1,219 @@
+"""Step rules of the output-error fit: scaled Levenberg-Marquardt and the paper's Eq. (15).
+
+Both take ``evaluate(theta, jacobian) -> Evaluation`` (:mod:`.problem`) and return a
+:class:`StepOutcome`; a trial whose simulation diverges (``SimulationDiverged``) or whose
+model is refused (``ModelError``) is a rejected step, never NaN in a result.
+
+Convergence is judged in chi-square units: with ``s^2 = cost / dof`` the residual
+variance, the fit has converged when the undamped Gauss-Newton step promises less than
+``chi2_tol`` (default 0.01) of ``s^2`` more decrease.  A relative cost change says
+nothing about how far the minimum is along a flat, curved valley; this does.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from .errors import ModelError, SimulationDiverged
+from .problem import Evaluation
+
+__all__ = ['StepOutcome', 'LMSettings', 'levenberg_marquardt', 'paper_rule', 'gauss_newton_gap']
+
+Evaluate = Callable[[np.ndarray, bool], Evaluation]
+Progress = Callable[[int, float, float], None]
+_REJECTED = (SimulationDiverged, ModelError)
+
+
+@dataclass
+class StepOutcome:
+    """Where a step rule stopped.
+
+    Attributes
+    ----------
+    theta : ndarray
+        Estimated vector at the end.
+    evaluation : Evaluation
+        Residuals and Jacobian there.
+    history : list of float
+        Cost after each iteration (index 0: the start).
+    iterations : int
+    converged : bool
+    message : str
+        Why it stopped.
+    gap_chi2 : float
+        Decrease the undamped Gauss-Newton step still promises, in units of the residual
+        variance (chi-square units); nan when not computed.
+    """
+
+    theta: np.ndarray
+    evaluation: Evaluation
+    history: list[float] = field(default_factory=list)
+    iterations: int = 0
+    converged: bool = False
+    message: str = ''
+    gap_chi2: float = math.nan
+
+
+@dataclass(frozen=True)
+class LMSettings:
+    """Levenberg-Marquardt settings (see :class:`~vehicle_sysid.core.estimation.OutputErrorEstimator`)."""
+
+    max_iterations: int = 200
+    ftol: float = 1e-6
+    xtol: float = 1e-10
+    gtol: float = 1e-12
+    chi2_tol: float | None = 0.01
+    initial_damping: float = 1e-3
+    geodesic: bool = False
+
+
+def gauss_newton_gap(ev: Evaluation, dof: int) -> float:
+    """Cost decrease the undamped Gauss-Newton step predicts, in units of cost / dof."""
+    r, jac = ev.residuals, ev.jacobian
+    cost = float(r @ r)
+    if cost == 0.0:
+        return 0.0
+    norms = np.linalg.norm(jac, axis=0)
+    norms = np.where(norms > 0, norms, 1.0)
+    step = np.linalg.lstsq(jac / norms, -r, rcond=None)[0]
+    promised = cost - float(np.sum((r + (jac / norms) @ step) ** 2))
+    return max(promised, 0.0) / (cost / max(dof, 1))
+
+
+def levenberg_marquardt(evaluate: Evaluate, theta: np.ndarray, ev: Evaluation, lo: np.ndarray, hi: np.ndarray,
+                        settings: LMSettings, dof: int, data_energy: float, progress: Progress | None = None) -> StepOutcome:
+    """Scaled LM with Nielsen's damping update, steps from the augmented least-squares system.
+
+    ``D = sqrt(max diag J^T J)`` (Marquardt/More scaling); the step solves
+    ``[J; sqrt(lambda) D] d = [-r; 0]`` (no normal equations: the information matrix has
+    condition numbers near 1e8, whose square would lose every digit).
+    """
+    s = settings
+    history = [ev.cost]
+    scale = np.sqrt(np.maximum(np.sum(ev.jacobian**2, axis=0), 1e-300))
+    lam, nu = s.initial_damping, 2.0
+
+    def done(iteration: int, converged: bool, message: str) -> StepOutcome:
+        return StepOutcome(theta, ev, history, iteration, converged, message, gauss_newton_gap(ev, dof))
+
+    for iteration in range(1, s.max_iterations + 1):
+        r, jac, cost = ev.residuals, ev.jacobian, ev.cost
+        if cost == 0.0:
+            return done(iteration - 1, True, 'exact fit (cost is zero)')
+        if np.max(np.abs(jac.T @ r) / scale) <= s.gtol * math.sqrt(cost):
+            return done(iteration - 1, True, 'scaled gradient below gtol')
+        while True:
+            step = _damped_step(evaluate, theta, r, jac, lam, scale, s.geodesic)
+            trial = np.clip(theta + step, lo, hi)
+            step = trial - theta
+            predicted = cost - float(np.sum((r + jac @ step) ** 2))
+            small_step = np.linalg.norm(scale * step) <= s.xtol * (np.linalg.norm(scale * theta) + s.xtol)
+            try:
+                cost_new = evaluate(trial, False).cost
+            except _REJECTED:  # divergent or singular trial: rejected
+                cost_new = math.inf
+            rho = (cost - cost_new) / predicted if predicted > 0 else -1.0
+            if rho > 0 and math.isfinite(cost_new):
+                break
+            if small_step:
+                # Nothing lowers the cost.  If even the undamped Gauss-Newton step promises
+                # nothing measurable, this is the optimum at working precision; otherwise it
+                # is a stall (e.g. against the physical boundary).
+                gap = gauss_newton_gap(ev, dof) * cost / max(dof, 1)
+                if gap <= 1e-10 * cost or cost <= 1e-24 * data_energy:
+                    return done(iteration - 1, True, 'optimum reached at working precision')
+                return done(iteration - 1, False, 'stalled: no step of any size lowers the cost')
+            lam *= nu
+            nu *= 2
+            if lam > 1e16:
+                return done(iteration - 1, False, 'no step lowers the cost (damping exhausted)')
+        # Nielsen's update, but leaving damping fast when the quadratic model is good: near
+        # the optimum of this ill-conditioned problem a slow decrease costs tens of
+        # iterations crawling along the valley.
+        lam *= 0.1 if rho > 0.75 else max(1 / 3, 1 - (2 * rho - 1) ** 3)
+        nu = 2.0
+        theta = trial
+        ev = evaluate(theta, True)
+        scale = np.maximum(scale, np.sqrt(np.sum(ev.jacobian**2, axis=0)))
+        reduction = cost - cost_new
+        history.append(ev.cost)
+        if progress is not None:
+            progress(iteration, ev.cost, lam)
+        if s.chi2_tol is not None:
+            if reduction * dof <= s.chi2_tol * ev.cost and gauss_newton_gap(ev, dof) <= s.chi2_tol:
+                return done(iteration, True, f'Gauss-Newton promises less than {s.chi2_tol:g} chi-square units more')
+        elif reduction <= s.ftol * ev.cost and predicted <= s.ftol * ev.cost:
+            return done(iteration, True, 'relative cost reduction below ftol')
+        if small_step:
+            if s.chi2_tol is not None and gauss_newton_gap(ev, dof) > s.chi2_tol and ev.cost > 1e-24 * data_energy:
+                return done(iteration, False, 'stalled: steps below xtol while Gauss-Newton still promises a decrease')
+            return done(iteration, True, 'step below xtol')
+    out = done(s.max_iterations, False, f'maximum of {s.max_iterations} iterations reached')
+    if s.chi2_tol is not None and out.gap_chi2 <= s.chi2_tol:
+        out.converged, out.message = True, f'Gauss-Newton promises less than {s.chi2_tol:g} chi-square units more'
+    return out
+
+
+def _damped_step(evaluate: Evaluate, theta: np.ndarray, r: np.ndarray, jac: np.ndarray, lam: float, scale: np.ndarray,
+                 geodesic: bool) -> np.ndarray:
+    n = theta.size
+    aug = np.vstack([jac, np.diag(math.sqrt(lam) * scale)])
+    step = np.linalg.lstsq(aug, np.concatenate([-r, np.zeros(n)]), rcond=None)[0]
+    if geodesic:
+        # Transtrum's geodesic acceleration: second-order correction along the valley,
+        # from one extra simulation at a short probe along the step
+        probe = 0.1
+        try:
+            r_probe = evaluate(theta + probe * step, False).residuals
+            r_vv = (2 / probe) * ((r_probe - r) / probe - jac @ step)
+            accel = np.linalg.lstsq(aug, np.concatenate([-r_vv, np.zeros(n)]), rcond=None)[0]
+            if 2 * np.linalg.norm(scale * accel) <= 0.75 * np.linalg.norm(scale * step):
+                step = step + 0.5 * accel
+        except _REJECTED:
+            pass
+    return step
+
+
+def paper_rule(evaluate: Evaluate, theta: np.ndarray, ev: Evaluation, lo: np.ndarray, hi: np.ndarray,
+               max_iterations: int, gtol: float, progress: Progress | None = None) -> StepOutcome:
+    """Eq. (15): ``(2 J^T A J + lambda I) d = -mu g``, ``lambda = max|g|``, stop at ``max|g| < gtol``.
+
+    ``mu = 0.5`` if lambda > 1 else ``1/(1 + lambda)``.  The paper always took the step;
+    here a step that raises the cost or diverges is retried with ten times the damping
+    (the paper reports monotone descent, which this only enforces).
+    """
+    history = [ev.cost]
+    n = theta.size
+    for iteration in range(1, max_iterations + 1):
+        grad = 2 * ev.jacobian.T @ ev.residuals
+        lam = float(np.max(np.abs(grad)))
+        if lam < gtol:
+            return StepOutcome(theta, ev, history, iteration - 1, True, f'max |d eps/d eta| below {gtol:g} (paper criterion)')
+        mu = 0.5 if lam > 1 else 1 / (1 + lam)
+        hess = 2 * ev.jacobian.T @ ev.jacobian
+        damping = lam
+        for _attempt in range(30):
+            try:
+                step = np.linalg.solve(hess + damping * np.eye(n), -mu * grad)
+            except np.linalg.LinAlgError:
+                damping *= 10
+                continue
+            trial = np.clip(theta + step, lo, hi)
+            try:
+                ev_new = evaluate(trial, True)
+            except _REJECTED:
+                ev_new = None
+            if ev_new is not None and ev_new.cost <= ev.cost:
+                break
+            damping *= 10
+        else:
+            return StepOutcome(theta, ev, history, iteration - 1, False, 'no step lowers the cost')
+        theta, ev = trial, ev_new
+        history.append(ev.cost)
+        if progress is not None:
+            progress(iteration, ev.cost, damping)
+    return StepOutcome(theta, ev, history, max_iterations, False, f'maximum of {max_iterations} iterations reached')

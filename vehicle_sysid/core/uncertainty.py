@@ -1,0 +1,260 @@
+"""Standard errors and confidence intervals of a fit, and what they say about the data.
+
+Three steps, each its own function:
+
+1. :func:`covariance`: the Gauss-Newton sandwich from the exact sensitivities, with each
+   output's residual variance estimated separately.
+2. :func:`check_linearity`: for each coefficient, the profile cost is estimated at the
+   two ends of its linearised interval (the other parameters start on their regression
+   on it and take Gauss-Newton steps back to the valley floor).  Where the linearised
+   interval is right, the rise there is ``z^2`` residual variances.
+3. :func:`profile_interval`: where the check fails, the profile likelihood: the
+   coefficient is held at trial values, everything else refitted, and the interval end
+   is where the cost has risen by ``z^2`` residual variances (likelihood ratio).  An end
+   that no value within ``PROFILE_REACH`` linearised half-widths reaches is unbounded.
+
+:func:`determination_verdict` turns the intervals into one line a user can act on.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable, Sequence
+
+import numpy as np
+from scipy.special import ndtri
+
+from .errors import ModelError, SimulationDiverged
+from .problem import Evaluation
+from .step_rules import LMSettings, levenberg_marquardt
+
+__all__ = ['covariance', 'Interval', 'linearised_interval', 'check_linearity', 'profile_interval', 'determination_verdict',
+           'relative_half_width', 'LINEARITY_BAND', 'PROFILE_REACH']
+
+Evaluate = Callable[[np.ndarray, bool], Evaluation]
+
+#: the linearised interval is accepted when the cost rise at both its ends is within this
+#: band of z^2 (in residual variances); otherwise the profile is computed
+LINEARITY_BAND = (0.8, 1.25)
+#: a profile searched this many linearised half-widths out without reaching the level is unbounded
+PROFILE_REACH = 30.0
+#: most profile points per side
+PROFILE_POINTS = 8
+#: how close (relative, in sqrt of the cost rise) a profile end must be to the level
+PROFILE_TOLERANCE = 0.03
+
+
+def covariance(r: np.ndarray, jac: np.ndarray, output_of_cell: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Covariance, standard errors and correlations of the estimated vector.
+
+    Each output's residual variance is estimated separately (the weights need not be the
+    inverse noise variances), giving the sandwich
+    ``(J^T J)^-1 J^T diag(s_o^2) J (J^T J)^-1``, which is ``s^2 (J^T J)^-1`` when they are.
+    Directions whose singular value is below 1e-12 of the largest get infinite errors.
+
+    Returns
+    -------
+    cov : ndarray (n, n)
+    std : ndarray (n,)
+    corr : ndarray (n, n)
+    """
+    n_cells, n_free = jac.shape
+    dof = max(n_cells - n_free, 1)
+    var = np.zeros(n_cells)
+    for o in (0, 1):
+        sel = output_of_cell == o
+        if sel.any():
+            var[sel] = float(r[sel] @ r[sel]) / (dof * sel.sum() / n_cells)
+    # rank is judged on unit-norm columns: raw columns differ by many orders of magnitude
+    norms = np.linalg.norm(jac, axis=0)
+    norms = np.where(norms > 0, norms, 1.0)
+    u, s, vt = np.linalg.svd(jac / norms, full_matrices=False)
+    keep = s > 1e-12 * s[0] if s.size and s[0] > 0 else np.zeros_like(s, dtype=bool)
+    # J^+ = D^-1 V S^-1 U^T restricted to determined directions
+    pinv = ((vt[keep].T / s[keep]) @ u[:, keep].T) / norms[:, None]
+    cov = (pinv * var) @ pinv.T
+    std = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    if not keep.all():
+        # parameters touching an undetermined direction have no finite error bar
+        loose = np.any(np.abs(vt[~keep]) > 1e-8, axis=0)
+        std = np.where(loose, np.inf, std)
+    with np.errstate(invalid='ignore', divide='ignore'):
+        corr = cov / np.outer(std, std)
+    corr = np.where(np.isfinite(corr), corr, 0.0)
+    np.fill_diagonal(corr, 1.0)
+    return cov, std, np.clip(corr, -1.0, 1.0)
+
+
+@dataclass(frozen=True)
+class Interval:
+    """A confidence interval of one coefficient.
+
+    Attributes
+    ----------
+    low, high : float
+        Ends (-inf / inf where the data do not bound it).
+    method : str
+        ``linearised``, ``profile``, or ``none`` (not estimated / undetermined).
+    """
+
+    low: float
+    high: float
+    method: str
+
+    def contains(self, value: float) -> bool:
+        return self.low <= value <= self.high
+
+
+def z_value(level: float) -> float:
+    """Two-sided standard-normal quantile of a confidence level (1.96 for 0.95)."""
+    if not 0 < level < 1:
+        msg = f'confidence level must be between 0 and 1, got {level!r}'
+        raise ModelError(msg)
+    return float(ndtri(0.5 + level / 2))
+
+
+def linearised_interval(value: float, std: float, z: float) -> Interval:
+    if not math.isfinite(std):
+        return Interval(-math.inf, math.inf, 'none')
+    return Interval(value - z * std, value + z * std, 'linearised')
+
+
+def _path_point(theta: np.ndarray, cov: np.ndarray, j: int, delta: float) -> np.ndarray:
+    """theta with coordinate j moved by ``delta`` and the others by their regression on it."""
+    return theta + cov[:, j] / cov[j, j] * delta
+
+
+def check_linearity(evaluate: Evaluate, theta: np.ndarray, cost: float, cov: np.ndarray, j: int, z: float, s2: float,
+                    corrections: int = 2) -> float:
+    """Worst ratio (profile cost rise / z^2 s^2) at the two ends of coordinate j's linearised interval.
+
+    At each end, coordinate j is held and the others start on the linearised profile
+    path (their regression on it), then take up to ``corrections`` Gauss-Newton steps
+    back to the valley floor: in this problem's curved valleys the straight path itself
+    rises 25x more than the profile at the same value (measured on 20-s closed-loop
+    logs), so only the corrected point says whether the interval is right.  Returns the
+    ratio farthest from 1 in log terms (1: the linear approximation holds), inf when a
+    simulation at an end diverges.
+    """
+    half = z * math.sqrt(cov[j, j])
+    others = np.array([k for k in range(theta.size) if k != j])
+    worst = 1.0
+    for sign in (-1.0, 1.0):
+        point = _path_point(theta, cov, j, sign * half)
+        try:
+            rise = (evaluate(point, False).cost - cost) / s2
+            for _ in range(corrections):
+                if LINEARITY_BAND[0] <= rise / z**2 <= LINEARITY_BAND[1]:
+                    break
+                ev = evaluate(point, True)
+                trial = point.copy()
+                trial[others] += np.linalg.lstsq(ev.jacobian[:, others], -ev.residuals, rcond=None)[0]
+                trial_rise = (evaluate(trial, False).cost - cost) / s2
+                if not trial_rise < rise:
+                    break
+                point, rise = trial, trial_rise
+        except (SimulationDiverged, ModelError):
+            return math.inf
+        ratio = max(rise, 1e-12) / z**2
+        if abs(math.log(ratio)) > abs(math.log(worst)):
+            worst = ratio
+    return worst
+
+
+def profile_interval(evaluate: Evaluate, theta: np.ndarray, cost: float, cov: np.ndarray, j: int, z: float, s2: float,
+                     lo: np.ndarray, hi: np.ndarray, settings: LMSettings, dof: int) -> Interval:
+    """Profile-likelihood interval of coordinate j (see the module docstring)."""
+    ends = [theta[j] + sign * _profile_reach(evaluate, theta, cost, cov, j, z, s2, lo, hi, settings, dof, sign)
+            for sign in (-1.0, 1.0)]
+    return Interval(float(ends[0]), float(ends[1]), 'profile')
+
+
+def _profile_reach(evaluate: Evaluate, theta: np.ndarray, cost: float, cov: np.ndarray, j: int, z: float, s2: float,
+                   lo: np.ndarray, hi: np.ndarray, settings: LMSettings, dof: int, sign: float) -> float:
+    """Distance from theta[j] to where the profile rises by z^2 s^2 on one side (inf: never)."""
+    half = z * math.sqrt(cov[j, j])
+    target = z  # work in sqrt(rise): nearly linear in the distance
+    below, above = (0.0, 0.0), None  # (distance, sqrt rise)
+    delta, warm = half, theta
+    for _ in range(PROFILE_POINTS):
+        rise, warm_next = _profile_point(evaluate, theta, warm, cov, j, sign * delta, lo, hi, settings, dof)
+        if rise is None:  # diverges or leaves the bounds: the data bound it nearer than this
+            above = (delta, math.inf)
+        else:
+            root = math.sqrt(max((rise - cost) / s2, 0.0))
+            if abs(root - target) <= PROFILE_TOLERANCE * target:
+                return delta
+            if root < target:
+                below, warm = (delta, root), warm_next
+            else:
+                above = (delta, root)
+        if above is None:
+            if delta >= PROFILE_REACH * half:
+                return math.inf
+            # extrapolate the square root of the rise linearly, at least doubling
+            slope = below[1] / below[0] if below[0] > 0 and below[1] > 0 else 0.0
+            delta = min(max(2 * delta, target / slope if slope > 0 else 2 * delta), PROFILE_REACH * half)
+        else:
+            (d0, r0), (d1, r1) = below, above
+            delta = d0 + (d1 - d0) * ((target - r0) / (r1 - r0) if math.isfinite(r1) and r1 > r0 else 0.5)
+    return (below[0] + above[0]) / 2 if above is not None else math.inf
+
+
+def _profile_point(evaluate: Evaluate, theta: np.ndarray, warm: np.ndarray, cov: np.ndarray, j: int, delta: float,
+                   lo: np.ndarray, hi: np.ndarray, settings: LMSettings, dof: int) -> tuple[float | None, np.ndarray]:
+    """Cost with coordinate j held at theta[j] + delta and the rest refitted; None if it cannot be evaluated."""
+    value = theta[j] + delta
+    if not lo[j] <= value <= hi[j]:
+        return None, warm
+    others = np.array([k for k in range(theta.size) if k != j])
+    start = _path_point(theta, cov, j, delta)
+    if warm is not theta:
+        start[others] = warm[others]  # the last profile point's refit is a better start
+    start[j] = value
+
+    def sub(t_sub: np.ndarray, jacobian: bool) -> Evaluation:
+        full = start.copy()
+        full[others] = t_sub
+        ev = evaluate(full, jacobian)
+        return Evaluation(ev.residuals, None if ev.jacobian is None else ev.jacobian[:, others], ev.trajectories)
+
+    try:
+        ev = sub(start[others], True)
+        out = levenberg_marquardt(sub, start[others], ev, lo[others], hi[others], settings, dof + 1, 0.0)
+    except (SimulationDiverged, ModelError):
+        return None, warm
+    full = start.copy()
+    full[others] = out.theta
+    return out.evaluation.cost, full
+
+
+def relative_half_width(interval: Interval, value: float) -> float:
+    """Half the interval's width over |value| (inf when unbounded or the value is 0)."""
+    width = (interval.high - interval.low) / 2
+    if not math.isfinite(width) or value == 0:
+        return math.inf
+    return abs(width / value)
+
+
+def determination_verdict(names: Sequence[str], intervals: Sequence[Interval], values: Sequence[float],
+                          level: float = 0.95) -> str:
+    """One line: which coefficients the data determine, weakly determine, or do not.
+
+    Determined: the interval's half-width is below 20 % of the value; weakly: below 100 %;
+    not at all: wider, or unbounded.
+    """
+    good, weak, none = [], [], []
+    for n, iv, v in zip(names, intervals, values):
+        rel = relative_half_width(iv, v)
+        text = f'{n} to {100 * rel:.2g} %' if math.isfinite(rel) else n
+        (good if rel < 0.2 else weak if rel < 1.0 else none).append(text)
+    pct = f'{100 * level:g} %'
+    parts = []
+    if good:
+        parts.append(f'these data determine {", ".join(good)} ({pct} half-widths)')
+    if weak:
+        parts.append(f'weakly: {", ".join(weak)}')
+    if none:
+        parts.append(f'not at all: {", ".join(none)} (give priors or fix them)')
+    return '; '.join(parts) if parts else 'nothing estimated'
