@@ -53,14 +53,18 @@ def main() -> None:
     args = parser.parse_args()
     record = table1_record()
     model = PitchPlaneModel()
-    estimator = OutputErrorEstimator(model)
+    estimator = OutputErrorEstimator(model, intervals='linearised')
+    with_intervals = OutputErrorEstimator(model, intervals='auto')
     cost_true = cost_at(estimator, record, dict(SEED_TRUE))
 
-    product_times, baseline_times = [], []
+    product_times, interval_times, baseline_times = [], [], []
     for _ in range(args.repeats):
         t0 = time.perf_counter()
         result = estimator.fit(record, SEED_INITIAL)
         product_times.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        checked = with_intervals.fit(record, SEED_INITIAL)
+        interval_times.append(time.perf_counter() - t0)
         t0 = time.perf_counter()
         sol, n_calls = baseline_fit(record, model, estimator.weights)
         baseline_times.append(time.perf_counter() - t0)
@@ -73,6 +77,9 @@ def main() -> None:
     print(f'vehicle_sysid (LM, sensitivities): median {med_p * 1e3:.1f} ms, {result.iterations} iterations '
           f'(stages {result.stage_iterations}), {result.n_simulations} simulations, cost {result.cost:.4g}, '
           f'cost <= cost(eta_T) at iteration {reach}, converged {result.converged}')
+    methods = ', '.join(f'{m} {sum(iv.method == m for iv in checked.intervals)}' for m in sorted({iv.method for iv in checked.intervals}))
+    print(f'the same with checked intervals (intervals=auto): median {statistics.median(interval_times) * 1e3:.1f} ms '
+          f'({methods})')
     print(f'baseline (least_squares, FD Jacobian): median {med_b * 1e3:.1f} ms, {sol.nfev} evaluations + FD, '
           f'{n_calls} simulations, cost {baseline_cost:.4g}, status {sol.status} ({sol.message})')
     print(f'speed-up: {med_b / med_p:.1f}x')

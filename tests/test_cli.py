@@ -22,12 +22,23 @@ def log_csv(tmp_path_factory, table1_rounded):
 
 def test_fit_writes_the_documented_json_and_a_plot(log_csv, tmp_path):
     out, png = tmp_path / 'fit.json', tmp_path / 'fit.png'
-    proc = run('fit', str(log_csv), '--json', str(out), '--plot', str(png))
+    proc = run('fit', str(log_csv), '--weights', 'paper', '--json', str(out), '--plot', str(png))  # Table 1: the paper's weights
     assert proc.returncode == 0, proc.stderr
     assert 'iteration' in proc.stderr  # progress goes to stderr
     doc = json.loads(out.read_text())
     assert set(doc) >= {'coefficients', 'cost', 'cost_initial', 'iterations', 'converged', 'elapsed_s', 'fit_percent'}
-    assert set(doc['coefficients']['M_q']) == {'value', 'std'}
+    assert set(doc['coefficients']['M_q']) == {'value', 'std', 'interval', 'interval_method', 'relative_half_width'}
+    bounded = 0
+    for entry in doc['coefficients'].values():
+        low, high = entry['interval']
+        if entry['interval_method'] == 'none':  # not determined: unbounded, written as null
+            assert low is None and high is None
+        else:
+            assert entry['interval_method'] in ('linearised', 'profile') and low < entry['value'] < high
+            bounded += 1
+    assert bounded >= 2  # Table 1 determines at least M_qdot and Z_de
+    assert doc['level'] == 0.95 and doc['determination'].startswith(('these data determine', 'weakly', 'not at all'))
+    assert 'determination:' in proc.stdout and '95 % interval' in proc.stdout
     assert doc['converged'] is True
     assert doc['fit_percent']['pitch'] > 99.0 and doc['fit_percent']['depth'] > 99.0
     assert png.stat().st_size > 20_000  # a real figure, not an empty canvas
@@ -56,7 +67,7 @@ def test_reproduce_table1_prints_the_table(tmp_path):
     (None, ['fit', 'missing.csv'], 'ERROR: missing.csv: no such file'),
     ('time,elevator,pitch\n0,0,0\n', ['fit', 'bad.csv'], r'ERROR: bad.csv: missing column(s) depth'),
     ('time,elevator,pitch,depth\n0,0,x,0\n', ['fit', 'bad.csv'], "ERROR: bad.csv: line 2: pitch is not a number: 'x'"),
-    ('time,elevator,pitch,depth\n0,0,0,0\n0.1,0,0,0\n', ['fit', 'bad.csv'], 'ERROR: 4 measured values for 12 free parameters'),
+    ('time,elevator,pitch,depth\n0,0,0,0\n0.1,0,0,0\n', ['fit', 'bad.csv'], 'ERROR: 4 measured values for 14 free parameters'),
     (None, ['fit', 'missing.csv', '--free', 'Z_x'], 'ERROR: missing.csv: no such file'),
 ])
 def test_bad_input_gets_one_error_line_and_no_traceback(tmp_path, setup, args, message):
@@ -91,7 +102,8 @@ def test_fit_accepts_a_bag_with_topic_options(tmp_path, table1_rounded):
 
     bag = write_bag(tmp_path / 'bag', _vehicle_messages(table1_rounded))
     out = tmp_path / 'fit.json'
-    proc = run('fit', str(bag), '--elevator-topic', '/elevator_applied', '--pitch-topic', '/pitch_depth', '--json', str(out), '-q')
+    proc = run('fit', str(bag), '--elevator-topic', '/elevator_applied', '--pitch-topic', '/pitch_depth', '--weights', 'paper',
+               '--json', str(out), '-q')
     assert proc.returncode == 0, proc.stderr
     doc = json.loads(out.read_text())
     assert doc['converged'] and doc['fit_percent']['depth'] > 99.0

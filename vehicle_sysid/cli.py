@@ -18,7 +18,8 @@ import numpy as np
 from . import __version__
 from .core.coefficients import COEFFICIENT_NAMES, SEED_INITIAL, SEED_TRUE
 from .core.errors import SysidError
-from .core.estimation import INITIAL_STATE_NAMES, STEP_RULES, FitResult, OutputErrorEstimator
+from .core.estimation import INITIAL_STATE_NAMES, INTERVAL_METHODS, STEP_RULES, FitResult, OutputErrorEstimator
+from .core.uncertainty import relative_half_width
 from .core.model import PitchPlaneModel
 from .core.vehicle import SEED_TORPEDO, Vehicle
 from .io.json_number import json_number
@@ -28,17 +29,32 @@ __all__ = ['main']
 EXIT_OK, EXIT_ERROR, EXIT_NOT_CONVERGED = 0, 1, 3
 
 
+def _coefficient_json(result: FitResult, k: int) -> dict[str, Any]:
+    doc: dict[str, Any] = {'value': json_number(result.values[k]), 'std': json_number(result.std[k])}
+    if result.intervals:
+        iv = result.intervals[k]
+        doc['interval'] = [json_number(iv.low), json_number(iv.high)]
+        doc['interval_method'] = iv.method
+        doc['relative_half_width'] = json_number(relative_half_width(iv, float(result.values[k])))
+    return doc
+
+
 def result_to_json(result: FitResult, model: PitchPlaneModel, extra: dict[str, Any] | None = None) -> dict[str, Any]:
     """The ``fit --json`` document (non-finite numbers become null)."""
     doc: dict[str, Any] = {
-        'coefficients': {n: {'value': json_number(v), 'std': json_number(s)}
-                         for n, v, s in zip(result.parameter_names, result.values, result.std)},
+        'coefficients': {n: _coefficient_json(result, k) for k, n in enumerate(result.parameter_names)},
         'free': list(result.free),
+        'level': result.level,
         'cost': json_number(result.cost),
         'cost_initial': json_number(result.cost_initial),
         'iterations': result.iterations,
         'converged': bool(result.converged),
         'message': result.message,
+        'gap_chi2': json_number(result.gap_chi2),
+        'determination': result.determination,
+        'strategy': result.strategy,
+        'segments': [[float(a), float(b)] for a, b in result.segments],
+        'warnings': list(result.warnings),
         'elapsed_s': result.elapsed_s,
         'fit_percent': {k: json_number(v) for k, v in result.fit_percent.items()},
         'initial_states': [dict(zip(INITIAL_STATE_NAMES, map(float, x))) for x in result.initial_states],
@@ -115,11 +131,11 @@ def cmd_fit(args: argparse.Namespace) -> int:
     record = load_log(args.log, args)
     initial = _initial(args.init, model)
     free = _names(args.free, model.parameter_names, '--free') or list(COEFFICIENT_NAMES)
-    estimated = _names(args.estimate_initial, INITIAL_STATE_NAMES, '--estimate-initial')
-    if args.estimate_initial is None:
-        estimated = ['chi0', 'q0']  # heave speed and pitch rate are rarely logged
+    estimated = 'auto' if args.estimate_initial is None else _names(args.estimate_initial, INITIAL_STATE_NAMES, '--estimate-initial')
     estimator = OutputErrorEstimator(model, free=free, estimate_initial_state=estimated, step_rule=args.step_rule,
-                                     max_iterations=args.max_iterations, hold=args.hold)
+                                     max_iterations=args.max_iterations, hold=args.hold, weights=_weights(args.weights),
+                                     intervals=args.intervals, horizons='auto' if args.continuation == 'auto' else None,
+                                     segments=_segments(args.segments))
     progress = None if args.quiet else _progress
     result = estimator.fit(record, initial, progress=progress)
     _print_fit(result, initial)
@@ -143,15 +159,49 @@ def cmd_fit(args: argparse.Namespace) -> int:
     return EXIT_OK if result.converged else EXIT_NOT_CONVERGED
 
 
+def _weights(text: str) -> str | tuple[float, float]:
+    if text in ('noise', 'paper'):
+        return text
+    try:
+        pitch, depth = (float(v) for v in text.split(','))
+    except ValueError:
+        msg = f"--weights: expected 'noise', 'paper' or W_PITCH,W_DEPTH, got {text!r}"
+        raise SysidError(msg) from None
+    return pitch, depth
+
+
+def _segments(text: str) -> str | float | None:
+    if text in ('auto', 'off'):
+        return None if text == 'off' else 'auto'
+    try:
+        return float(text)
+    except ValueError:
+        msg = f"--segments: expected 'auto', 'off' or seconds, got {text!r}"
+        raise SysidError(msg) from None
+
+
 def _print_fit(result: FitResult, initial: dict[str, float] | None) -> None:
-    print(f'{"parameter":<12}{"initial":>13}{"fitted":>14}{"std":>11}')
-    for n, v, s in zip(result.parameter_names, result.values, result.std):
+    pct = f'{100 * result.level:g} % interval'
+    print(f'{"parameter":<12}{"initial":>13}{"fitted":>14}{"std":>11}  {pct:<27}{"+-":>8}  method')
+    for k, (n, v, s) in enumerate(zip(result.parameter_names, result.values, result.std)):
         start = initial.get(n, float('nan')) if initial else float('nan')
-        mark = '' if n in result.free else '  (fixed)'
-        print(f'{n:<12}{start:>13.6g}{v:>14.6g}{s:>11.2g}{mark}')
+        if n not in result.free:
+            print(f'{n:<12}{start:>13.6g}{v:>14.6g}{s:>11.2g}  (fixed)')
+            continue
+        iv = result.intervals[k] if result.intervals else None
+        if iv is None or iv.method == 'none':
+            print(f'{n:<12}{start:>13.6g}{v:>14.6g}{s:>11.2g}  (undetermined)')
+            continue
+        rel = relative_half_width(iv, float(v))
+        span = f'[{iv.low:.4g}, {iv.high:.4g}]'
+        print(f'{n:<12}{start:>13.6g}{v:>14.6g}{s:>11.2g}  {span:<27}{100 * rel:>7.3g}%  {iv.method}')
     print(f'cost {result.cost_initial:.4g} -> {result.cost:.4g} in {result.iterations} iterations '
           f'({result.elapsed_s:.3f} s); converged: {result.converged} ({result.message})')
+    print(f'how: {result.strategy}')
     print(f'fit percent: pitch {result.fit_percent["pitch"]:.3f}, depth {result.fit_percent["depth"]:.3f}')
+    print(f'determination: {result.determination}')
+    for warning in result.warnings:
+        print(f'warning: {warning}')
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
@@ -321,7 +371,18 @@ def build_parser() -> argparse.ArgumentParser:
     fit.add_argument('--vehicle', help='vehicle YAML (default: the seed torpedo)')
     fit.add_argument('--init', default='seed', help="initial coefficients: 'seed' (the paper's eta0), 'true' or a YAML file")
     fit.add_argument('--free', help='comma-separated parameters to estimate (default: all 10 coefficients)')
-    fit.add_argument('--estimate-initial', help='initial states to estimate, from chi0,theta0,q0,xi0 (default: chi0,q0)')
+    fit.add_argument('--estimate-initial', help='initial states to estimate, from chi0,theta0,q0,xi0 (default: all four; '
+                     'one noisy first sample taken as exact biases the fit)')
+    fit.add_argument('--weights', default='noise',
+                     help="'noise' (1 / each output's noise variance, estimated from the log; default), 'paper' "
+                          "(a22 = 25, a44 = 1) or W_PITCH,W_DEPTH per rad^2 and m^2")
+    fit.add_argument('--intervals', choices=INTERVAL_METHODS, default='auto',
+                     help='95 %% intervals: auto = linearised where a check at both ends holds, profile likelihood elsewhere')
+    fit.add_argument('--continuation', choices=('auto', 'off'), default='auto',
+                     help='fit growing spans of the record before the whole (auto), or the whole record only')
+    fit.add_argument('--segments', default='auto',
+                     help="multiple shooting: 'auto' (cut where the vehicle's unstable pole would make a long fit drift), "
+                          "'off', or seconds")
     fit.add_argument('--step-rule', choices=STEP_RULES, default='lm')
     fit.add_argument('--hold', choices=('zoh', 'linear'), default='zoh', help='elevator between log rows')
     fit.add_argument('--max-iterations', type=int, default=200)

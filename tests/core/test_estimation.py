@@ -136,3 +136,33 @@ def test_singular_mass_matrix_as_initial_guess_is_named(table1_rounded):
         OutputErrorEstimator().fit(table1_rounded, bad)
     with pytest.raises(ModelError, match='mass matrix .* is singular'):
         OutputErrorEstimator(physical_only=False).fit(table1_rounded, bad)
+
+
+def test_a_prior_holds_a_coefficient_the_data_cannot_determine(table1_rounded):
+    # Table 1's data do not determine M_wdot (relative std 2.6); a +-10 % prior holds it
+    prior = {'M_wdot': (SEED_TRUE['M_wdot'], abs(0.1 * SEED_TRUE['M_wdot']))}
+    result = OutputErrorEstimator(weights=(1 / 1e-4**2, 1 / 1e-4**2), priors=prior, intervals='linearised').fit(
+        table1_rounded, SEED_INITIAL)
+    k = result.parameter_names.index('M_wdot')
+    assert abs(result.values[k] - SEED_TRUE['M_wdot']) < 3 * prior['M_wdot'][1]
+    assert result.std[k] <= prior['M_wdot'][1] * 1.0001  # never looser than the prior
+    assert 'held by their priors (posterior / prior std): M_wdot' in result.determination
+
+
+def test_a_prior_on_a_fixed_coefficient_makes_it_free(table1_exact):
+    result = OutputErrorEstimator(free=['Z_w', 'M_w', 'Z_de', 'M_de'], weights=(1.0, 1.0), priors={'M_q': (-0.0066, 0.001)},
+                                  intervals='linearised').fit(table1_exact, SEED_TRUE)
+    assert 'M_q' in result.free and result.std[result.parameter_names.index('M_q')] > 0
+
+
+@pytest.mark.parametrize('priors, weights, message', [
+    ({'Z_x': (1.0, 1.0)}, 'noise', "priors: unknown coefficient 'Z_x'"),
+    ({'Z_w': (-0.03, 0.0)}, 'noise', "priors: 'Z_w' std must be a positive finite number, got 0.0"),
+    ({'Z_w': (-0.03, float('nan'))}, 'noise', "priors: 'Z_w' std must be a positive finite number, got nan"),
+    ({'Z_w': (float('inf'), 1.0)}, 'noise', "priors: 'Z_w' value must be finite"),
+    ({'Z_w': (-0.03,)}, 'noise', r"priors: 'Z_w' needs \(value, std\)"),
+    ({'Z_w': (-0.03, 0.01)}, 'paper', "priors need weights='noise'"),
+])
+def test_bad_priors_are_named(priors, weights, message):
+    with pytest.raises(ModelError, match=message):
+        OutputErrorEstimator(priors=priors, weights=weights)

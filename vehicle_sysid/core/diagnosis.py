@@ -271,6 +271,7 @@ def diagnose(
     # diagnose cuts the segments itself, and ranks candidates by cost: no intervals needed
     options.setdefault('segments', None)
     options.setdefault('intervals', 'linearised')
+    options.setdefault('input_check', False)
     cold_start = dict(initial) if initial is not None else None
     if 'weights' not in options:
         options['weights'] = noise_weights(recs)

@@ -34,6 +34,7 @@ import numpy as np
 from .errors import DataError, ModelError, SimulationDiverged
 from .model import PitchPlaneModel
 from .noise import noise_weights
+from .prior import GaussianPrior
 from .problem import INITIAL_STATE_NAMES, OutputErrorProblem, ParameterLayout, Unphysical, check_initial, starting_states
 from .record import Record, split_record
 from .simulation import HOLDS, Trajectory
@@ -48,6 +49,8 @@ STEP_RULES = ('lm', 'paper')
 INTERVAL_METHODS = ('auto', 'linearised', 'profile', 'none')
 #: a record is fitted as segments when longer than this many segment spans
 SHOOTING_FACTOR = 1.5
+#: a fitted coefficient this many prior standard deviations from its prior is reported
+PRIOR_CONFLICT = 5.0
 #: iteration cap of the first pass when the segments are chosen automatically
 FIRST_PASS_ITERATIONS = 40
 #: seconds a stable start is first fitted on, to learn whether the vehicle is unstable
@@ -127,7 +130,9 @@ class FitResult:
     residual_jacobian : ndarray (n_cells, n_free)
         Weighted sensitivity matrix at the result (for identifiability analysis).
     residuals : ndarray (n_cells,)
-        Weighted residuals at the result.
+        Weighted residuals at the result (prior rows last).
+    row_kind : ndarray (n_cells,)
+        Per residual row: 0 pitch, 1 depth, 2 a prior's row.
     """
 
     parameter_names: tuple[str, ...]
@@ -159,6 +164,7 @@ class FitResult:
     residual_jacobian: np.ndarray | None = field(repr=False, default=None)
     residuals: np.ndarray | None = field(repr=False, default=None)
     covariance: np.ndarray | None = field(repr=False, default=None)
+    row_kind: np.ndarray | None = field(repr=False, default=None)
     n_cells: int = 0
     stage_iterations: list[int] = field(default_factory=list)
 
@@ -245,6 +251,15 @@ class OutputErrorEstimator:
         interval at both ends and computes the profile likelihood where it fails.
     level : float
         Confidence level of the intervals.
+    input_check : bool
+        When the log's row interval exceeds the fitted vehicle's fastest time constant,
+        refit with the other hold and widen the intervals by the difference (a warning
+        says so).
+    priors : mapping name -> (value, std), optional
+        Gaussian prior knowledge of coefficients (e.g. added mass from strip theory).  A
+        coefficient with a prior is estimated; the prior adds ``((c - value) / std)^2``
+        to the cost, which is only meaningful when the weights are 1 / noise variance
+        (``'noise'`` or given): ``'paper'`` weights are refused.
     """
 
     def __init__(
@@ -273,12 +288,18 @@ class OutputErrorEstimator:
         segments: str | float | None = 'auto',
         intervals: str = 'auto',
         level: float = 0.95,
+        input_check: bool = True,
+        priors: Mapping[str, tuple[float, float]] | None = None,
     ) -> None:
         self.model = model if model is not None else PitchPlaneModel()
         if not isinstance(self.model, PitchPlaneModel):
             msg = f'model must be a PitchPlaneModel, got {type(model).__name__}'
             raise ModelError(msg)
-        self.free = _check_free(self.model, free, estimate_initial_state)
+        self.priors = _check_priors(self.model, priors, weights)
+        self._prior = GaussianPrior.independent(self.priors) if self.priors else None
+        # a coefficient with a prior is estimated (the prior holds it, not a fixed value)
+        listed = tuple(self.model.parameter_names if free is None else free)
+        self.free = _check_free(self.model, listed + tuple(n for n in self.priors if n not in listed), estimate_initial_state)
         self.bounds = _check_bounds(bounds, self.free)
         self.estimate_initial_state = _check_states(estimate_initial_state)
         self.weights = _check_weights(self.model, weights)
@@ -308,6 +329,7 @@ class OutputErrorEstimator:
             raise ModelError(msg)
         self.segments = segments
         self.level, self._z = level, z_value(level)
+        self.input_check = bool(input_check)
 
     # ------------------------------------------------------------------ fit
     def fit(
@@ -315,6 +337,7 @@ class OutputErrorEstimator:
         records: Record | Sequence[Record],
         initial: Mapping[str, float] | np.ndarray | None = None,
         progress: ProgressCallback | None = None,
+        prior: GaussianPrior | None = None,
     ) -> FitResult:
         """Estimate the free parameters from one or several records jointly.
 
@@ -326,6 +349,10 @@ class OutputErrorEstimator:
             effects absent), an array gives every parameter.
         progress : callable(iteration, cost, lambda), optional
             Called after every iteration (iterations counted across stages).
+        prior : GaussianPrior, optional
+            Prior knowledge for this fit instead of the estimator's ``priors`` (e.g. the
+            posterior of an earlier window: :func:`~vehicle_sysid.core.prior.posterior_of`);
+            its coefficients are estimated.
 
         Raises
         ------
@@ -334,18 +361,76 @@ class OutputErrorEstimator:
         SimulationDiverged
             The simulation at the initial values diverges on every strategy tried.
         """
+        if prior is not None:
+            return self._with_prior(prior).fit(records, initial, progress)
         t_start = _time.perf_counter()
         recs = [records] if isinstance(records, Record) else list(records)
         if not recs or not all(isinstance(r, Record) for r in recs):
             msg = 'records: expected one or more Record objects'
             raise DataError(msg)
         p0 = check_initial(self.model, initial)
+        n_cells = sum(r.n_measurements for r in recs)
+        n_free = len(self.free) + sum(len(e) for e in self._estimated_states(recs))
+        if n_cells <= n_free:
+            msg = f'{n_cells} measured values for {n_free} free parameters: need more samples than parameters'
+            raise DataError(msg)
         span = _shooting_span(self.model, p0) if self.segments == 'auto' else self.segments
         if self.segments != 'auto':
             result = self._fit_segmented(recs, p0, span, progress)
         else:
             result = self._fit_auto_segments(recs, p0, span, progress)
+        if self.input_check:
+            result = self._check_input_sampling(recs, result)
         result.elapsed_s = _time.perf_counter() - t_start
+        return result
+
+    def _with_prior(self, prior: GaussianPrior) -> 'OutputErrorEstimator':
+        if isinstance(self.weights, tuple) and self.weights == paper_weights(self.model):
+            msg = "a prior needs weights='noise' or 1 / noise variance: with the paper's weights their units do not match the cost's"
+            raise ModelError(msg)
+        for name in prior.names:
+            self.model.index(name)
+        other = copy.copy(self)
+        other._prior = prior
+        other.free = self.free + tuple(n for n in prior.names if n not in self.free)
+        return other
+
+    def _check_input_sampling(self, recs: list[Record], result: FitResult) -> FitResult:
+        """Widen the intervals when the elevator is logged too coarsely for the fitted vehicle.
+
+        Between two logged rows the elevator is unknown; the hold (zero-order or linear) is
+        a guess that matters when a row interval exceeds the fastest mode's time constant.
+        Measured on a 30-s log whose 20-Hz elevator was logged at 5 Hz: six coefficients
+        100-300 % off with 2-4 sigma claimed.  The fit is repeated with the other hold from
+        this one's values; each interval is widened by the difference on both sides.
+        """
+        interval = max(float(np.median(np.diff(r.time))) for r in recs)
+        fastest = _fastest_rate(self.model, result.values)
+        if fastest is None or interval * fastest <= 1.0:
+            return result
+        other = copy.copy(self)
+        other.hold = 'linear' if self.hold == 'zoh' else 'zoh'
+        other.input_check = False
+        other.intervals = 'linearised'
+        try:
+            alternative = other.fit(recs, result.values)
+        except SimulationDiverged as err:
+            result.warnings.append(f'the elevator is logged every {interval:.3g} s, longer than the fastest mode\'s time constant '
+                                   f'{1 / fastest:.3g} s, and the fit with the other hold diverged ({err}): the intervals may be too narrow')
+            return result
+        for k, name in enumerate(result.parameter_names):
+            if name not in self.free:
+                continue
+            spread = abs(float(alternative.values[k] - result.values[k]))
+            iv = result.intervals[k]
+            result.intervals[k] = Interval(iv.low - spread, iv.high + spread, f'{iv.method} + hold')
+        coefficients = list(self.free)
+        result.determination = determination_verdict(
+            coefficients, [result.intervals[self.model.index(n)] for n in coefficients],
+            [result.values[self.model.index(n)] for n in coefficients], self.level)
+        result.warnings.append(f'the elevator is logged every {interval:.3g} s, longer than the fastest mode\'s time constant '
+                               f'({1 / fastest:.3g} s): between rows it is unknown, so each interval is widened by the difference '
+                               f'between the {self.hold} and {other.hold} hold fits')
         return result
 
     def _fit_auto_segments(self, recs: list[Record], p0: np.ndarray, span: float | None,
@@ -426,9 +511,11 @@ class OutputErrorEstimator:
         counter = (lambda it, c, lam: progress(done + it, c, lam)) if progress else None
         try:
             direct = self._solve(recs, p0, None, weights, True, counter)
-        except SimulationDiverged as err:
+        except (SimulationDiverged, ModelError) as err:
             if staged is None:
-                raise SimulationDiverged(f'{err}; continuation: {failure}', err.time, err.state_name) from err
+                if failure and failure != str(err):
+                    err.args = (f'{err}; continuation over the record length failed too: {failure}',)
+                raise
             return staged, iterations, f'continuation over {len(iterations)} spans (the whole record from the start diverges)'
         iterations = [*iterations, direct.outcome.iterations]
         if staged is None or _better(direct, staged):
@@ -452,14 +539,14 @@ class OutputErrorEstimator:
                 spans.pop(0)
                 continue  # too short a span to say anything: go to a longer one
             counter = (lambda it, c, lam, base=done: progress(base + it, c, lam)) if progress else None
+            target = longest if span is None else span
+            what = 'the initial parameter set' if solution is None else f"the {target:.2f}-s stage's start (the {last_span:.2f}-s stage's result)"
             try:
-                solution_next = self._solve(stage, start, start_states, weights, span is None, counter)
-            except SimulationDiverged as err:
+                solution_next = self._solve(stage, start, start_states, weights, span is None, counter, what)
+            except (SimulationDiverged, ModelError) as err:
                 # the last stage's result diverges on this longer span: go halfway first
-                target = longest if span is None else span
                 if solution is None or target - last_span < 0.2:
-                    shown = 'the first' if solution is None else f'the {target:.2f}-s'
-                    return None, iterations, f'{shown} stage diverged ({err})'
+                    return None, iterations, str(err)
                 spans.insert(0, (last_span + target) / 2)
                 continue
             solution = solution_next
@@ -481,7 +568,8 @@ class OutputErrorEstimator:
         if start_states is not None:
             starts = [x.copy() for x in start_states]
         layout = ParameterLayout.build(self.model, self.free, p_start, starts, estimated)
-        return OutputErrorProblem(self.model, recs, layout, weights, self.max_step, self.hold, self.physical_only)
+        return OutputErrorProblem(self.model, recs, layout, weights, self.max_step, self.hold, self.physical_only,
+                                  self._prior)
 
     def _estimated_states(self, recs: Sequence[Record]) -> list[list[str]]:
         chosen = self.estimate_initial_state
@@ -497,8 +585,9 @@ class OutputErrorEstimator:
         return out
 
     def _solve(self, recs: Sequence[Record], p_start: np.ndarray, start_states: list[np.ndarray] | None,
-               weights: tuple[float, float], last: bool, progress: ProgressCallback | None) -> _Solution:
-        """One stage: pose the problem, check the start, run the step rule."""
+               weights: tuple[float, float], last: bool, progress: ProgressCallback | None,
+               what: str = 'the initial parameter set') -> _Solution:
+        """One stage: pose the problem, check the start (``what`` names it in errors), run the step rule."""
         problem = self._problem(recs, p_start, start_states, weights)
         layout = problem.layout
         lo, hi = self._box(layout)
@@ -507,14 +596,15 @@ class OutputErrorEstimator:
             j = int(np.flatnonzero((theta0 < lo) | (theta0 > hi))[0])
             msg = f'initial value of {layout.names[j]} = {theta0[j]:g} is outside its bounds ({lo[j]:g}, {hi[j]:g})'
             raise ModelError(msg)
-        shown = ', '.join(f'{n}={v:.6g}' for n, v in zip(self.model.parameter_names, p_start))
+        label = 'initial set' if what == 'the initial parameter set' else 'its values'
+        shown = label + ': ' + ', '.join(f'{n}={v:.6g}' for n, v in zip(self.model.parameter_names, p_start))
         try:
             ev0 = problem.evaluate(theta0, True)
         except Unphysical as err:
-            msg = f'the initial parameter set is not a physical vehicle ({err}); initial set: {shown}'
+            msg = f'{what} is not a physical vehicle ({err}); {shown}'
             raise ModelError(msg) from err
         except SimulationDiverged as err:
-            msg = f'the simulation from the initial parameter set diverges ({err}); initial set: {shown}'
+            msg = f'the simulation from {what} diverges ({err}); {shown}'
             raise SimulationDiverged(msg, err.time, err.state_name) from err
         if self.step_rule == 'paper':
             outcome = paper_rule(problem.evaluate, theta0, ev0, lo, hi, self.max_iterations, self.paper_gtol, progress)
@@ -557,9 +647,18 @@ class OutputErrorEstimator:
         measured = np.concatenate([rec.measurements for rec in problem.records])
         simulated = np.concatenate([tr.outputs for tr in ev.trajectories])
         fits = {name: fit_percent(measured[:, k], simulated[:, k]) for k, name in enumerate(model.output_names)}
-        coefficients = [n for n in self.free]
-        determination = 'intervals not computed' if self.intervals == 'none' else determination_verdict(coefficients, [intervals[model.index(n)] for n in coefficients],
-                                              [p[model.index(n)] for n in coefficients], self.level)
+        coefficients = list(self.free)
+        prior_std = self._prior.std() if self._prior is not None else np.zeros(0)
+        prior_of = {n: (float(m), float(sd)) for n, m, sd in zip(self._prior.names, self._prior.mean, prior_std)} if self._prior else {}
+        prior_ratio = {n: float(std[model.index(n)] / sd) for n, (_, sd) in prior_of.items() if math.isfinite(sd)}
+        determination = 'intervals not computed' if self.intervals == 'none' else determination_verdict(
+            coefficients, [intervals[model.index(n)] for n in coefficients], [p[model.index(n)] for n in coefficients],
+            self.level, prior_ratio)
+        for n, (mean, sd) in prior_of.items():
+            off = (p[model.index(n)] - mean) / sd
+            if abs(off) > PRIOR_CONFLICT:
+                warnings.append(f'{n} = {p[model.index(n)]:.4g} is {abs(off):.1f} prior standard deviations from its prior '
+                                f'{mean:.4g} +- {sd:.3g}: the data contradict the prior')
         return FitResult(
             parameter_names=model.parameter_names, values=p, std=std, free=layout.names, correlation=corr,
             initial_states=x0s, initial_state_std=layout.state_std(std_free), cost=ev.cost, cost_initial=solution.cost_initial,
@@ -568,7 +667,7 @@ class OutputErrorEstimator:
             intervals=intervals, level=self.level, gap_chi2=out.gap_chi2,
             segments=[(float(r.time[0]), float(r.time[-1])) for r in problem.records], strategy=strategy,
             warnings=warnings, determination=determination, trajectories=ev.trajectories, residual_jacobian=ev.jacobian,
-            residuals=ev.residuals, covariance=cov, n_cells=problem.n_cells, stage_iterations=stage_iterations,
+            residuals=ev.residuals, covariance=cov, row_kind=problem.output_of_cell, n_cells=problem.n_cells, stage_iterations=stage_iterations,
         )
 
     def _intervals(self, problem: OutputErrorProblem, out: StepOutcome, cov: np.ndarray, std_free: np.ndarray,
@@ -586,14 +685,15 @@ class OutputErrorEstimator:
                 intervals[k] = linear if self.intervals != 'none' else Interval(-math.inf, math.inf, 'none')
                 continue
             if self.intervals == 'auto':
-                if relative_half_width(linear, float(out.theta[j])) >= 1.0:
-                    # wider than the value itself: "not determined" whatever the method, and
-                    # a profile along so long a valley costs hundreds of simulations
-                    intervals[k] = linear
-                    continue
                 ratio = check_linearity(problem.evaluate, out.theta, cost, cov, j, z, s2)
                 if LINEARITY_BAND[0] <= ratio <= LINEARITY_BAND[1]:
                     intervals[k] = linear
+                    continue
+                if relative_half_width(linear, float(out.theta[j])) >= 1.0:
+                    # wider than the value itself and not what the likelihood says: "not
+                    # determined", and a profile along so long a valley costs hundreds of
+                    # simulations (Table 1: 2.9 s)
+                    intervals[k] = Interval(-math.inf, math.inf, 'none')
                     continue
             elif self.intervals == 'linearised':
                 intervals[k] = linear
@@ -613,6 +713,18 @@ def _better(a: _Solution, b: _Solution) -> bool:
 def _cut(recs: Sequence[Record], span: float | None) -> bool:
     """Whether records are cut into segments of ``span`` seconds."""
     return span is not None and max(r.duration for r in recs) > SHOOTING_FACTOR * span
+
+
+def _fastest_rate(model: PitchPlaneModel, p: np.ndarray) -> float | None:
+    """|real part| of the fitted linear model's fastest pole (1/s); None without a trim."""
+    from .linear import linearise, trim
+
+    try:
+        a, _, _ = linearise(model, p, trim(model, p))
+    except (ModelError, SimulationDiverged):
+        return None
+    rate = float(np.max(np.abs(np.linalg.eigvals(a))))
+    return rate if math.isfinite(rate) else None
 
 
 def _shooting_span(model: PitchPlaneModel, p: np.ndarray) -> float | None:
@@ -647,6 +759,31 @@ def _check_free(model: PitchPlaneModel, free: Sequence[str] | None, states: str 
         msg = f'free: parameters listed twice in {", ".join(names)}'
         raise ModelError(msg)
     return names
+
+
+def _check_priors(model: PitchPlaneModel, priors: Mapping[str, tuple[float, float]] | None,
+                  weights: tuple[float, float] | str) -> dict[str, tuple[float, float]]:
+    out: dict[str, tuple[float, float]] = {}
+    for name, pair in dict(priors or {}).items():
+        if name not in model.parameter_names:
+            msg = f'priors: unknown coefficient {name!r}; choose from {", ".join(model.parameter_names)}'
+            raise ModelError(msg)
+        try:
+            value, sd = (float(v) for v in pair)
+        except (TypeError, ValueError):
+            msg = f'priors: {name!r} needs (value, std), got {pair!r}'
+            raise ModelError(msg) from None
+        if not math.isfinite(value):
+            msg = f'priors: {name!r} value must be finite, got {value!r}'
+            raise ModelError(msg)
+        if not (sd > 0 and math.isfinite(sd)):
+            msg = f'priors: {name!r} std must be a positive finite number, got {sd!r}'
+            raise ModelError(msg)
+        out[name] = (value, sd)
+    if out and isinstance(weights, str) and weights == 'paper':
+        msg = "priors need weights='noise' or 1 / noise variance: with the paper's weights their units do not match the cost's"
+        raise ModelError(msg)
+    return out
 
 
 def _check_bounds(bounds: Mapping[str, tuple[float, float]] | None, free: Sequence[str]) -> dict[str, tuple[float, float]]:

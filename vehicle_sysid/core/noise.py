@@ -33,9 +33,10 @@ def noise_weights(records: Sequence[Record]) -> tuple[float, float]:
     """
     weights = []
     for o, name in enumerate(('pitch', 'depth')):
-        parts = [np.diff(rec.measurements[:, o], 3) for rec in records if len(rec) > 3]
+        # third differences of the measured values in order (rows without one skipped)
+        columns = [rec.measurements[:, o] for rec in records]
+        parts = [np.diff(c[np.isfinite(c)], 3) for c in columns if np.isfinite(c).sum() > 3]
         d = np.concatenate(parts) if parts else np.zeros(0)
-        d = d[np.isfinite(d)]
         if d.size < MIN_NOISE_DIFFERENCES:
             msg = (f'cannot estimate the {name} noise from {d.size} third differences '
                    f'(need {MIN_NOISE_DIFFERENCES}); pass weights')

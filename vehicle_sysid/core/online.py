@@ -1,8 +1,16 @@
-"""Repeated fits of successive windows, each warm-started from the last good estimate."""
+"""Repeated fits of successive windows, and a running estimate that accumulates them.
+
+:class:`WindowFitter` fits each window on its own (what this window says) and, whenever a
+window adds data that no earlier one held, refits the running estimate of
+:class:`RunningEstimate` (everything seen so far), the estimate that converges as data
+come in.
+"""
 
 from __future__ import annotations
 
+import math
 from concurrent.futures import Executor
+from dataclasses import dataclass
 from typing import Mapping, Sequence
 
 import numpy as np
@@ -12,30 +20,108 @@ from .estimation import FitResult, OutputErrorEstimator
 from .model import PitchPlaneModel
 from .record import Record
 
-__all__ = ['WindowFitter']
+__all__ = ['WindowFitter', 'WindowFits', 'RunningEstimate']
+
+
+class RunningEstimate:
+    """The data behind the running estimate: consecutive, non-overlapping windows.
+
+    The running estimate is one output-error fit of every kept window jointly, each with
+    its own initial states (multiple shooting): the likelihood of all data so far, not a
+    chain of Gaussian approximations.  (A chain of per-window posteriors was tried first:
+    with ten coefficients free, each 5-s window's likelihood is a curved valley, and
+    multiplying their Gaussian approximations gave standard errors 50x too small.)
+    Windows arriving every ``step`` seconds overlap; a window is kept when it starts at
+    or after the last kept one ends, so no measurement is counted twice.  Windows older
+    than ``horizon`` seconds are forgotten (None: none), which is how the estimate follows
+    a coefficient that changes.
+    """
+
+    def __init__(self, horizon: float | None = None) -> None:
+        if horizon is not None and not (horizon > 0 and math.isfinite(horizon)):
+            msg = f'horizon must be a positive number of seconds, got {horizon!r}'
+            raise SysidError(msg)
+        self.horizon = horizon
+        self.windows: list[Record] = []
+
+    @staticmethod
+    def _span(record: Record) -> tuple[float, float]:
+        origin = record.time_origin or 0.0
+        return origin + float(record.time[0]), origin + float(record.time[-1])
+
+    def offer(self, record: Record) -> bool:
+        """Keep ``record`` if it does not overlap the kept ones; True when kept."""
+        start, end = self._span(record)
+        if self.windows and start < self._span(self.windows[-1])[1] - 1e-6:
+            return False
+        self.windows.append(record)
+        if self.horizon is not None:
+            self.windows = [w for w in self.windows if self._span(w)[0] >= end - self.horizon - 1e-6]
+        return True
+
+    def withdraw(self, record: Record) -> None:
+        """Forget ``record`` again (its running fit failed: the next window may take its place)."""
+        self.windows = [w for w in self.windows if w is not record]
+
+    @property
+    def since(self) -> float | None:
+        """Absolute time (s) the kept data begin."""
+        return self._span(self.windows[0])[0] if self.windows else None
+
+
+@dataclass
+class WindowFits:
+    """The two fits of one window: its own, and the running estimate (with the arrival cost)."""
+
+    own: FitResult | None
+    own_message: str
+    running: FitResult | None
+    running_message: str
+    #: absolute time (s) the running estimate's data begin (None: this window's start)
+    running_since: float | None = None
 
 
 class WindowFitter:
     """Fits windows with one estimator; a converged fit becomes the next starting point.
 
-    A fit that raises (divergent start, too few samples) or does not converge leaves
-    the starting point unchanged, so one bad window cannot poison the next.
+    Each window is fitted on its own (warm-started from the last converged window); a
+    window that does not overlap the running estimate's data is added to them and the
+    running estimate refitted.  A fit that raises (divergent start, too few samples) or
+    does not converge leaves the starting point and the running estimate unchanged, so
+    one bad window cannot poison the next.  Outputs are weighted by 1 / their noise
+    variance estimated from the data (what the intervals and priors are in units of).
+
+    Parameters
+    ----------
+    priors : mapping name -> (value, std), optional
+        The user's prior knowledge (e.g. added mass from strip theory), in every fit.
+    horizon : float, optional
+        Seconds of data the running estimate keeps (None: all).
     """
 
     def __init__(self, model: PitchPlaneModel, initial: Mapping[str, float], free: Sequence[str] | None = None,
                  estimate_initial_state: str | Sequence[str] = ('chi0', 'theta0', 'q0', 'xi0'), warm_start: bool = True,
-                 max_iterations: int = 100, executor: Executor | None = None) -> None:
+                 max_iterations: int = 100, executor: Executor | None = None,
+                 priors: Mapping[str, tuple[float, float]] | None = None, horizon: float | None = None) -> None:
         self.model = model
         # a window is short (no multiple shooting) and its intervals are linearised (cheap)
         self.estimator = OutputErrorEstimator(model, free=free, estimate_initial_state=estimate_initial_state, segments=None,
-                                              intervals='linearised',
-                                              max_iterations=max_iterations)
+                                              intervals='linearised', input_check=False, weights='noise',
+                                              max_iterations=max_iterations, priors=priors)
+        self.running = RunningEstimate(horizon)
         self.initial = model.parameter_vector(initial)
         self.start = self.initial.copy()
+        self.running_start = self.initial.copy()
+        self.running_states: dict[int, np.ndarray] = {}  # id(window record) -> its fitted initial state
         self.warm_start = warm_start
         # fits run in ``executor`` (a process pool keeps a ROS node's callbacks free of the GIL)
         self.executor = executor
         self._last: tuple[np.ndarray, np.ndarray] | None = None  # absolute times, fitted states
+
+    @property
+    def coefficient_names(self) -> list[str]:
+        """The estimated model parameters (the running estimate's)."""
+        return [n for n in self.estimator.free if n in self.model.parameter_names]
 
     def _start_state(self, record: Record) -> Record:
         """Give the record the state the last fit predicts at its start (overlapping windows).
@@ -56,20 +142,36 @@ class WindowFitter:
         x0[1], x0[3] = pitch0, depth0
         return record.with_initial_state(x0)
 
-    def fit(self, record: Record) -> tuple[FitResult | None, str]:
-        """(result, message); result is None when the window could not be fitted at all."""
+    def fit(self, record: Record) -> WindowFits:
+        """The window's own fit, and the running estimate's refit when this window added data."""
+        origin = record.time_origin if record.time_origin is not None else 0.0
+        started = self._start_state(record)
+        own, own_message = self._run(_fit_one, self.estimator, started, self.start)
+        if own is not None and own.converged and self.warm_start and np.all(np.isfinite(own.values)):
+            self.start = own.values.copy()
+            if own.trajectories:
+                self._last = (record.time + origin, own.trajectories[0].states[:, :4].copy())
+        if not self.running.offer(record):
+            return WindowFits(own, own_message, None, 'window overlaps the running estimate\'s data', self.running.since)
+        if own is not None and own.initial_states:
+            self.running_states[id(record)] = own.initial_states[0].copy()
+        windows = [w.with_initial_state(self.running_states.get(id(w))) for w in self.running.windows]
+        running, message = self._run(_fit_one, self.estimator, windows, self.running_start)
+        if running is None or not running.converged or not np.all(np.isfinite(running.values)):
+            self.running.withdraw(record)
+            return WindowFits(own, own_message, running, message, self.running.since)
+        self.running_start = running.values.copy()
+        for w, x0 in zip(self.running.windows, running.initial_states):
+            self.running_states[id(w)] = x0.copy()
+        kept = {id(w) for w in self.running.windows}
+        self.running_states = {k: v for k, v in self.running_states.items() if k in kept}
+        return WindowFits(own, own_message, running, message, self.running.since)
+
+    def _run(self, function, *args) -> tuple[FitResult | None, str]:
         try:
-            if self.executor is None:
-                result = self.estimator.fit(self._start_state(record), self.start)
-            else:
-                result = self.executor.submit(_fit, self.estimator, self._start_state(record), self.start).result()
+            result = function(*args) if self.executor is None else self.executor.submit(function, *args).result()
         except SysidError as err:
             return None, str(err)
-        if result.converged and self.warm_start and np.all(np.isfinite(result.values)):
-            self.start = result.values.copy()
-            origin = record.time_origin
-            if origin is not None and result.trajectories:
-                self._last = (record.time + origin, result.trajectories[0].states[:, :4].copy())
         return result, result.message
 
     def diagnose(self, record: Record, candidates: Sequence[str] | None = None) -> tuple[dict | None, str]:
@@ -99,6 +201,6 @@ def _diagnose(model: PitchPlaneModel, record: Record, start: Mapping[str, float]
                                       estimator_options={'free': list(free)}))
 
 
-def _fit(estimator: OutputErrorEstimator, record: Record, start: np.ndarray) -> FitResult:
+def _fit_one(estimator: OutputErrorEstimator, records: Record | list[Record], start: np.ndarray) -> FitResult:
     """Module-level so that a process pool can run it."""
-    return estimator.fit(record, start)
+    return estimator.fit(records, start)

@@ -17,6 +17,7 @@ import numpy as np
 
 from .errors import DataError, ModelError, SimulationDiverged
 from .model import PitchPlaneModel
+from .prior import GaussianPrior
 from .record import Record
 from .simulation import InputSignal, Trajectory, simulate, with_sensitivities
 
@@ -159,11 +160,29 @@ class OutputErrorProblem:
     max_step, hold : as :func:`~vehicle_sysid.core.simulation.simulate`.
     physical_only : bool
         Reject parameter sets whose mass matrix is not positive definite.
+    prior : GaussianPrior, optional
+        Prior knowledge of some model parameters: adds the residual rows
+        ``R (c - mean)``, ``R^T R`` its information (unit variance: the weights must be
+        1 / noise variance for the two kinds of rows to be in the same units).
     """
 
+    #: output_of_cell's label of a prior row
+    PRIOR_ROW = 2
+
     def __init__(self, model: PitchPlaneModel, records: Sequence[Record], layout: ParameterLayout,
-                 weights: tuple[float, float], max_step: float, hold: str, physical_only: bool = True) -> None:
+                 weights: tuple[float, float], max_step: float, hold: str, physical_only: bool = True,
+                 prior: GaussianPrior | None = None) -> None:
         self.model, self.records, self.layout = model, list(records), layout
+        self.prior = prior
+        if prior is not None:
+            missing = [n for n in prior.names if n not in layout.names[: layout.n_model]]
+            if missing:
+                msg = f'prior on {", ".join(missing)}, which are not estimated'
+                raise ModelError(msg)
+            self._prior_index = np.array([layout.names.index(n) for n in prior.names], dtype=int)
+            self._prior_mean, self._prior_root = prior.mean, prior.root()
+        else:
+            self._prior_index, self._prior_mean, self._prior_root = np.zeros(0, int), np.zeros(0), np.zeros((0, 0))
         self.max_step, self.hold, self.physical_only = max_step, hold, physical_only
         self.sqrt_w = np.sqrt(np.asarray(weights, dtype=float))
         self.masks = [np.isfinite(r.measurements) for r in self.records]
@@ -171,8 +190,9 @@ class OutputErrorProblem:
         if self.n_cells <= layout.size:
             msg = f'{self.n_cells} measured values for {layout.size} free parameters: need more samples than parameters'
             raise DataError(msg)
-        #: which output (0 pitch, 1 depth) each residual cell belongs to
-        self.output_of_cell = np.concatenate([np.nonzero(m)[1] for m in self.masks])
+        #: which output (0 pitch, 1 depth, PRIOR_ROW a prior) each residual row belongs to
+        self.output_of_cell = np.concatenate([*[np.nonzero(m)[1] for m in self.masks],
+                                              np.full(self._prior_root.shape[0], self.PRIOR_ROW)])
         # commands before a record's first row (a segment of a longer log), for a delay ...
         self._histories = [None if r.command_history is None else InputSignal(*r.command_history, hold=hold) for r in self.records]
         # ... and up to its first row, for a servo's starting angle
@@ -188,8 +208,8 @@ class OutputErrorProblem:
 
     @property
     def dof(self) -> int:
-        """Measured cells minus estimated numbers."""
-        return self.n_cells - self.layout.size
+        """Measured cells plus prior rows, minus estimated numbers."""
+        return self.n_cells + self._prior_root.shape[0] - self.layout.size
 
     def evaluate(self, theta: np.ndarray, jacobian: bool = False) -> Evaluation:
         """Residuals (and Jacobian) at ``theta``.
@@ -218,8 +238,9 @@ class OutputErrorProblem:
                                        initial_sensitivities=[d if d.any() else None for _, d in full_starts])
         else:
             self._last_theta, self._last_trajectories = theta.copy(), trajs
-        residuals = np.concatenate([((tr.outputs - rec.measurements) * self.sqrt_w)[mask]
-                                    for rec, tr, mask in zip(self.records, trajs, self.masks)])
+        residuals = np.concatenate([*[((tr.outputs - rec.measurements) * self.sqrt_w)[mask]
+                                      for rec, tr, mask in zip(self.records, trajs, self.masks)],
+                                    self._prior_root @ (theta[self._prior_index] - self._prior_mean)])
         return Evaluation(residuals, self._jacobian(trajs) if jacobian else None, trajs)
 
     def _simulate(self, rec: Record, p: np.ndarray, x0: np.ndarray, history: InputSignal | None) -> Trajectory:
@@ -238,7 +259,9 @@ class OutputErrorProblem:
                 block[:, pos : pos + len(slots)] = sens[:, :, [n_p + k for k in slots]][mask]
                 pos += len(slots)
             blocks.append(block)
-        return np.concatenate(blocks)
+        prior_rows = np.zeros((self._prior_root.shape[0], layout.size))
+        prior_rows[:, self._prior_index] = self._prior_root
+        return np.concatenate([*blocks, prior_rows])
 
 
 def check_initial(model: PitchPlaneModel, initial) -> np.ndarray:

@@ -5,9 +5,11 @@ Both take ``evaluate(theta, jacobian) -> Evaluation`` (:mod:`.problem`) and retu
 model is refused (``ModelError``) is a rejected step, never NaN in a result.
 
 Convergence is judged in chi-square units: with ``s^2 = cost / dof`` the residual
-variance, the fit has converged when the undamped Gauss-Newton step promises less than
-``chi2_tol`` (default 0.01) of ``s^2`` more decrease.  A relative cost change says
-nothing about how far the minimum is along a flat, curved valley; this does.
+variance, the fit has converged when the last step lowered the cost, and the quadratic
+model promised it would lower it, by less than ``chi2_tol`` (default 0.01) of ``s^2``,
+and the undamped Gauss-Newton step promises less than ``GAP_LIMIT`` (1) of it; a
+fit stopped by the iteration cap still counts as converged when the undamped
+Gauss-Newton step promises less than that.  ``gap_chi2`` reports that promise.
 """
 
 from __future__ import annotations
@@ -71,6 +73,15 @@ class LMSettings:
     geodesic: bool = False
 
 
+#: directions of the column-scaled Jacobian below this relative singular value are left out of
+#: the Gauss-Newton promise: the data barely determine them, and a step along them is too
+#: long for the linear model to hold (5-s windows with ten coefficients free)
+GAP_RCOND = 1e-8
+#: a fit is not converged while the Gauss-Newton step still promises this many chi-square
+#: units: a heavily damped step's small change only says the damping is high
+GAP_LIMIT = 1.0
+
+
 def gauss_newton_gap(ev: Evaluation, dof: int) -> float:
     """Cost decrease the undamped Gauss-Newton step predicts, in units of cost / dof."""
     r, jac = ev.residuals, ev.jacobian
@@ -79,9 +90,10 @@ def gauss_newton_gap(ev: Evaluation, dof: int) -> float:
         return 0.0
     norms = np.linalg.norm(jac, axis=0)
     norms = np.where(norms > 0, norms, 1.0)
-    step = np.linalg.lstsq(jac / norms, -r, rcond=None)[0]
-    promised = cost - float(np.sum((r + (jac / norms) @ step) ** 2))
-    return max(promised, 0.0) / (cost / max(dof, 1))
+    u, sv, _ = np.linalg.svd(jac / norms, full_matrices=False)
+    keep = sv > GAP_RCOND * sv[0] if sv.size and sv[0] > 0 else np.zeros(sv.shape, dtype=bool)
+    promised = float(np.sum((u[:, keep].T @ r) ** 2))
+    return promised / (cost / max(dof, 1))
 
 
 def levenberg_marquardt(evaluate: Evaluate, theta: np.ndarray, ev: Evaluation, lo: np.ndarray, hi: np.ndarray,
@@ -144,8 +156,9 @@ def levenberg_marquardt(evaluate: Evaluate, theta: np.ndarray, ev: Evaluation, l
         if progress is not None:
             progress(iteration, ev.cost, lam)
         if s.chi2_tol is not None:
-            if reduction * dof <= s.chi2_tol * ev.cost and gauss_newton_gap(ev, dof) <= s.chi2_tol:
-                return done(iteration, True, f'Gauss-Newton promises less than {s.chi2_tol:g} chi-square units more')
+            if (reduction * dof <= s.chi2_tol * ev.cost and predicted * dof <= s.chi2_tol * ev.cost
+                    and gauss_newton_gap(ev, dof) <= GAP_LIMIT):
+                return done(iteration, True, f'cost change below {s.chi2_tol:g} chi-square units')
         elif reduction <= s.ftol * ev.cost and predicted <= s.ftol * ev.cost:
             return done(iteration, True, 'relative cost reduction below ftol')
         if small_step:

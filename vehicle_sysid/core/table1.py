@@ -109,14 +109,15 @@ def reproduce_table1(progress=None) -> Table1:
     model = PitchPlaneModel()
     fits = {}
     for rule in ('lm', 'paper'):
-        est = OutputErrorEstimator(model, step_rule=rule, max_iterations=500)
+        # the table reports standard errors; profile intervals are vehicle-sysid fit's
+        est = OutputErrorEstimator(model, step_rule=rule, max_iterations=500, intervals='linearised')
         fits[rule] = est.fit(record, SEED_INITIAL, progress=(lambda i, c, lam, r=rule: progress(r, i, c)) if progress else None)
     cost_true = cost_at(OutputErrorEstimator(model), record, dict(SEED_TRUE))
     report = analyse_identifiability(fits['lm'])
     eq17 = fit_eq17(record, inertia=SEED_TRUE, initial=SEED_INITIAL, max_iterations=500)
     # the paper's complaint is slow convergence near the minimum: start both forms at its eta*
     near = {
-        'coefficients': OutputErrorEstimator(model, max_iterations=500).fit(record, SEED_PAPER_OPTIMUM),
+        'coefficients': OutputErrorEstimator(model, max_iterations=500, intervals='linearised').fit(record, SEED_PAPER_OPTIMUM),
         'eq17': fit_eq17(record, inertia=SEED_TRUE, initial=SEED_PAPER_OPTIMUM, max_iterations=500).result,
     }
     return Table1(record, fits, cost_true, report, eq17, near)

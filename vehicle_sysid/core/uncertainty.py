@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Callable, Sequence
+from typing import Callable, Mapping, Sequence
 
 import numpy as np
 from scipy.special import ndtri
@@ -41,6 +41,8 @@ LINEARITY_BAND = (0.8, 1.25)
 PROFILE_REACH = 30.0
 #: most profile points per side
 PROFILE_POINTS = 8
+#: posterior / prior standard deviation above which a coefficient "stayed at its prior"
+PRIOR_HELD = 0.8
 #: how close (relative, in sqrt of the cost rise) a profile end must be to the level
 PROFILE_TOLERANCE = 0.03
 
@@ -59,13 +61,14 @@ def covariance(r: np.ndarray, jac: np.ndarray, output_of_cell: np.ndarray) -> tu
     std : ndarray (n,)
     corr : ndarray (n, n)
     """
-    n_cells, n_free = jac.shape
-    dof = max(n_cells - n_free, 1)
-    var = np.zeros(n_cells)
+    n_rows, n_free = jac.shape
+    dof = max(n_rows - n_free, 1)
+    var = np.ones(n_rows)  # prior rows (label 2) have unit variance by construction
+    measured = int(np.isin(output_of_cell, (0, 1)).sum())
     for o in (0, 1):
         sel = output_of_cell == o
         if sel.any():
-            var[sel] = float(r[sel] @ r[sel]) / (dof * sel.sum() / n_cells)
+            var[sel] = float(r[sel] @ r[sel]) / (dof * sel.sum() / measured)
     # rank is judged on unit-norm columns: raw columns differ by many orders of magnitude
     norms = np.linalg.norm(jac, axis=0)
     norms = np.where(norms > 0, norms, 1.0)
@@ -138,14 +141,14 @@ def check_linearity(evaluate: Evaluate, theta: np.ndarray, cost: float, cov: np.
     simulation at an end diverges.
     """
     half = z * math.sqrt(cov[j, j])
-    others = np.array([k for k in range(theta.size) if k != j])
+    others = np.array([k for k in range(theta.size) if k != j], dtype=int)
     worst = 1.0
     for sign in (-1.0, 1.0):
         point = _path_point(theta, cov, j, sign * half)
         try:
             rise = (evaluate(point, False).cost - cost) / s2
             for _ in range(corrections):
-                if LINEARITY_BAND[0] <= rise / z**2 <= LINEARITY_BAND[1]:
+                if LINEARITY_BAND[0] <= rise / z**2 <= LINEARITY_BAND[1] or not others.size:
                     break
                 ev = evaluate(point, True)
                 trial = point.copy()
@@ -207,7 +210,7 @@ def _profile_point(evaluate: Evaluate, theta: np.ndarray, warm: np.ndarray, cov:
     value = theta[j] + delta
     if not lo[j] <= value <= hi[j]:
         return None, warm
-    others = np.array([k for k in range(theta.size) if k != j])
+    others = np.array([k for k in range(theta.size) if k != j], dtype=int)
     start = _path_point(theta, cov, j, delta)
     if warm is not theta:
         start[others] = warm[others]  # the last profile point's refit is a better start
@@ -220,6 +223,8 @@ def _profile_point(evaluate: Evaluate, theta: np.ndarray, warm: np.ndarray, cov:
         return Evaluation(ev.residuals, None if ev.jacobian is None else ev.jacobian[:, others], ev.trajectories)
 
     try:
+        if not others.size:
+            return evaluate(start, False).cost, start
         ev = sub(start[others], True)
         out = levenberg_marquardt(sub, start[others], ev, lo[others], hi[others], settings, dof + 1, 0.0)
     except (SimulationDiverged, ModelError):
@@ -238,14 +243,19 @@ def relative_half_width(interval: Interval, value: float) -> float:
 
 
 def determination_verdict(names: Sequence[str], intervals: Sequence[Interval], values: Sequence[float],
-                          level: float = 0.95) -> str:
+                          level: float = 0.95, prior_ratio: Mapping[str, float] | None = None) -> str:
     """One line: which coefficients the data determine, weakly determine, or do not.
 
     Determined: the interval's half-width is below 20 % of the value; weakly: below 100 %;
-    not at all: wider, or unbounded.
+    not at all: wider, or unbounded.  A coefficient with a prior whose posterior standard
+    error is more than ``PRIOR_HELD`` of the prior's is listed as held by its prior.
     """
-    good, weak, none = [], [], []
+    good, weak, none, held = [], [], [], []
+    ratios = dict(prior_ratio or {})
     for n, iv, v in zip(names, intervals, values):
+        if ratios.get(n, 0.0) > PRIOR_HELD:
+            held.append(f'{n} ({ratios[n]:.2f})')
+            continue
         rel = relative_half_width(iv, v)
         text = f'{n} to {100 * rel:.2g} %' if math.isfinite(rel) else n
         (good if rel < 0.2 else weak if rel < 1.0 else none).append(text)
@@ -257,4 +267,6 @@ def determination_verdict(names: Sequence[str], intervals: Sequence[Interval], v
         parts.append(f'weakly: {", ".join(weak)}')
     if none:
         parts.append(f'not at all: {", ".join(none)} (give priors or fix them)')
+    if held:
+        parts.append(f'held by their priors (posterior / prior std): {", ".join(held)}')
     return '; '.join(parts) if parts else 'nothing estimated'

@@ -11,7 +11,7 @@ from ..core.errors import VehicleError
 from ..core.vehicle import Vehicle, vehicle_from_mapping
 from .errors import ReaderError
 
-__all__ = ['read_yaml_mapping', 'read_vehicle', 'read_coefficients']
+__all__ = ['read_yaml_mapping', 'read_vehicle', 'read_coefficients', 'read_priors']
 
 
 def read_yaml_mapping(path: str | Path) -> dict[str, Any]:
@@ -69,4 +69,37 @@ def read_coefficients(path: str | Path, known: tuple[str, ...]) -> dict[str, flo
             msg = f'{path}: coefficient {key!r} must be a number, got {value!r}'
             raise ReaderError(msg)
         out[str(key)] = float(value)
+    return out
+
+
+def read_priors(path: str | Path, known: tuple[str, ...]) -> dict[str, tuple[float, float]]:
+    """A YAML mapping ``NAME: {value: v, std: s}`` of Gaussian priors on coefficients.
+
+    Every entry needs a finite ``value`` and a positive finite ``std``; unknown names,
+    missing keys and non-numbers are refused naming the key.
+    """
+    import math
+
+    data = read_yaml_mapping(path)
+    if set(data) == {'priors'} and isinstance(data['priors'], dict):
+        data = data['priors']
+    out: dict[str, tuple[float, float]] = {}
+    for key, entry in data.items():
+        if key not in known:
+            msg = f'{path}: unknown coefficient {key!r} (known: {", ".join(known)})'
+            raise ReaderError(msg)
+        if not isinstance(entry, dict) or set(entry) != {'value', 'std'}:
+            msg = f'{path}: prior {key!r} must be a mapping with exactly value and std, got {entry!r}'
+            raise ReaderError(msg)
+        numbers = []
+        for field in ('value', 'std'):
+            v = entry[field]
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                msg = f'{path}: prior {key!r} {field} must be a finite number, got {v!r}'
+                raise ReaderError(msg)
+            numbers.append(float(v))
+        if numbers[1] <= 0:
+            msg = f'{path}: prior {key!r} std must be positive, got {numbers[1]!r}'
+            raise ReaderError(msg)
+        out[str(key)] = (numbers[0], numbers[1])
     return out

@@ -5,7 +5,10 @@ our own messages or std_msgs/Float64, sensor_msgs/Imu, sensor_msgs/FluidPressure
 geometry_msgs/PoseStamped, nav_msgs/Odometry), keeps time-aligned windows
 (core.windowing), fits each in a worker thread (core.online, warm-started) so the
 subscription callbacks never wait for a fit, and publishes a
-vehicle_sysid_msgs/CoefficientEstimate per window.  Every estimate is also appended,
+vehicle_sysid_msgs/CoefficientEstimate per window: the window's own fit on
+``estimate_topic``, and the running estimate (every window so far, carried as an arrival
+cost; its ``window_start`` is where its data begin) on ``running_estimate_topic`` with
+transient-local durability, depth 1, so a late ``ros2 topic echo`` gets the latest at once.  Every estimate is also appended,
 flushed, to ``estimates_file`` (JSON lines) when set.  With ``diagnose`` each window's
 residual is also traced (core.diagnosis, in the same fitting process) and a
 vehicle_sysid_msgs/Diagnosis is published on ``diagnosis_topic``.
@@ -33,6 +36,7 @@ from nav_msgs.msg import Odometry
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import FluidPressure, Imu
 from std_msgs.msg import Float64
 
@@ -83,7 +87,11 @@ class IdentifierNode(Node):
         vehicle_file = d('vehicle_file', '', 'vehicle YAML ("" = seed torpedo)')
         free = d('free', [''], 'parameters to estimate (empty: all 10 coefficients)')
         max_iterations = d('max_iterations', 100, 'iterations per window', lambda v: None if isinstance(v, int) and v >= 1 else 'must be an integer >= 1')
-        self.estimate_topic = d('estimate_topic', 'coefficient_estimate', 'CoefficientEstimate output topic')
+        self.estimate_topic = d('estimate_topic', 'coefficient_estimate', 'CoefficientEstimate output topic (each window alone)')
+        self.running_topic = d('running_estimate_topic', 'running_estimate',
+                               'CoefficientEstimate of all windows so far (transient local, depth 1)')
+        priors_file = d('priors_file', '', 'YAML of priors NAME: {value: v, std: s} ("" = none)')
+        forgetting = d('forgetting', 0.0, 'time constant (s) of the running estimate\'s forgetting (0 = none)', non_negative)
         self.bag = d('bag', '', 'replay this rosbag2 directory or .mcap file instead of subscribing, then exit')
         self.wait_subscribers = d('wait_for_subscribers', 0, 'in replay, wait for this many subscribers before publishing (max 10 s)', non_negative)
         estimates_file = d('estimates_file', '', 'append every estimate to this JSON-lines file')
@@ -101,13 +109,21 @@ class IdentifierNode(Node):
             free_names = [n for n in free if n] or list(COEFFICIENT_NAMES)
             # a separate process fits, so this process's callbacks never wait for the GIL
             self.pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context('spawn'), initializer=_lower_priority)
-            self.fitter = WindowFitter(model, model.as_dict(p0), free=free_names, max_iterations=max_iterations, executor=self.pool)
+            priors = {}
+            if priors_file:
+                from ..io.yaml_file import read_priors
+
+                priors = read_priors(priors_file, model.parameter_names)
+            self.fitter = WindowFitter(model, model.as_dict(p0), free=free_names, max_iterations=max_iterations, executor=self.pool,
+                                       priors=priors, forgetting=forgetting or None)
             # start the fitting process now: the first window should not pay for its start-up
             self.pool.submit(_warm_up).result(timeout=60)
         except SysidError as err:
             raise ParameterError(str(err)) from err
         self.model = model
         self.pub = self.create_publisher(CoefficientEstimate, self.estimate_topic, 10)
+        latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL, reliability=ReliabilityPolicy.RELIABLE)
+        self.pub_running = self.create_publisher(CoefficientEstimate, self.running_topic, latched)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.pub_diagnosis = self.create_publisher(Diagnosis, self.diagnosis_topic, 10) if self.diagnose else None
         self.last_converged: bool | None = None
@@ -209,14 +225,20 @@ class IdentifierNode(Node):
 
     def fit_and_publish(self, window: Window) -> None:
         started = time.monotonic()
-        result, message = self.fitter.fit(window.record)
+        fits = self.fitter.fit(window.record)
+        result, message = fits.own, fits.own_message
         self.last_fit_seconds = time.monotonic() - started
         with self.lock:
             if result is not None and result.converged:
                 self.windows.mark_used(window)
             else:
                 self.windows.mark_failed(window, 'not converged' if result is not None else message.split(':')[0][:60])
-        self.publish(window, result, message)
+        running = self.running_message(window, fits)
+        self.publish(window, result, message, running)
+        if running is not None:
+            self.pub_running.publish(running)
+            for warning in fits.running.warnings:
+                self.get_logger().warning(f'running estimate: {warning}')
         if self.pub_diagnosis is not None:
             summary, why = self.fitter.diagnose(window.record, self.candidates)
             self.publish_diagnosis(window, summary, why)
@@ -252,13 +274,13 @@ class IdentifierNode(Node):
         self.finished = True
 
     # ------------------------------------------------------------------ output
-    def publish(self, window: Window, result: Any, message: str) -> None:
+    def estimate_message(self, start: float, end: float, samples: int, result: Any, message: str) -> CoefficientEstimate:
         msg = CoefficientEstimate()
         msg.header.stamp = self.get_clock().now().to_msg()
         msg.model = f'pitch_plane/{self.model.parametrisation}'
-        msg.window_start = to_time_msg(window.start)
-        msg.window_end = to_time_msg(window.end)
-        msg.samples_used = int(window.samples)
+        msg.window_start = to_time_msg(start)
+        msg.window_end = to_time_msg(end)
+        msg.samples_used = int(samples)
         msg.message = message
         if result is not None:
             msg.names = list(result.parameter_names)
@@ -273,10 +295,21 @@ class IdentifierNode(Node):
             msg.converged = False
             msg.cost_initial = msg.cost = math.nan
             msg.fit_percent_pitch = msg.fit_percent_depth = math.nan
+        return msg
+
+    def running_message(self, window: Window, fits: Any) -> CoefficientEstimate | None:
+        """The running estimate of a converged running fit (None otherwise: the last one stands)."""
+        if fits.running is None or not fits.running.converged:
+            return None
+        since = window.start if fits.running_since is None else fits.running_since
+        return self.estimate_message(since, window.end, window.samples, fits.running, fits.running_message)
+
+    def publish(self, window: Window, result: Any, message: str, running: CoefficientEstimate | None = None) -> None:
+        msg = self.estimate_message(window.start, window.end, window.samples, result, message)
         self.pub.publish(msg)
         self.published += 1
         self.last_converged = bool(msg.converged)
-        self.append_to_file(msg)
+        self.append_to_file(msg, running)
         text = f'window {window.start:.2f}-{window.end:.2f} s: {"converged" if msg.converged else "not converged"} ({message}), cost {msg.cost:.3g}'
         if msg.converged:
             self.get_logger().info(text)
@@ -314,7 +347,7 @@ class IdentifierNode(Node):
         effects = f' ({", ".join(msg.effects)})' if msg.effects else ''
         self.get_logger().info(f'window {window.start:.2f}-{window.end:.2f} s diagnosis: {msg.verdict}{effects} {msg.message}')
 
-    def append_to_file(self, msg: CoefficientEstimate) -> None:
+    def append_to_file(self, msg: CoefficientEstimate, running: CoefficientEstimate | None = None) -> None:
         if self.estimates_handle is None:
             return
         doc = {
@@ -324,6 +357,10 @@ class IdentifierNode(Node):
             'fit_seconds': json_number(self.last_fit_seconds) if msg.names else None,
             'coefficients': {n: {'value': json_number(v), 'std': json_number(s)} for n, v, s in zip(msg.names, msg.values, msg.standard_errors)},
         }
+        if running is not None:
+            doc['running'] = {'since': from_time_msg(running.window_start), 'cost': json_number(running.cost),
+                              'coefficients': {n: {'value': json_number(v), 'std': json_number(s)}
+                                               for n, v, s in zip(running.names, running.values, running.standard_errors)}}
         self.estimates_handle.write(json.dumps(doc) + '\n')
         self.estimates_handle.flush()
         os.fsync(self.estimates_handle.fileno())  # an estimate published is an estimate kept

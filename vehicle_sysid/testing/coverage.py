@@ -40,6 +40,8 @@ class CoverageCase:
     free: tuple[str, ...] = SIX_FREE
     perturbation: float = 0.2
     hold: str = 'zoh'
+    #: the logger keeps every n-th row only (the elevator too: undersampled input)
+    log_every: int = 1
 
 
 @dataclass
@@ -80,6 +82,9 @@ CASES: dict[str, CoverageCase] = {c.name: c for c in (
         sample_period=0.1, excitation='3-2-1-1', amplitude=math.radians(5.0), unit=2.0, excitation_start=2.0,
         excitation_repeat=20.0, depth_change=2.0, depth_change_at=1.0, pitch_noise=math.radians(0.1), depth_noise=0.02)),
 )}
+# the elevator commanded at 20 Hz but logged, with pitch and depth, at 5 Hz (kept out of
+# CASES' first four: added after their first benchmark run)
+CASES['seed-6free-logged-5Hz'] = replace(_seed_case('seed-6free-logged-5Hz', SIX_FREE, duration=30.0), log_every=4)
 
 
 def fit_options(case: CoverageCase) -> dict:
@@ -92,6 +97,8 @@ def run_fit(case: CoverageCase, seed: int) -> FitOutcome:
     """Fly seed ``seed`` of ``case`` on the truth, fit it, and judge the intervals against the truth."""
     scenario = replace(case.scenario, seed=seed, name=f'{case.name} seed {seed}')
     log = make_log(scenario)
+    if case.log_every > 1:
+        log = _decimated(log, case.log_every)
     model = PitchPlaneModel(scenario.vehicle)
     truth = dict(log.coefficients)
     rng = np.random.default_rng([seed, 2])
@@ -113,6 +120,14 @@ def run_fit(case: CoverageCase, seed: int) -> FitOutcome:
         width = iv.high - iv.low
         outcome.width_over_crb[name] = float(width / (2 * 1.959964 * crb[name])) if crb.get(name, 0) > 0 else math.nan
     return outcome
+
+
+def _decimated(log, every: int):
+    """The log as a logger keeping every n-th row would have written it (the truth behind kept whole)."""
+    r = log.record
+    keep = slice(None, None, every)
+    record = replace(r, time=r.time[keep], elevator=r.elevator[keep], pitch=r.pitch[keep], depth=r.depth[keep])
+    return replace(log, record=record, states=log.states[keep], true_outputs=log.true_outputs[keep], fin=log.fin[keep])
 
 
 def _cramer_rao(estimator: OutputErrorEstimator, result, log, scenario: Scenario) -> dict[str, float]:

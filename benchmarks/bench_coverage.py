@@ -1,0 +1,106 @@
+"""Coverage of the 95 % intervals, Monte Carlo on logs from the independent truth.
+
+    .venv/bin/python benchmarks/bench_coverage.py --fits 200 --workers 2 --out docs/coverage.md
+
+Each case (``vehicle_sysid.testing.coverage.CASES``) is flown ``--fits`` times on the
+truth (RK4 at 0.005 s, ten times finer than the product's), seeds 0..N-1, and fitted
+with ``vehicle-sysid fit``'s defaults from a start perturbed by up to +-20 %.  Reported
+per case: nominal vs actual coverage, mean squared standardised error (1 when the
+standard errors are right), median interval width over the Cramer-Rao bound, which
+interval methods were used, convergence and fit time.  Every failing case keeps its
+seed (``run_fit(CASES[name], seed)`` replays it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import multiprocessing
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+
+import vehicle_sysid  # noqa: F401  (keeps BLAS single-threaded)
+from vehicle_sysid.testing.coverage import CASES, run_fit
+
+
+def _job(args: tuple[str, int]):
+    return run_fit(CASES[args[0]], args[1])
+
+
+def summarise(name: str, outcomes: list) -> dict:
+    covered = [c for o in outcomes for c in o.covered.values()]
+    z2 = [z * z for o in outcomes for z in o.z.values() if math.isfinite(z)]
+    ratios = [r for o in outcomes for r in o.width_over_crb.values() if math.isfinite(r)]
+    methods: dict[str, int] = {}
+    for o in outcomes:
+        for m in o.methods.values():
+            methods[m] = methods.get(m, 0) + 1
+    return {
+        'case': name, 'fits': len(outcomes), 'intervals': len(covered),
+        'coverage': float(np.mean(covered)) if covered else math.nan,
+        'mean_z2': float(np.mean(z2)) if z2 else math.nan,
+        'median_width_over_crb': float(np.median(ratios)) if ratios else math.nan,
+        'converged': sum(o.converged for o in outcomes), 'errors': sum(bool(o.error) for o in outcomes),
+        'median_fit_s': float(np.median([o.elapsed_s for o in outcomes])),
+        'max_fit_s': float(np.max([o.elapsed_s for o in outcomes])),
+        'methods': methods,
+        'uncovered_seeds': sorted({o.seed for o in outcomes if not all(o.covered.values())}),
+        'failed_seeds': sorted({o.seed for o in outcomes if o.error or not o.converged}),
+    }
+
+
+def markdown(rows: list[dict], command: str) -> str:
+    lines = ['# Coverage of the 95 % intervals', '',
+             'Monte Carlo on logs flown on the independent truth (`vehicle_sysid/testing/`: Eq. 4 written',
+             'afresh, RK4 at 0.005 s, its own LQR autopilot), fitted with `vehicle-sysid fit`\'s defaults from a',
+             'start perturbed by up to +-20 %. Measured with', '', f'    {command}', '',
+             '| case | fits | intervals | coverage | mean z^2 | median width / CRB | converged | errors | fit time median / max | methods |',
+             '|---|---|---|---|---|---|---|---|---|---|']
+    for r in rows:
+        methods = ', '.join(f'{k} {v}' for k, v in sorted(r['methods'].items()))
+        lines.append(f"| {r['case']} | {r['fits']} | {r['intervals']} | {100 * r['coverage']:.1f} % | {r['mean_z2']:.2f} | "
+                     f"{r['median_width_over_crb']:.2f} | {r['converged']}/{r['fits']} | {r['errors']} | "
+                     f"{r['median_fit_s']:.2f} / {r['max_fit_s']:.2f} s | {methods} |")
+    lines += ['', 'mean z^2: the mean of ((estimate - truth) / standard error)^2 over all intervals (1 when the',
+              'standard errors are right). Width / CRB: the interval width over 2 x 1.96 x the Cramer-Rao',
+              'standard deviation of the same parametrisation at the truth with the true noise variances.',
+              'Seeds of uncovered and failed fits are in `coverage.json` beside this file.', '']
+    return '\n'.join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument('--fits', type=int, default=200)
+    ap.add_argument('--workers', type=int, default=2)
+    ap.add_argument('--cases', default=','.join(CASES))
+    ap.add_argument('--out', default=None, help='write a markdown table here (and JSON beside it)')
+    args = ap.parse_args(argv)
+    names = [n for n in args.cases.split(',') if n]
+    unknown = [n for n in names if n not in CASES]
+    if unknown:
+        print(f'ERROR: unknown case(s) {", ".join(unknown)}; choose from {", ".join(CASES)}', file=sys.stderr)
+        return 1
+    rows = []
+    ctx = multiprocessing.get_context('fork')
+    with ProcessPoolExecutor(args.workers, mp_context=ctx) as pool:
+        for name in names:
+            t0 = time.perf_counter()
+            outcomes = list(pool.map(_job, [(name, seed) for seed in range(args.fits)], chunksize=4))
+            row = summarise(name, outcomes)
+            rows.append(row)
+            print(json.dumps(row), f'({time.perf_counter() - t0:.0f} s)', flush=True)
+    if args.out:
+        command = f'.venv/bin/python benchmarks/bench_coverage.py --fits {args.fits} --workers {args.workers}'
+        Path(args.out).write_text(markdown(rows, command), encoding='utf-8')
+        Path(args.out).with_suffix('.json').write_text(json.dumps(rows, indent=1) + '\n', encoding='utf-8')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

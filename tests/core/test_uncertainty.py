@@ -1,0 +1,82 @@
+"""Intervals: linearised where the model is linear, profile likelihood where it is not."""
+
+import math
+
+import numpy as np
+import pytest
+
+from vehicle_sysid.core.problem import Evaluation
+from vehicle_sysid.core.step_rules import LMSettings
+from vehicle_sysid.core.uncertainty import (check_linearity, covariance, determination_verdict, profile_interval,
+                                            relative_half_width, z_value, Interval)
+
+RNG = np.random.default_rng(7)
+X = np.linspace(0.5, 2.0, 40)
+Y = 3.0 * X + 0.2 * RNG.standard_normal(X.size)
+
+
+def _log_slope(theta: np.ndarray, jacobian: bool) -> Evaluation:
+    """y = exp(theta) x: linear in b = exp(theta), curved in theta."""
+    b = math.exp(theta[0])
+    r = b * X - Y
+    return Evaluation(r, (b * X)[:, None] if jacobian else None, [])
+
+
+def _fitted():
+    b = float(X @ Y / (X @ X))
+    theta = np.array([math.log(b)])
+    ev = _log_slope(theta, True)
+    cov, std, _ = covariance(ev.residuals, ev.jacobian, np.zeros(X.size, dtype=int))
+    return b, theta, ev, cov
+
+
+def test_the_profile_interval_of_a_curved_parameter_is_the_exact_one_mapped_through():
+    b, theta, ev, cov = _fitted()
+    z, s2 = z_value(0.95), ev.cost / (X.size - 1)
+    exact = (math.log(b - z * math.sqrt(s2 / (X @ X))), math.log(b + z * math.sqrt(s2 / (X @ X))))
+    iv = profile_interval(_log_slope, theta, ev.cost, cov, 0, z, s2, np.array([-np.inf]), np.array([np.inf]),
+                          LMSettings(max_iterations=20), X.size - 1)
+    assert iv.method == 'profile'
+    # ends within 3 % (the profile tolerance, in sqrt of the cost rise) of the exact ones
+    half = (exact[1] - exact[0]) / 2
+    assert abs(iv.low - exact[0]) < 0.03 * half and abs(iv.high - exact[1]) < 0.03 * half
+
+
+def test_the_linearity_check_is_one_for_a_linear_model_and_far_from_it_when_curved():
+    b, theta, ev, cov = _fitted()
+    z, s2 = z_value(0.95), ev.cost / (X.size - 1)
+
+    def linear(t, jacobian):
+        r = t[0] * X - Y
+        return Evaluation(r, X[:, None] if jacobian else None, [])
+
+    lin_ev = linear(np.array([b]), True)
+    lin_cov, _, _ = covariance(lin_ev.residuals, lin_ev.jacobian, np.zeros(X.size, dtype=int))
+    assert check_linearity(linear, np.array([b]), lin_ev.cost, lin_cov, 0, z, s2) == pytest.approx(1.0, abs=1e-9)
+    # with 200x the noise the log-slope's interval is wide and the curvature shows
+    noisy_y = 3.0 * X + 40 * RNG.standard_normal(X.size)
+
+    def noisy(t, jacobian):
+        bb = math.exp(t[0])
+        return Evaluation(bb * X - noisy_y, (bb * X)[:, None] if jacobian else None, [])
+
+    b2 = float(X @ noisy_y / (X @ X))
+    ev2 = noisy(np.array([math.log(b2)]), True)
+    cov2, _, _ = covariance(ev2.residuals, ev2.jacobian, np.zeros(X.size, dtype=int))
+    ratio = check_linearity(noisy, np.array([math.log(b2)]), ev2.cost, cov2, 0, z, ev2.cost / (X.size - 1))
+    assert not 0.8 <= ratio <= 1.25
+
+
+def test_the_verdict_sorts_coefficients_by_relative_half_width():
+    ivs = [Interval(0.98, 1.02, 'linearised'), Interval(0.5, 1.5, 'profile'), Interval(-math.inf, 2, 'profile')]
+    line = determination_verdict(['A', 'B', 'C'], ivs, [1.0, 1.0, 1.0])
+    assert line.startswith('these data determine A to 2 %')
+    assert 'weakly: B to 50 %' in line and 'not at all: C (give priors or fix them)' in line
+    assert relative_half_width(ivs[2], 1.0) == math.inf
+
+
+def test_a_confidence_level_outside_0_1_is_refused():
+    from vehicle_sysid.core.errors import ModelError
+
+    with pytest.raises(ModelError, match='confidence level must be between 0 and 1, got 1.5'):
+        z_value(1.5)
