@@ -27,6 +27,8 @@ from .io.json_number import json_number
 __all__ = ['main']
 
 EXIT_OK, EXIT_ERROR, EXIT_NOT_CONVERGED = 0, 1, 3
+#: what the main job's simulated vehicle has and the identifier's model lacks
+DEFAULT_TRUTH_EFFECT = 'actuator_lag=tau_servo:0.15'
 
 
 def _coefficient_json(result: FitResult, k: int) -> dict[str, Any]:
@@ -330,21 +332,85 @@ def _diagnosis_json(d, model: PitchPlaneModel, elapsed: float) -> dict[str, Any]
 
 
 def cmd_closed_loop(args: argparse.Namespace) -> int:
-    from .closed_loop import ClosedLoopOptions, format_estimate_table, run_closed_loop
+    from .closed_loop import ClosedLoopOptions, format_running_table, run_closed_loop, running_history
 
-    options = ClosedLoopOptions(Path(args.out), duration=args.duration, real_time_factor=args.real_time_factor,
+    given = args.truth_effect if args.truth_effect is not None else [DEFAULT_TRUTH_EFFECT]
+    effects = tuple(e for e in given if e and e != 'none')
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    priors = _main_job_priors(args.priors, out)
+    options = ClosedLoopOptions(out, duration=args.duration, real_time_factor=args.real_time_factor,
                                 window=args.window, step=args.step, excitation=args.excitation,
-                                pitch_noise=args.pitch_noise, depth_noise=args.depth_noise, domain_id=args.domain_id)
-    print(f'closed loop: {args.duration:g} s simulated at {args.real_time_factor:g}x, logs in {args.out}', flush=True)
+                                pitch_noise=args.pitch_noise, depth_noise=args.depth_noise, domain_id=args.domain_id,
+                                truth_effects=effects, seed=args.seed, priors_file=priors[0], diagnose=args.live_diagnosis)
+    print(f'closed loop: {args.duration:g} s simulated at {args.real_time_factor:g}x, {args.excitation} excitation, noise '
+          f'{args.pitch_noise:g} rad / {args.depth_noise:g} m; the simulated vehicle has {", ".join(effects) or "no effect"} '
+          f'that the identifier\'s model lacks; priors: {priors[1]}; logs in {out}', flush=True)
     live, replay = run_closed_loop(options)
-    for label, estimates in (('live (over DDS)', live), ('offline replay of the recorded bag', replay)):
-        good = [e for e in estimates if e['converged']]
-        print(f'\n{label}: {len(estimates)} estimates, {len(good)} converged')
-        if good:
-            print(format_estimate_table(good[-1], f'last converged estimate, {label}'))
     if not live or not replay:
         raise SysidError('no estimate was produced; see the logs in ' + args.out)
+    history = running_history(live)
+    print(f'\nlive over DDS: {len(live)} window estimates ({sum(e["converged"] for e in live)} converged), '
+          f'{len(history)} running-estimate refits')
+    if history:
+        print('running estimate of the base model (every non-overlapping window so far, one multiple-shooting fit) '
+              'against the truth' + (' - the model lacks the effect, so expect it off; the diagnosis below finds why:'
+                                     if effects else ':'))
+        print(format_running_table(history, dict(SEED_TRUE)))
+        from .plots import plot_running_estimate
+
+        picture = out / 'running_estimate.png'
+        plot_running_estimate(picture, history, dict(SEED_TRUE),
+                              title='running estimate over DDS' + (f' (the vehicle has {", ".join(effects)}; the model not)' if effects else ''))
+        print(f'picture: {picture}')
+    replayed = running_history(replay)
+    if history and replayed:
+        a, b = history[-1]['coefficients'], replayed[-1]['coefficients']
+        gap = max(abs(a[n]['value'] - b[n]['value']) / b[n]['std'] for n in COEFFICIENT_NAMES if b[n]['std'])
+        print(f'\noffline replay of the recorded bag: {len(replay)} window estimates, {len(replayed)} running refits '
+              f'(live skips windows while a fit runs, the replay none); last running estimates differ by at most '
+              f'{gap:.2f} standard errors')
+    _diagnose_recording(out / 'closed_loop_bag', effects, priors[2])
     return EXIT_OK
+
+
+def _main_job_priors(spec: str | None, out: Path) -> tuple[str, str, dict[str, tuple[float, float]]]:
+    """(priors file for the identifier, description, priors) for ``closed-loop --priors``."""
+    if spec == 'none':
+        return '', 'none', {}
+    if spec:
+        from .io.yaml_file import read_priors
+
+        return spec, spec, read_priors(spec, COEFFICIENT_NAMES)
+    # an added-mass estimate as strip theory would give: 10 % off the truth, said to be good to 20 %
+    priors = {n: (1.1 * SEED_TRUE[n], 0.2 * abs(SEED_TRUE[n])) for n in ('Z_wdot', 'Z_qdot', 'M_wdot', 'M_qdot')}
+    path = out / 'added_mass_priors.yaml'
+    path.write_text(''.join(f'{n}: {{value: {v!r}, std: {s!r}}}\n' for n, (v, s) in priors.items()), encoding='utf-8')
+    return str(path), 'added mass 10 % off the truth, std 20 % (as from strip theory)', priors
+
+
+def _diagnose_recording(bag: Path, effects: tuple[str, ...], priors: dict[str, tuple[float, float]]) -> None:
+    """The recording traced offline: which effect the model lacks, error before and after."""
+    from .core.diagnosis import diagnose
+    from .io.bag import read_bag_record
+
+    record = read_bag_record(bag, elevator_topic='/elevator_applied')
+    print(f'\ndiagnosis of the recording ({record.duration:.0f} s, the same priors; the simulated vehicle has '
+          f'{", ".join(effects) or "no effect"}):', flush=True)
+    d = diagnose(record, PitchPlaneModel(), dict(SEED_INITIAL), estimator_options={'priors': priors} if priors else None,
+                 workers=2)
+    print(_format_diagnosis(d))
+    model = d.model
+    rows = [f'{"coefficient":<12}{"true":>11}{"base model":>14}{"err/std":>9}{"with effect":>14}{"err/std":>9}']
+    for name in COEFFICIENT_NAMES:
+        k = model.index(name)
+        kb = d.base.parameter_names.index(name)
+        b, bs = d.base.values[kb], d.base.std[kb]
+        a, as_ = d.final.values[k], d.final.std[k]
+        rows.append(f'{name:<12}{SEED_TRUE[name]:>11.4g}{b:>14.4g}{abs(b - SEED_TRUE[name]) / bs:>9.1f}'
+                    f'{a:>14.4g}{abs(a - SEED_TRUE[name]) / as_:>9.1f}')
+    print('coefficients before and after adding the effect (error in standard errors):')
+    print('\n'.join(rows))
 
 
 def cmd_record(args: argparse.Namespace) -> int:
@@ -434,13 +500,20 @@ def build_parser() -> argparse.ArgumentParser:
 
     loop = sub.add_parser('closed-loop', help='run simulator, autopilot, identifier and recorder as ROS 2 processes, then replay the bag')
     loop.add_argument('--out', default='out/closed_loop')
-    loop.add_argument('--duration', type=float, default=20.0, help='simulated seconds')
+    loop.add_argument('--duration', type=float, default=30.0, help='simulated seconds')
     loop.add_argument('--real-time-factor', type=float, default=2.0)
     loop.add_argument('--window', type=float, default=5.0)
     loop.add_argument('--step', type=float, default=2.5)
-    loop.add_argument('--excitation', default='3-2-1-1', choices=('none', 'doublet', '3-2-1-1', 'prbs'))
-    loop.add_argument('--pitch-noise', type=float, default=0.0)
-    loop.add_argument('--depth-noise', type=float, default=0.0)
+    loop.add_argument('--excitation', default='prbs', choices=('none', 'doublet', '3-2-1-1', 'prbs'))
+    loop.add_argument('--pitch-noise', type=float, default=0.0005, help='rad, 1 sigma')
+    loop.add_argument('--depth-noise', type=float, default=0.005, help='m, 1 sigma')
+    loop.add_argument('--truth-effect', action='append',
+                      help="an effect the simulated vehicle has and the identifier's model lacks, NAME=P:V "
+                           "(default actuator_lag=tau_servo:0.15; 'none' for none); repeatable")
+    loop.add_argument('--seed', type=int, default=0, help='noise seed')
+    loop.add_argument('--priors', help="priors YAML (NAME: {value, std}) for the identifier and the diagnosis; 'none' "
+                                       "for none (default: added mass 10 %% off the truth, std 20 %%)")
+    loop.add_argument('--live-diagnosis', action='store_true', help='also diagnose every window in the identifier node')
     loop.add_argument('--domain-id', type=int)
     loop.set_defaults(func=cmd_closed_loop)
 

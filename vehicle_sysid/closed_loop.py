@@ -1,9 +1,11 @@
 """``vehicle-sysid closed-loop``: the whole system as separate processes, then offline replay.
 
 Starts the recorder, identifier and autopilot nodes, runs the simulator on simulated time
-through the seed's depth change (with an identification excitation), records everything
-to a rosbag2/MCAP directory, and prints the identified coefficients against the truth.
-Then replays the recording through the identifier and prints the same table.  Needs the
+through the seed's depth change (with an identification excitation, measurement noise
+and, by default, an actuator lag the identifier's model lacks), records everything to a
+rosbag2/MCAP directory, and prints the running estimate against the truth as it
+converged.  Then replays the recording through the identifier (the same estimates) and
+diagnoses the recording offline (the residual traced to the missing effect).  Needs the
 ROS 2 environment (``. scripts/ros_env.sh`` or a sourced ROS install).
 """
 
@@ -21,7 +23,8 @@ from pathlib import Path
 from .core.coefficients import COEFFICIENT_NAMES, SEED_TRUE
 from .core.errors import SysidError
 
-__all__ = ['ClosedLoopOptions', 'run_closed_loop', 'read_estimates', 'format_estimate_table', 'start_node', 'stop_process']
+__all__ = ['ClosedLoopOptions', 'run_closed_loop', 'read_estimates', 'format_estimate_table', 'format_running_table',
+           'running_history', 'start_node', 'stop_process']
 
 
 @dataclass
@@ -35,6 +38,10 @@ class ClosedLoopOptions:
     pitch_noise: float = 0.0
     depth_noise: float = 0.0
     domain_id: int | None = None
+    truth_effects: tuple[str, ...] = ()
+    seed: int = 0
+    priors_file: str = ''
+    diagnose: bool = False
 
 
 def start_node(module: str, params: dict[str, object], log: Path, env: dict[str, str]) -> subprocess.Popen:
@@ -86,6 +93,29 @@ def format_estimate_table(estimate: dict, title: str) -> str:
     return '\n'.join(rows)
 
 
+def running_history(estimates: list[dict]) -> list[dict]:
+    """The running estimates in order: ``{'time', 'since', 'coefficients'}`` per refit."""
+    return [{'time': e['window_end'], **e['running']} for e in estimates if e.get('running')]
+
+
+def format_running_table(history: list[dict], truth: dict[str, float]) -> str:
+    """Each coefficient's running estimate at the first, middle and last refit, against the truth."""
+    picks = [history[0], history[len(history) // 2], history[-1]] if len(history) >= 3 else history
+    head = ''.join(f'{"t = " + format(h["time"], ".0f") + " s":>26}' for h in picks)
+    rows = [f'{"coefficient":<12}{"true":>11}{head}', f'{"":<23}' + f'{"estimate +- std (err/std)":>26}' * len(picks)]
+    for name in COEFFICIENT_NAMES:
+        cells = []
+        for h in picks:
+            c = h['coefficients'][name]
+            std = c['std']
+            if std is None or not std > 0:
+                cells.append(f'{c["value"]:>12.4g} {"undeterm.":>13}')
+                continue
+            cells.append(f'{c["value"]:>11.4g} +-{std:<8.2g}({abs(c["value"] - truth[name]) / std:.1f})')
+        rows.append(f'{name:<12}{truth[name]:>11.4g}' + ''.join(f'{cell:>26}' for cell in cells))
+    return '\n'.join(rows)
+
+
 def run_closed_loop(options: ClosedLoopOptions) -> tuple[list[dict], list[dict]]:
     """Run live then replay; returns (live estimates, replay estimates)."""
     out = Path(options.out)
@@ -101,15 +131,18 @@ def run_closed_loop(options: ClosedLoopOptions) -> tuple[list[dict], list[dict]]
     for f in (live_file, replay_file):
         f.unlink(missing_ok=True)
     sim_time = {'use_sim_time': True}
+    identify = {'window': options.window, 'step': options.step, **({'priors_file': options.priors_file} if options.priors_file else {})}
     procs = [
         start_node('recorder', {'output': str(bag), 'topics': '[/pitch_depth,/elevator,/elevator_applied,/coefficient_estimate]'}, out / 'recorder.log', env),
-        start_node('identifier', {**sim_time, 'window': options.window, 'step': options.step, 'estimates_file': str(live_file)}, out / 'identifier.log', env),
+        start_node('identifier', {**sim_time, **identify, 'estimates_file': str(live_file), 'diagnose': options.diagnose},
+                   out / 'identifier.log', env),
         start_node('autopilot', {**sim_time, 'excitation': options.excitation}, out / 'autopilot.log', env),
     ]
     try:
         sim = start_node('simulator', {'publish_clock': True, 'real_time_factor': options.real_time_factor, 'duration': options.duration,
                                   'wait_for_subscribers': 7,  # pitch_depth: autopilot, identifier, recorder; elevator_applied: identifier, recorder; /clock: autopilot, identifier
-                                  'pitch_noise': options.pitch_noise, 'depth_noise': options.depth_noise},
+                                  'pitch_noise': options.pitch_noise, 'depth_noise': options.depth_noise, 'seed': options.seed,
+                                  **({'truth_effects': '[' + ','.join(f"'{e}'" for e in options.truth_effects) + ']'} if options.truth_effects else {})},
                     out / 'simulator.log', env)
         budget = 60.0 + options.duration / options.real_time_factor * 3
         try:
@@ -127,7 +160,7 @@ def run_closed_loop(options: ClosedLoopOptions) -> tuple[list[dict], list[dict]]
     finally:
         for proc in reversed(procs):
             stop_process(proc)
-    replay = start_node('identifier', {'bag': str(bag), 'window': options.window, 'step': options.step, 'estimates_file': str(replay_file)},
+    replay = start_node('identifier', {'bag': str(bag), **identify, 'estimates_file': str(replay_file)},
                    out / 'replay.log', env)
     try:
         replay.wait(120.0 + options.duration * 2)

@@ -11,7 +11,7 @@ from .core.estimation import FitResult
 from .core.record import Record
 from .io.errors import WriterError
 
-__all__ = ['plot_fit']
+__all__ = ['plot_fit', 'plot_diagnosis', 'plot_running_estimate']
 
 
 def _pyplot():
@@ -114,3 +114,31 @@ def rec_meas_minus_sim(record: Record, trajectory, col: int) -> np.ndarray:
     meas = record.measurements[:, col]
     ok = np.isfinite(meas)
     return meas[ok] - trajectory.outputs[ok, col]
+
+
+def plot_running_estimate(path: str | Path, history: Sequence[dict], truth: dict[str, float], title: str = '') -> None:
+    """Each coefficient's running estimate with its +-2 sigma band against time, the truth dashed.
+
+    ``history``: ``{'time': s, 'coefficients': {name: {'value', 'std'}}}`` per refit.
+    """
+    plt = _pyplot()
+    names = list(truth)
+    fig, axes = plt.subplots(5, 2, figsize=(11, 12), sharex=True)
+    t = np.array([h['time'] for h in history])
+    for ax, name in zip(axes.ravel(), names):
+        v = np.array([h['coefficients'][name]['value'] for h in history], dtype=float)
+        s = np.array([np.nan if h['coefficients'][name]['std'] is None else h['coefficients'][name]['std'] for h in history], dtype=float)
+        ax.fill_between(t, v - 2 * s, v + 2 * s, color='tab:blue', alpha=0.25, label='+-2 sigma')
+        ax.plot(t, v, 'o-', color='tab:blue', ms=3, label='running estimate')
+        ax.axhline(truth[name], color='k', ls='--', lw=1, label='truth')
+        scale = max(abs(truth[name]), 1e-12)
+        ax.set_ylim(truth[name] - 1.5 * scale, truth[name] + 1.5 * scale)  # +-150 % of the truth
+        ax.set_title(name, fontsize=10)
+        ax.grid(alpha=0.3)
+    axes[0, 0].legend(fontsize=8, loc='best')
+    for ax in axes[-1]:
+        ax.set_xlabel('time (s)')
+    fig.suptitle(title or 'running estimate')
+    fig.tight_layout()
+    _save(plt, fig, path)
+    plt.close(fig)

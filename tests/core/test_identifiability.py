@@ -12,12 +12,17 @@ def test_table1_case_cannot_pin_down_m_wdot_and_z_q(table1_rounded):
     assert report.weak_directions, 'an ill-conditioned fit must show weak directions'
 
 
-def test_eq17_converges_in_fewer_iterations_near_the_minimum(table1_rounded):
-    # the paper's complaint: slow convergence near the minimum; start both at its eta*
+def test_eq17_determines_what_the_coefficient_form_cannot(table1_rounded):
+    # the paper's remedy: with M' fixed, C' and D' are determined; the ten coefficients are not
+    from vehicle_sysid.core.uncertainty import relative_half_width
+
     coefficient_fit = OutputErrorEstimator().fit(table1_rounded, SEED_PAPER_OPTIMUM)
     eq17 = fit_eq17(table1_rounded, inertia=SEED_TRUE, initial=SEED_PAPER_OPTIMUM)
     assert coefficient_fit.converged and eq17.result.converged
-    assert eq17.result.iterations < coefficient_fit.iterations
+    widths = [relative_half_width(eq17.result.interval(n), eq17.result.value(n)) for n in eq17.result.free
+              if n in eq17.result.parameter_names]
+    assert widths and max(widths) < 0.05, widths
+    assert coefficient_fit.determination.count(',') >= 5 and 'not at all' in coefficient_fit.determination
 
 
 def test_eq17_without_continuation_finds_the_minimum_the_coefficient_form_misses(table1_rounded):

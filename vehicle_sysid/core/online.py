@@ -32,7 +32,8 @@ class RunningEstimate:
     with ten coefficients free, each 5-s window's likelihood is a curved valley, and
     multiplying their Gaussian approximations gave standard errors 50x too small.)
     Windows arriving every ``step`` seconds overlap; a window is kept when it starts at
-    or after the last kept one ends, so no measurement is counted twice.  Windows older
+    or after the last kept one ends, so no measurement is counted twice (also when the
+    refit does not converge: more data may determine what these could not).  Windows older
     than ``horizon`` seconds are forgotten (None: none), which is how the estimate follows
     a coefficient that changes.
     """
@@ -59,10 +60,6 @@ class RunningEstimate:
             self.windows = [w for w in self.windows if self._span(w)[0] >= end - self.horizon - 1e-6]
         return True
 
-    def withdraw(self, record: Record) -> None:
-        """Forget ``record`` again (its running fit failed: the next window may take its place)."""
-        self.windows = [w for w in self.windows if w is not record]
-
     @property
     def since(self) -> float | None:
         """Absolute time (s) the kept data begin."""
@@ -87,9 +84,13 @@ class WindowFitter:
     Each window is fitted on its own (warm-started from the last converged window); a
     window that does not overlap the running estimate's data is added to them and the
     running estimate refitted.  A fit that raises (divergent start, too few samples) or
-    does not converge leaves the starting point and the running estimate unchanged, so
-    one bad window cannot poison the next.  Outputs are weighted by 1 / their noise
-    variance estimated from the data (what the intervals and priors are in units of).
+    does not converge leaves the starting point and the published running estimate
+    unchanged, so one bad window cannot poison the next.  Outputs are weighted as the paper did, or, when
+    priors are given, by 1 / their noise variance estimated from the data (the units
+    priors are in); the standard errors use each output's residual variance either way.
+    (Noise weights from third differences of noise-free data measure the trajectory's
+    curvature instead; with them 5-s windows of a noise-free closed loop did not converge
+    from the seed's eta0 in 100 iterations, with the paper's they did in 27-83.)
 
     Parameters
     ----------
@@ -106,8 +107,9 @@ class WindowFitter:
         self.model = model
         # a window is short (no multiple shooting) and its intervals are linearised (cheap)
         self.estimator = OutputErrorEstimator(model, free=free, estimate_initial_state=estimate_initial_state, segments=None,
-                                              intervals='linearised', input_check=False, weights='noise',
-                                              max_iterations=max_iterations, priors=priors)
+                                              intervals='linearised', input_check=False,
+                                              weights='noise' if priors else 'paper', max_iterations=max_iterations,
+                                              priors=priors)
         self.running = RunningEstimate(horizon)
         self.initial = model.parameter_vector(initial)
         self.start = self.initial.copy()
@@ -158,7 +160,7 @@ class WindowFitter:
         windows = [w.with_initial_state(self.running_states.get(id(w))) for w in self.running.windows]
         running, message = self._run(_fit_one, self.estimator, windows, self.running_start)
         if running is None or not running.converged or not np.all(np.isfinite(running.values)):
-            self.running.withdraw(record)
+            # the data stay: with the next window's, they may determine what this fit could not
             return WindowFits(own, own_message, running, message, self.running.since)
         self.running_start = running.values.copy()
         for w, x0 in zip(self.running.windows, running.initial_states):
@@ -167,12 +169,18 @@ class WindowFitter:
         self.running_states = {k: v for k, v in self.running_states.items() if k in kept}
         return WindowFits(own, own_message, running, message, self.running.since)
 
-    def _run(self, function, *args) -> tuple[FitResult | None, str]:
-        try:
-            result = function(*args) if self.executor is None else self.executor.submit(function, *args).result()
-        except SysidError as err:
-            return None, str(err)
-        return result, result.message
+    def _run(self, function, estimator, records, start) -> tuple[FitResult | None, str]:
+        """Fit from ``start``; when that diverges, once more from the user's initial values."""
+        message = ''
+        for begin in (start, self.initial) if not np.array_equal(start, self.initial) else (start,):
+            try:
+                result = (function(estimator, records, begin) if self.executor is None
+                          else self.executor.submit(function, estimator, records, begin).result())
+            except SysidError as err:
+                message = str(err)
+                continue
+            return result, result.message
+        return None, message
 
     def diagnose(self, record: Record, candidates: Sequence[str] | None = None) -> tuple[dict | None, str]:
         """Residual diagnosis of one window: (summary, message).

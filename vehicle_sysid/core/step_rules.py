@@ -7,9 +7,11 @@ model is refused (``ModelError``) is a rejected step, never NaN in a result.
 Convergence is judged in chi-square units: with ``s^2 = cost / dof`` the residual
 variance, the fit has converged when the last step lowered the cost, and the quadratic
 model promised it would lower it, by less than ``chi2_tol`` (default 0.01) of ``s^2``,
-and the undamped Gauss-Newton step promises less than ``GAP_LIMIT`` (1) of it; a
-fit stopped by the iteration cap still counts as converged when the undamped
-Gauss-Newton step promises less than that.  ``gap_chi2`` reports that promise.
+and a step along the gradient promises less than ``GAP_LIMIT`` (1) of it (a heavily
+damped step changes little anywhere).  When no step lowers the cost, the fit has
+converged if the gradient promises less than ``chi2_tol``; a fit stopped by the
+iteration cap, if the undamped Gauss-Newton step does (a crawl along a curved valley
+promises much more).  ``gap_chi2`` reports the Gauss-Newton promise.
 """
 
 from __future__ import annotations
@@ -77,8 +79,8 @@ class LMSettings:
 #: the Gauss-Newton promise: the data barely determine them, and a step along them is too
 #: long for the linear model to hold (5-s windows with ten coefficients free)
 GAP_RCOND = 1e-8
-#: a fit is not converged while the Gauss-Newton step still promises this many chi-square
-#: units: a heavily damped step's small change only says the damping is high
+#: a fit is not converged while a step along the gradient still promises this many
+#: chi-square units: a heavily damped step's small change only says the damping is high
 GAP_LIMIT = 1.0
 
 
@@ -94,6 +96,42 @@ def gauss_newton_gap(ev: Evaluation, dof: int) -> float:
     keep = sv > GAP_RCOND * sv[0] if sv.size and sv[0] > 0 else np.zeros(sv.shape, dtype=bool)
     promised = float(np.sum((u[:, keep].T @ r) ** 2))
     return promised / (cost / max(dof, 1))
+
+
+def steepest_descent_gap(ev: Evaluation, dof: int) -> float:
+    """Decrease the quadratic model promises along the (column-scaled) gradient, in cost / dof units.
+
+    Unlike the Gauss-Newton step, it does not run along directions the data barely
+    determine, so it says whether the point is stationary where the Gauss-Newton
+    promise only says how long a valley is.
+    """
+    r, jac = ev.residuals, ev.jacobian
+    cost = float(r @ r)
+    if cost == 0.0:
+        return 0.0
+    norms = np.linalg.norm(jac, axis=0)
+    scaled = jac / np.where(norms > 0, norms, 1.0)
+    g = scaled.T @ r
+    jg = scaled @ g
+    denominator = float(jg @ jg)
+    if denominator == 0.0:
+        return 0.0
+    return float(g @ g) ** 2 / denominator / (cost / max(dof, 1))
+
+
+def _stationary(ev: Evaluation, dof: int, tol: float | None) -> bool:
+    return tol is not None and steepest_descent_gap(ev, dof) <= tol
+
+
+def _at_working_precision(ev: Evaluation, dof: int, data_energy: float) -> bool:
+    """The Gauss-Newton step promises nothing measurable: round-off of the cost or of the data.
+
+    On noise-free data (simulated logs) the residual variance is itself round-off, so
+    chi-square units say nothing; this says the fit is exact to working precision.
+    """
+    cost = ev.cost
+    promised = gauss_newton_gap(ev, dof) * cost / max(dof, 1)
+    return promised <= 1e-10 * cost or cost <= 1e-24 * data_energy or promised <= 1e-20 * data_energy
 
 
 def levenberg_marquardt(evaluate: Evaluate, theta: np.ndarray, ev: Evaluation, lo: np.ndarray, hi: np.ndarray,
@@ -135,14 +173,17 @@ def levenberg_marquardt(evaluate: Evaluate, theta: np.ndarray, ev: Evaluation, l
                 # Nothing lowers the cost.  If even the undamped Gauss-Newton step promises
                 # nothing measurable, this is the optimum at working precision; otherwise it
                 # is a stall (e.g. against the physical boundary).
-                gap = gauss_newton_gap(ev, dof) * cost / max(dof, 1)
-                if gap <= 1e-10 * cost or cost <= 1e-24 * data_energy:
+                if _at_working_precision(ev, dof, data_energy):
                     return done(iteration - 1, True, 'optimum reached at working precision')
+                if _stationary(ev, dof, s.chi2_tol):
+                    return done(iteration - 1, True, 'no step lowers the cost and the gradient promises '
+                                                     f'less than {s.chi2_tol:g} chi-square units')
                 return done(iteration - 1, False, 'stalled: no step of any size lowers the cost')
             lam *= nu
             nu *= 2
             if lam > 1e16:
-                return done(iteration - 1, False, 'no step lowers the cost (damping exhausted)')
+                converged = _stationary(ev, dof, s.chi2_tol) or _at_working_precision(ev, dof, data_energy)
+                return done(iteration - 1, converged, 'no step lowers the cost (damping exhausted)')
         # Nielsen's update, but leaving damping fast when the quadratic model is good: near
         # the optimum of this ill-conditioned problem a slow decrease costs tens of
         # iterations crawling along the valley.
@@ -156,17 +197,21 @@ def levenberg_marquardt(evaluate: Evaluate, theta: np.ndarray, ev: Evaluation, l
         if progress is not None:
             progress(iteration, ev.cost, lam)
         if s.chi2_tol is not None:
-            if (reduction * dof <= s.chi2_tol * ev.cost and predicted * dof <= s.chi2_tol * ev.cost
-                    and gauss_newton_gap(ev, dof) <= GAP_LIMIT):
-                return done(iteration, True, f'cost change below {s.chi2_tol:g} chi-square units')
+            if reduction * dof <= s.chi2_tol * ev.cost and predicted * dof <= s.chi2_tol * ev.cost:
+                if steepest_descent_gap(ev, dof) <= GAP_LIMIT:
+                    return done(iteration, True, f'cost change below {s.chi2_tol:g} chi-square units')
+                if _at_working_precision(ev, dof, data_energy):
+                    return done(iteration, True, 'optimum reached at working precision')
         elif reduction <= s.ftol * ev.cost and predicted <= s.ftol * ev.cost:
             return done(iteration, True, 'relative cost reduction below ftol')
         if small_step:
-            if s.chi2_tol is not None and gauss_newton_gap(ev, dof) > s.chi2_tol and ev.cost > 1e-24 * data_energy:
-                return done(iteration, False, 'stalled: steps below xtol while Gauss-Newton still promises a decrease')
+            if s.chi2_tol is not None and not (_stationary(ev, dof, s.chi2_tol) or _at_working_precision(ev, dof, data_energy)):
+                return done(iteration, False, 'stalled: steps below xtol while the gradient still promises a decrease')
             return done(iteration, True, 'step below xtol')
     out = done(s.max_iterations, False, f'maximum of {s.max_iterations} iterations reached')
-    if s.chi2_tol is not None and out.gap_chi2 <= s.chi2_tol:
+    if s.chi2_tol is not None and _at_working_precision(ev, dof, data_energy):
+        out.converged, out.message = True, 'optimum reached at working precision'
+    elif s.chi2_tol is not None and out.gap_chi2 <= s.chi2_tol:
         out.converged, out.message = True, f'Gauss-Newton promises less than {s.chi2_tol:g} chi-square units more'
     return out
 

@@ -91,7 +91,8 @@ class IdentifierNode(Node):
         self.running_topic = d('running_estimate_topic', 'running_estimate',
                                'CoefficientEstimate of all windows so far (transient local, depth 1)')
         priors_file = d('priors_file', '', 'YAML of priors NAME: {value: v, std: s} ("" = none)')
-        forgetting = d('forgetting', 0.0, 'time constant (s) of the running estimate\'s forgetting (0 = none)', non_negative)
+        horizon = d('running_horizon', 60.0, 'seconds of data the running estimate keeps (0 = all, whose refits grow '
+                    'without bound): how it forgets', non_negative)
         self.bag = d('bag', '', 'replay this rosbag2 directory or .mcap file instead of subscribing, then exit')
         self.wait_subscribers = d('wait_for_subscribers', 0, 'in replay, wait for this many subscribers before publishing (max 10 s)', non_negative)
         estimates_file = d('estimates_file', '', 'append every estimate to this JSON-lines file')
@@ -115,7 +116,7 @@ class IdentifierNode(Node):
 
                 priors = read_priors(priors_file, model.parameter_names)
             self.fitter = WindowFitter(model, model.as_dict(p0), free=free_names, max_iterations=max_iterations, executor=self.pool,
-                                       priors=priors, forgetting=forgetting or None)
+                                       priors=priors, horizon=horizon or None)
             # start the fitting process now: the first window should not pay for its start-up
             self.pool.submit(_warm_up).result(timeout=60)
         except SysidError as err:
