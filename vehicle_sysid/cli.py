@@ -282,7 +282,8 @@ def _library() -> list[str]:
 
 def _format_diagnosis(d) -> str:
     b, a = d.before, d.after
-    lines = [f'verdict: {d.verdict}' + (f" (effects: {', '.join(e.name for e in d.effects)})" if d.effects else '')]
+    lines = [f'verdict: {d.verdict}' + (f" (effects: {', '.join(e.name for e in d.effects)})" if d.effects else '')
+             + (f'; {d.note}' if d.note else '')]
     for name, others in d.alternatives.items():
         if others:
             lines.append(f'  {name}: these data cannot tell it from {", ".join(others)} (BIC within 2)')
@@ -315,6 +316,7 @@ def _diagnosis_json(d, model: PitchPlaneModel, elapsed: float) -> dict[str, Any]
 
     return {
         'verdict': d.verdict,
+        'note': d.note,
         'effect': d.effect,
         'effects': [e.name for e in d.effects],
         'alternatives': d.alternatives,

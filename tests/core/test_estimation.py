@@ -166,3 +166,54 @@ def test_a_prior_on_a_fixed_coefficient_makes_it_free(table1_exact):
 def test_bad_priors_are_named(priors, weights, message):
     with pytest.raises(ModelError, match=message):
         OutputErrorEstimator(priors=priors, weights=weights)
+
+
+def test_an_elevator_logged_too_coarsely_widens_the_intervals_and_says_so():
+    from dataclasses import replace as dc_replace
+
+    from vehicle_sysid.testing.coverage import CASES, SIX_FREE
+    from vehicle_sysid.testing.logs import make_log
+
+    case = CASES['seed-6free-logged-5Hz']
+    log = make_log(dc_replace(case.scenario, seed=4))
+    r = log.record
+    coarse = Record(r.time[::4], r.elevator[::4], r.pitch[::4], r.depth[::4])  # the 20-Hz elevator logged at 5 Hz
+    options = dict(free=list(SIX_FREE), weights='noise', intervals='linearised')
+    checked = OutputErrorEstimator(**options).fit(coarse, SEED_TRUE)
+    unchecked = OutputErrorEstimator(**options, input_check=False).fit(coarse, SEED_TRUE)
+    assert any('the elevator is logged every 0.2 s' in w for w in checked.warnings), checked.warnings
+    for name in SIX_FREE:
+        wide, narrow = checked.interval(name), unchecked.interval(name)
+        assert wide.method == 'linearised + hold' and wide.high - wide.low > narrow.high - narrow.low
+    # at 20 Hz nothing is said
+    fine = OutputErrorEstimator(**options).fit(Record(r.time, r.elevator, r.pitch, r.depth), SEED_TRUE)
+    assert not any('logged every' in w for w in fine.warnings)
+
+
+def test_a_long_record_is_cut_into_segments_and_a_short_one_is_not(excited_run):
+    from vehicle_sysid.core.autopilot import simulate_closed_loop
+    from vehicle_sysid.core.excitation import make_excitation
+    from vehicle_sysid.core.model import PitchPlaneModel
+
+    model = PitchPlaneModel()
+    p = model.parameter_vector(SEED_TRUE)
+    run = simulate_closed_loop(model, p, excited_run_autopilot(model, p), 20.0, depth_change_at=1.0,
+                               excitation=make_excitation('prbs', 0.03, 0.5, 1.0, seed=2))
+    rec = Record(run.record.time, run.record.elevator, run.record.pitch, run.record.depth)  # no known start
+    result = OutputErrorEstimator(intervals='none').fit(rec, SEED_INITIAL)
+    assert result.converged and len(result.segments) == 4 and '4 segments of about 4.8 s' in result.strategy
+    assert _rel_error(result) < 1e-6  # noise-free: the true set, although 20 s of an unstable vehicle
+    short = OutputErrorEstimator(intervals='none').fit(rec.head(5.0), SEED_TRUE)
+    assert len(short.segments) == 1
+
+
+def excited_run_autopilot(model, p):
+    from vehicle_sysid.core.autopilot import DepthAutopilot
+
+    return DepthAutopilot(model, p)
+
+
+def test_when_every_stage_and_the_whole_record_diverge_the_error_names_the_users_start(table1_rounded):
+    far = {**SEED_INITIAL, 'M_w': 0.2, 'Z_w': 0.3}
+    with pytest.raises((SimulationDiverged, ModelError), match=r'initial set: Z_wdot=-0.04, .*Z_w=0.3'):
+        OutputErrorEstimator(physical_only=False).fit(table1_rounded, far)

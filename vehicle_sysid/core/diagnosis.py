@@ -136,6 +136,7 @@ class Diagnosis:
     model: PitchPlaneModel = field(repr=False)
     records: list[Record] = field(repr=False, default_factory=list)
     alternatives: dict[str, list[str]] = field(default_factory=dict)
+    note: str = ''
 
     @property
     def effect(self) -> str | None:
@@ -301,7 +302,10 @@ def diagnose(
         alternatives: dict[str, list[str]] = {}
         evidence: list[Candidate] = []
         current, current_model, current_summary = base, base_model, before
-        for round_no in range(1, max_effects + 1):
+        round_no, duration = 0, sum(r.duration for r in recs)
+        # a rebased round (a better optimum of the current model) is repeated without using up an effect
+        while len(chosen) < max_effects and round_no < max_effects + MAX_REBASES:
+            round_no += 1
             effects = _candidate_effects(pool, current_summary, {e.name for e in chosen})
             # what was free in the current fit stays free, and each effect's parameters join it
             kept = [n for n in current.free if n in current_model.parameter_names]
@@ -329,7 +333,8 @@ def diagnose(
             round_candidates = [finished.get(id(c), c) for c in round_candidates]
             evidence.extend(round_candidates)
             threshold = alpha / max(len(round_candidates), 1)
-            ok = [c for c in round_candidates if c.fit is not None and c.p_value < threshold and c.bic < current_summary.bic]
+            ok = [c for c in round_candidates if c.fit is not None and c.p_value < threshold and c.bic < current_summary.bic
+                  and not _degenerate(c, duration)]
             if not ok:
                 break
             best = min(ok, key=lambda c: (c.p_value, c.bic))
@@ -358,13 +363,29 @@ def diagnose(
                 break
         if not chosen and current_summary.white:
             return Diagnosis('adequate', [], base, current, before, current_summary, evidence, current_model, recs)
-        # Effects that help but leave the residual coloured do not explain it: say so.
-        verdict = 'explained' if chosen and current_summary.white else 'unexplained'
-        return Diagnosis(verdict, chosen, base, current, before, current_summary, evidence, current_model, recs, alternatives)
+        # Effects that help but leave the residual coloured do not explain it, nor does a fit
+        # that stopped before converging: say so.
+        verdict = 'explained' if chosen and current_summary.white and current.converged else 'unexplained'
+        note = ''
+        if chosen and not current.converged:
+            note = f'the fit with {", ".join(e.name for e in chosen)} did not converge ({current.message})'
+        return Diagnosis(verdict, chosen, base, current, before, current_summary, evidence, current_model, recs, alternatives, note)
     finally:
         if executor is not None:
             # without waiting for refits started beside the base fit (a white residual needs none)
             executor.shutdown(wait=False, cancel_futures=True)
+
+
+#: rounds that may be repeated because a refit found a better optimum of the current model
+MAX_REBASES = 2
+
+
+def _degenerate(candidate: Candidate, duration: float) -> bool:
+    """A parameter value that makes the effect another one: a 'wave' longer than the record is a bias or trend."""
+    if candidate.name == 'periodic_disturbance' and candidate.fit is not None:
+        omega = abs(candidate.fit.value('omega_wave'))
+        return omega == 0.0 or 2 * math.pi / omega > duration
+    return False
 
 
 def _submit(executor: ProcessPoolExecutor | None, function, jobs: list[tuple]) -> list:
@@ -552,6 +573,7 @@ def diagnosis_summary(d: Diagnosis) -> dict:
             params[name] = (float(d.final.values[k]), float(d.final.std[k]))
     return {
         'verdict': d.verdict,
+        'note': d.note,
         'effect': d.effect,
         'effects': [e.name for e in d.effects],
         'alternatives': {k: list(v) for k, v in d.alternatives.items()},

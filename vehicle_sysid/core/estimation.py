@@ -380,7 +380,7 @@ class OutputErrorEstimator:
         else:
             result = self._fit_auto_segments(recs, p0, span, progress)
         if self.input_check:
-            result = self._check_input_sampling(recs, result)
+            result = self._check_input_sampling(recs, result, p0)
         result.elapsed_s = _time.perf_counter() - t_start
         return result
 
@@ -395,17 +395,21 @@ class OutputErrorEstimator:
         other.free = self.free + tuple(n for n in prior.names if n not in self.free)
         return other
 
-    def _check_input_sampling(self, recs: list[Record], result: FitResult) -> FitResult:
+    def _check_input_sampling(self, recs: list[Record], result: FitResult, start: np.ndarray) -> FitResult:
         """Widen the intervals when the elevator is logged too coarsely for the fitted vehicle.
 
         Between two logged rows the elevator is unknown; the hold (zero-order or linear) is
-        a guess that matters when a row interval exceeds the fastest mode's time constant.
+        a guess that matters when a row interval exceeds the fastest mode's time constant
+        (of the fitted model or of the start, whichever is faster).
         Measured on a 30-s log whose 20-Hz elevator was logged at 5 Hz: six coefficients
         100-300 % off with 2-4 sigma claimed.  The fit is repeated with the other hold from
         this one's values; each interval is widened by the difference on both sides.
         """
         interval = max(float(np.median(np.diff(r.time))) for r in recs)
-        fastest = _fastest_rate(self.model, result.values)
+        # the start's bandwidth too: a fit to undersampled input can come out slow itself
+        # (measured: 0.69 1/s fitted for a 9.6 1/s vehicle logged at 5 Hz)
+        rates = [r for r in (_fastest_rate(self.model, result.values), _fastest_rate(self.model, start)) if r is not None]
+        fastest = max(rates) if rates else None
         if fastest is None or interval * fastest <= 1.0:
             return result
         other = copy.copy(self)

@@ -1,0 +1,62 @@
+"""The running estimate: all non-overlapping windows so far in one fit, tightening as data come in."""
+
+import numpy as np
+import pytest
+
+from vehicle_sysid.core.coefficients import COEFFICIENT_NAMES, SEED_TRUE
+from vehicle_sysid.core.errors import SysidError
+from vehicle_sysid.core.model import PitchPlaneModel
+from vehicle_sysid.core.online import RunningEstimate, WindowFitter
+from vehicle_sysid.core.record import Record
+from vehicle_sysid.testing.logs import Scenario, make_log
+
+ADDED_MASS = ('Z_wdot', 'Z_qdot', 'M_wdot', 'M_qdot')
+
+
+def _windows(record, length=5.0, step=2.5):
+    for end in np.arange(length, record.time[-1] + 1e-9, step):
+        keep = (record.time >= end - length - 1e-9) & (record.time <= end + 1e-9)
+        t0 = float(record.time[keep][0])
+        yield Record(record.time[keep] - t0, record.elevator[keep], record.pitch[keep], record.depth[keep], time_origin=t0)
+
+
+@pytest.fixture(scope='module')
+def prbs_log():
+    # the independent truth (RK4 at 0.005 s), 20 s of PRBS, realistic noise
+    return make_log(Scenario(duration=20.0, excitation='prbs', amplitude=0.03, unit=0.5, pitch_noise=5e-4, depth_noise=5e-3,
+                             depth_change_at=1.0, seed=11))
+
+
+def test_the_running_estimate_tightens_and_stays_honest(prbs_log):
+    model = PitchPlaneModel()
+    # added mass known to 20 %, its prior 10 % off the truth (as from strip theory)
+    priors = {n: (1.1 * SEED_TRUE[n], 0.2 * abs(SEED_TRUE[n])) for n in ADDED_MASS}
+    fitter = WindowFitter(model, dict(SEED_TRUE), priors=priors)
+    running = [fits.running for fits in map(fitter.fit, _windows(prbs_log.record)) if fits.running is not None]
+    assert len(running) == 4 and all(r.converged for r in running)  # windows ending at 5, 10, 15, 20 s
+    first, last = running[0], running[-1]
+    for name in ('Z_de', 'M_de', 'M_w', 'M_q'):
+        k = model.index(name)
+        assert last.std[k] < first.std[k]  # more data, tighter
+        assert abs(last.values[k] / SEED_TRUE[name] - 1) < 0.1  # within 10 %
+    z = [(last.values[model.index(n)] - SEED_TRUE[n]) / last.std[model.index(n)] for n in COEFFICIENT_NAMES]
+    assert max(abs(v) for v in z) < 3.5, z
+    assert len(last.initial_states) == 4  # one fit of the four windows, each with its own start
+
+
+def test_overlapping_windows_are_not_counted_twice():
+    running = RunningEstimate()
+    base = np.arange(0, 5.001, 0.05)
+    rec = lambda t0: Record(base, np.zeros(base.size), np.zeros(base.size), np.zeros(base.size), time_origin=t0)  # noqa: E731
+    assert running.offer(rec(0.0)) and not running.offer(rec(2.5)) and running.offer(rec(5.0))
+    assert len(running.windows) == 2 and running.since == 0.0
+
+
+def test_the_horizon_forgets_old_windows():
+    running = RunningEstimate(horizon=10.0)
+    base = np.arange(0, 5.001, 0.05)
+    for t0 in (0.0, 5.0, 10.0, 15.0):
+        running.offer(Record(base, np.zeros(base.size), np.zeros(base.size), np.zeros(base.size), time_origin=t0))
+    assert running.since == 10.0 and len(running.windows) == 2
+    with pytest.raises(SysidError, match='horizon must be a positive number of seconds, got -1'):
+        RunningEstimate(horizon=-1)
