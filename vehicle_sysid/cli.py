@@ -351,7 +351,7 @@ def cmd_closed_loop(args: argparse.Namespace) -> int:
     live, replay = run_closed_loop(options)
     if not live or not replay:
         raise SysidError('no estimate was produced; see the logs in ' + args.out)
-    history = running_history(live)
+    history = running_history(out / 'live_estimates.jsonl')
     print(f'\nlive over DDS: {len(live)} window estimates ({sum(e["converged"] for e in live)} converged), '
           f'{len(history)} running-estimate refits')
     if history:
@@ -365,7 +365,7 @@ def cmd_closed_loop(args: argparse.Namespace) -> int:
         plot_running_estimate(picture, history, dict(SEED_TRUE),
                               title='running estimate over DDS' + (f' (the vehicle has {", ".join(effects)}; the model not)' if effects else ''))
         print(f'picture: {picture}')
-    replayed = running_history(replay)
+    replayed = running_history(out / 'replay_estimates.jsonl')
     if history and replayed:
         a, b = history[-1]['coefficients'], replayed[-1]['coefficients']
         gap = max(abs(a[n]['value'] - b[n]['value']) / b[n]['std'] for n in COEFFICIENT_NAMES if b[n]['std'])

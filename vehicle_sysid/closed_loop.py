@@ -24,7 +24,7 @@ from .core.coefficients import COEFFICIENT_NAMES, SEED_TRUE
 from .core.errors import SysidError
 
 __all__ = ['ClosedLoopOptions', 'run_closed_loop', 'read_estimates', 'format_estimate_table', 'format_running_table',
-           'running_history', 'start_node', 'stop_process']
+           'running_history', 'read_running_estimates', 'start_node', 'stop_process']
 
 
 @dataclass
@@ -65,8 +65,7 @@ def stop_process(proc: subprocess.Popen, timeout: float = 10.0) -> int:
     return proc.returncode
 
 
-def read_estimates(path: Path) -> list[dict]:
-    """Estimates appended by the identifier (JSON lines); a torn last line is ignored."""
+def _read_lines(path: Path) -> list[dict]:
     out = []
     if not path.exists():
         return out
@@ -76,6 +75,16 @@ def read_estimates(path: Path) -> list[dict]:
         except json.JSONDecodeError:
             break  # only the last line can be torn (the node fsyncs each line)
     return out
+
+
+def read_estimates(path: Path) -> list[dict]:
+    """The windows' own estimates appended by the identifier (JSON lines); a torn last line is ignored."""
+    return [e for e in _read_lines(Path(path)) if not e.get('running')]
+
+
+def read_running_estimates(path: Path) -> list[dict]:
+    """The running estimates in the same file (lines with ``"running": true``), in order."""
+    return [e for e in _read_lines(Path(path)) if e.get('running')]
 
 
 def format_estimate_table(estimate: dict, title: str) -> str:
@@ -93,9 +102,9 @@ def format_estimate_table(estimate: dict, title: str) -> str:
     return '\n'.join(rows)
 
 
-def running_history(estimates: list[dict]) -> list[dict]:
-    """The running estimates in order: ``{'time', 'since', 'coefficients'}`` per refit."""
-    return [{'time': e['window_end'], **e['running']} for e in estimates if e.get('running')]
+def running_history(path: Path) -> list[dict]:
+    """The running estimates of an estimates file: ``{'time', 'since', 'coefficients', ...}`` per refit."""
+    return [{'time': e['window_end'], 'since': e['window_start'], **e} for e in read_running_estimates(path)]
 
 
 def format_running_table(history: list[dict], truth: dict[str, float]) -> str:

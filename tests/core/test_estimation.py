@@ -1,3 +1,5 @@
+import math
+
 import numpy as np
 import pytest
 
@@ -168,7 +170,7 @@ def test_bad_priors_are_named(priors, weights, message):
         OutputErrorEstimator(priors=priors, weights=weights)
 
 
-def test_an_elevator_logged_too_coarsely_widens_the_intervals_and_says_so():
+def test_an_elevator_logged_too_coarsely_gets_no_intervals_and_a_warning():
     from dataclasses import replace as dc_replace
 
     from vehicle_sysid.testing.coverage import CASES, SIX_FREE
@@ -180,14 +182,15 @@ def test_an_elevator_logged_too_coarsely_widens_the_intervals_and_says_so():
     coarse = Record(r.time[::4], r.elevator[::4], r.pitch[::4], r.depth[::4])  # the 20-Hz elevator logged at 5 Hz
     options = dict(free=list(SIX_FREE), weights='noise', intervals='linearised')
     checked = OutputErrorEstimator(**options).fit(coarse, SEED_TRUE)
-    unchecked = OutputErrorEstimator(**options, input_check=False).fit(coarse, SEED_TRUE)
-    assert any('the elevator is logged every 0.2 s' in w for w in checked.warnings), checked.warnings
+    assert any('the elevator is logged every 0.2 s' in w and 'none are given' in w for w in checked.warnings), checked.warnings
+    assert checked.determination.startswith('no intervals: the elevator is logged every 0.2 s')
     for name in SIX_FREE:
-        wide, narrow = checked.interval(name), unchecked.interval(name)
-        assert wide.method == 'linearised + hold' and wide.high - wide.low > narrow.high - narrow.low
-    # at 20 Hz nothing is said
+        iv = checked.interval(name)
+        assert iv.method == 'none' and iv.low == -math.inf and iv.high == math.inf
+    # at 20 Hz nothing is said and the intervals are there
     fine = OutputErrorEstimator(**options).fit(Record(r.time, r.elevator, r.pitch, r.depth), SEED_TRUE)
     assert not any('logged every' in w for w in fine.warnings)
+    assert all(fine.interval(n).method == 'linearised' for n in SIX_FREE)
 
 
 def test_a_long_record_is_cut_into_segments_and_a_short_one_is_not(excited_run):

@@ -51,6 +51,8 @@ INTERVAL_METHODS = ('auto', 'linearised', 'profile', 'none')
 SHOOTING_FACTOR = 1.5
 #: a fitted coefficient this many prior standard deviations from its prior is reported
 PRIOR_CONFLICT = 5.0
+#: body lengths travelled in the first continuation span (1.6 s for the seed torpedo)
+FIRST_HORIZON_LENGTHS = 6.56
 #: iteration cap of the first pass when the segments are chosen automatically
 FIRST_PASS_ITERATIONS = 40
 #: seconds a stable start is first fitted on, to learn whether the vehicle is unstable
@@ -239,8 +241,9 @@ class OutputErrorEstimator:
         ``first_horizon`` growing by 1.5x; ``None`` (or ``continuation='off'``): whole
         record only.  When the stages end worse than, or fail where, a whole-record fit
         from the user's start does not, that fit is taken (``strategy`` says so).
-    first_horizon : float
-        First span for ``'auto'`` (s); about the unstable pole's time constant.
+    first_horizon : float or 'auto'
+        First span for ``'auto'`` (s); ``'auto'``: the time to travel ``FIRST_HORIZON_LENGTHS``
+        (6.56) body lengths, 1.6 s for the seed torpedo.
     segments : 'auto', None or seconds
         Multiple shooting: records longer than ``SHOOTING_FACTOR`` segment spans are cut
         into segments fitted jointly, each with its own estimated initial state.
@@ -252,9 +255,8 @@ class OutputErrorEstimator:
     level : float
         Confidence level of the intervals.
     input_check : bool
-        When the log's row interval exceeds the fitted vehicle's fastest time constant,
-        refit with the other hold and widen the intervals by the difference (a warning
-        says so).
+        When the log's row interval exceeds the vehicle's fastest time constant, give no
+        intervals and say why (the elevator between rows is unknown).
     priors : mapping name -> (value, std), optional
         Gaussian prior knowledge of coefficients (e.g. added mass from strip theory).  A
         coefficient with a prior is estimated; the prior adds ``((c - value) / std)^2``
@@ -283,7 +285,7 @@ class OutputErrorEstimator:
         initial_damping: float = 1e-3,
         geodesic: bool = False,
         horizons: str | Sequence[float] | None = 'auto',
-        first_horizon: float = 1.6,
+        first_horizon: float | str = 'auto',
         stage_ftol: float = 1e-2,
         segments: str | float | None = 'auto',
         intervals: str = 'auto',
@@ -316,9 +318,14 @@ class OutputErrorEstimator:
                 msg = f'{label} must be a non-negative number, got {tol!r}'
                 raise ModelError(msg)
         self.ftol, self.xtol, self.gtol, self.paper_gtol, self.chi2_tol = ftol, xtol, gtol, paper_gtol, chi2_tol
+        if first_horizon == 'auto':
+            # the seed's 1.6 s is 6.6 body lengths travelled; a slower vehicle needs longer spans
+            # (the NPS AUV II, U/l = 0.35 1/s: a 1.6-s first stage ran Z_w from -0.30 to +2.7)
+            first_horizon = FIRST_HORIZON_LENGTHS / self.model.vehicle.Gamma
         for label, value in (('max_step', max_step), ('initial_damping', initial_damping), ('first_horizon', first_horizon)):
-            if not (value > 0 and math.isfinite(value)):
-                msg = f'{label} must be a positive number, got {value!r}'
+            if not (isinstance(value, (int, float)) and value > 0 and math.isfinite(value)):
+                extra = " or 'auto'" if label == 'first_horizon' else ''
+                msg = f'{label} must be a positive number{extra}, got {value!r}'
                 raise ModelError(msg)
         self.max_step, self.initial_damping, self.first_horizon = max_step, initial_damping, float(first_horizon)
         self.physical_only, self.geodesic = bool(physical_only), bool(geodesic)
@@ -396,14 +403,14 @@ class OutputErrorEstimator:
         return other
 
     def _check_input_sampling(self, recs: list[Record], result: FitResult, start: np.ndarray) -> FitResult:
-        """Widen the intervals when the elevator is logged too coarsely for the fitted vehicle.
+        """Withhold the intervals when the elevator is logged too coarsely for the vehicle.
 
         Between two logged rows the elevator is unknown; the hold (zero-order or linear) is
         a guess that matters when a row interval exceeds the fastest mode's time constant
-        (of the fitted model or of the start, whichever is faster).
-        Measured on a 30-s log whose 20-Hz elevator was logged at 5 Hz: six coefficients
-        100-300 % off with 2-4 sigma claimed.  The fit is repeated with the other hold from
-        this one's values; each interval is widened by the difference on both sides.
+        (of the fitted model or of the start, whichever is faster).  Measured on 30-s logs
+        whose 20-Hz elevator was logged at 5 Hz (docs/coverage.md): the 95 % intervals
+        held the truth 29 % of the time even when widened by the difference between a
+        zero-order-hold and a linear-hold fit, so none are given; the values stay.
         """
         interval = max(float(np.median(np.diff(r.time))) for r in recs)
         # the start's bandwidth too: a fit to undersampled input can come out slow itself
@@ -412,29 +419,14 @@ class OutputErrorEstimator:
         fastest = max(rates) if rates else None
         if fastest is None or interval * fastest <= 1.0:
             return result
-        other = copy.copy(self)
-        other.hold = 'linear' if self.hold == 'zoh' else 'zoh'
-        other.input_check = False
-        other.intervals = 'linearised'
-        try:
-            alternative = other.fit(recs, result.values)
-        except SimulationDiverged as err:
-            result.warnings.append(f'the elevator is logged every {interval:.3g} s, longer than the fastest mode\'s time constant '
-                                   f'{1 / fastest:.3g} s, and the fit with the other hold diverged ({err}): the intervals may be too narrow')
-            return result
-        for k, name in enumerate(result.parameter_names):
-            if name not in self.free:
-                continue
-            spread = abs(float(alternative.values[k] - result.values[k]))
-            iv = result.intervals[k]
-            result.intervals[k] = Interval(iv.low - spread, iv.high + spread, f'{iv.method} + hold')
-        coefficients = list(self.free)
-        result.determination = determination_verdict(
-            coefficients, [result.intervals[self.model.index(n)] for n in coefficients],
-            [result.values[self.model.index(n)] for n in coefficients], self.level)
+        for name in self.free:
+            k = self.model.index(name)
+            result.intervals[k] = Interval(-math.inf, math.inf, 'none')
+        result.determination = (f'no intervals: the elevator is logged every {interval:.3g} s, longer than the vehicle\'s '
+                                f'fastest time constant ({1 / fastest:.3g} s)')
         result.warnings.append(f'the elevator is logged every {interval:.3g} s, longer than the fastest mode\'s time constant '
-                               f'({1 / fastest:.3g} s): between rows it is unknown, so each interval is widened by the difference '
-                               f'between the {self.hold} and {other.hold} hold fits')
+                               f'({1 / fastest:.3g} s): between rows it is unknown, and on such logs 95 % intervals held the '
+                               f'truth 29 % of the time, so none are given; log the elevator at least every {0.5 / fastest:.2g} s')
         return result
 
     def _fit_auto_segments(self, recs: list[Record], p0: np.ndarray, span: float | None,
@@ -464,6 +456,11 @@ class OutputErrorEstimator:
         try:
             second = self._fit_segmented(recs, first.values if np.all(np.isfinite(first.values)) else p0, span, progress)
         except SimulationDiverged as err:
+            if first.strategy.startswith('a probe'):
+                # a probe is never the answer: the whole record, uncut, from the user's start
+                second = self._fit_segmented(recs, p0, None, progress)
+                second.warnings.append(f'a refit in segments of {span:.1f} s diverged ({err}); fitted uncut from the start')
+                return second
             first.warnings.append(f'a refit in segments of {span:.1f} s diverged ({err}); kept the first pass')
             return first
         second.iterations += first.iterations

@@ -146,28 +146,37 @@ class WindowFitter:
 
     def fit(self, record: Record) -> WindowFits:
         """The window's own fit, and the running estimate's refit when this window added data."""
+        own, own_message = self.fit_own(record)
+        running, message = self.fit_running(record, own)
+        return WindowFits(own, own_message, running, message, self.running.since)
+
+    def fit_own(self, record: Record) -> tuple[FitResult | None, str]:
+        """The window on its own (warm-started from the last converged window)."""
         origin = record.time_origin if record.time_origin is not None else 0.0
-        started = self._start_state(record)
-        own, own_message = self._run(_fit_one, self.estimator, started, self.start)
+        own, own_message = self._run(_fit_one, self.estimator, self._start_state(record), self.start)
         if own is not None and own.converged and self.warm_start and np.all(np.isfinite(own.values)):
             self.start = own.values.copy()
             if own.trajectories:
                 self._last = (record.time + origin, own.trajectories[0].states[:, :4].copy())
+        return own, own_message
+
+    def fit_running(self, record: Record, own: FitResult | None = None) -> tuple[FitResult | None, str]:
+        """Refit the running estimate if ``record`` adds data; (None, why) when it does not."""
         if not self.running.offer(record):
-            return WindowFits(own, own_message, None, 'window overlaps the running estimate\'s data', self.running.since)
+            return None, 'window overlaps the running estimate\'s data'
         if own is not None and own.initial_states:
             self.running_states[id(record)] = own.initial_states[0].copy()
         windows = [w.with_initial_state(self.running_states.get(id(w))) for w in self.running.windows]
         running, message = self._run(_fit_one, self.estimator, windows, self.running_start)
         if running is None or not running.converged or not np.all(np.isfinite(running.values)):
             # the data stay: with the next window's, they may determine what this fit could not
-            return WindowFits(own, own_message, running, message, self.running.since)
+            return running, message
         self.running_start = running.values.copy()
         for w, x0 in zip(self.running.windows, running.initial_states):
             self.running_states[id(w)] = x0.copy()
         kept = {id(w) for w in self.running.windows}
         self.running_states = {k: v for k, v in self.running_states.items() if k in kept}
-        return WindowFits(own, own_message, running, message, self.running.since)
+        return running, message
 
     def _run(self, function, estimator, records, start) -> tuple[FitResult | None, str]:
         """Fit from ``start``; when that diverges, once more from the user's initial values."""

@@ -73,7 +73,7 @@ def echo(topic: str, count: int = 0, timeout: float = 0.0, wait: float = 10.0) -
             print(to_yaml(msg))
             print('---', flush=True)
 
-        node.create_subscription(_message_class(msgtype), full, on_msg, 50)
+        node.create_subscription(_message_class(msgtype), full, on_msg, _matching_qos(node, full))
         start = time.monotonic()
         while rclpy.ok() and (count == 0 or seen < count) and (timeout == 0 or time.monotonic() - start < timeout):
             rclpy.spin_once(node, timeout_sec=0.1)
@@ -84,3 +84,17 @@ def echo(topic: str, count: int = 0, timeout: float = 0.0, wait: float = 10.0) -
         node.destroy_node()
         if rclpy.ok():
             rclpy.shutdown()
+
+
+def _matching_qos(node: Any, topic: str) -> Any:
+    """Reliable, and transient local when every publisher is (a latched topic's last message arrives at once).
+
+    ``ros2 topic echo`` adapts to its publishers the same way.
+    """
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+    infos = node.get_publishers_info_by_topic(topic)
+    latched = bool(infos) and all(i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for i in infos)
+    return QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+

@@ -226,19 +226,21 @@ class IdentifierNode(Node):
 
     def fit_and_publish(self, window: Window) -> None:
         started = time.monotonic()
-        fits = self.fitter.fit(window.record)
-        result, message = fits.own, fits.own_message
+        result, message = self.fitter.fit_own(window.record)
         self.last_fit_seconds = time.monotonic() - started
         with self.lock:
             if result is not None and result.converged:
                 self.windows.mark_used(window)
             else:
                 self.windows.mark_failed(window, 'not converged' if result is not None else message.split(':')[0][:60])
-        running = self.running_message(window, fits)
-        self.publish(window, result, message, running)
-        if running is not None:
-            self.pub_running.publish(running)
-            for warning in fits.running.warnings:
+        # the window's own estimate first: the running refit (all windows so far) takes longer
+        self.publish(window, result, message)
+        running, running_why = self.fitter.fit_running(window.record, result)
+        msg = self.running_message(window, running, running_why)
+        if msg is not None:
+            self.pub_running.publish(msg)
+            self.append_running(msg)
+            for warning in running.warnings:
                 self.get_logger().warning(f'running estimate: {warning}')
         if self.pub_diagnosis is not None:
             summary, why = self.fitter.diagnose(window.record, self.candidates)
@@ -298,19 +300,20 @@ class IdentifierNode(Node):
             msg.fit_percent_pitch = msg.fit_percent_depth = math.nan
         return msg
 
-    def running_message(self, window: Window, fits: Any) -> CoefficientEstimate | None:
+    def running_message(self, window: Window, running: Any, message: str) -> CoefficientEstimate | None:
         """The running estimate of a converged running fit (None otherwise: the last one stands)."""
-        if fits.running is None or not fits.running.converged:
+        if running is None or not running.converged:
             return None
-        since = window.start if fits.running_since is None else fits.running_since
-        return self.estimate_message(since, window.end, window.samples, fits.running, fits.running_message)
+        since = self.fitter.running.since
+        samples = sum(w.n_measurements for w in self.fitter.running.windows)
+        return self.estimate_message(window.start if since is None else since, window.end, samples, running, message)
 
-    def publish(self, window: Window, result: Any, message: str, running: CoefficientEstimate | None = None) -> None:
+    def publish(self, window: Window, result: Any, message: str) -> None:
         msg = self.estimate_message(window.start, window.end, window.samples, result, message)
         self.pub.publish(msg)
         self.published += 1
         self.last_converged = bool(msg.converged)
-        self.append_to_file(msg, running)
+        self.append_to_file(msg)
         text = f'window {window.start:.2f}-{window.end:.2f} s: {"converged" if msg.converged else "not converged"} ({message}), cost {msg.cost:.3g}'
         if msg.converged:
             self.get_logger().info(text)
@@ -348,7 +351,11 @@ class IdentifierNode(Node):
         effects = f' ({", ".join(msg.effects)})' if msg.effects else ''
         self.get_logger().info(f'window {window.start:.2f}-{window.end:.2f} s diagnosis: {msg.verdict}{effects} {msg.message}')
 
-    def append_to_file(self, msg: CoefficientEstimate, running: CoefficientEstimate | None = None) -> None:
+    def append_running(self, msg: CoefficientEstimate) -> None:
+        """The running estimate as its own line (``"running": true``), after its window's line."""
+        self.append_to_file(msg, running=True)
+
+    def append_to_file(self, msg: CoefficientEstimate, running: bool = False) -> None:
         if self.estimates_handle is None:
             return
         doc = {
@@ -358,10 +365,8 @@ class IdentifierNode(Node):
             'fit_seconds': json_number(self.last_fit_seconds) if msg.names else None,
             'coefficients': {n: {'value': json_number(v), 'std': json_number(s)} for n, v, s in zip(msg.names, msg.values, msg.standard_errors)},
         }
-        if running is not None:
-            doc['running'] = {'since': from_time_msg(running.window_start), 'cost': json_number(running.cost),
-                              'coefficients': {n: {'value': json_number(v), 'std': json_number(s)}
-                                               for n, v, s in zip(running.names, running.values, running.standard_errors)}}
+        if running:
+            doc['running'] = True
         self.estimates_handle.write(json.dumps(doc) + '\n')
         self.estimates_handle.flush()
         os.fsync(self.estimates_handle.fileno())  # an estimate published is an estimate kept
