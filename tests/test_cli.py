@@ -151,3 +151,19 @@ def test_diagnose_names_an_undeclared_fin_offset_with_two_workers(tmp_path, auto
     assert abs(fitted['value'] - 0.02) <= 3 * fitted['std']
     assert doc['cost_after'] < doc['cost_before']
     assert {c['name'] for c in doc['candidates'] if c['round'] == 1} == set(EFFECT_LIBRARY)
+
+
+def test_fit_takes_priors_from_a_file_and_names_a_bad_one(log_csv, tmp_path):
+    good = tmp_path / 'priors.yaml'
+    good.write_text('M_wdot: {value: -0.001132, std: 0.0001}\n', encoding='utf-8')
+    out = tmp_path / 'fit.json'
+    proc = run('fit', str(log_csv), '--weights', '1e8,1e8', '--priors', str(good), '--intervals', 'linearised', '--json', str(out), '-q')
+    assert proc.returncode in (0, 3), proc.stderr
+    doc = json.loads(out.read_text())
+    assert doc['coefficients']['M_wdot']['std'] <= 0.0001 * 1.0001  # never looser than the prior
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text('M_wdot: {value: -0.001, std: -1}\n', encoding='utf-8')
+    proc = run('fit', str(log_csv), '--priors', str(bad), '-q')
+    assert proc.returncode == 1 and proc.stderr.strip() == f"ERROR: {bad}: prior 'M_wdot' std must be positive, got -1.0"
+    proc = run('fit', str(log_csv), '--weights', 'paper', '--priors', str(good), '-q')
+    assert proc.returncode == 1 and "priors need weights='noise'" in proc.stderr

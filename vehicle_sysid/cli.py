@@ -137,7 +137,7 @@ def cmd_fit(args: argparse.Namespace) -> int:
     estimator = OutputErrorEstimator(model, free=free, estimate_initial_state=estimated, step_rule=args.step_rule,
                                      max_iterations=args.max_iterations, hold=args.hold, weights=_weights(args.weights),
                                      intervals=args.intervals, horizons='auto' if args.continuation == 'auto' else None,
-                                     segments=_segments(args.segments))
+                                     segments=_segments(args.segments), priors=_priors(args.priors, model))
     progress = None if args.quiet else _progress
     result = estimator.fit(record, initial, progress=progress)
     _print_fit(result, initial)
@@ -159,6 +159,14 @@ def cmd_fit(args: argparse.Namespace) -> int:
 
         plot_fit(args.plot, [record], result, title=f'fit of {args.log}')
     return EXIT_OK if result.converged else EXIT_NOT_CONVERGED
+
+
+def _priors(path: str | None, model: PitchPlaneModel) -> dict[str, tuple[float, float]] | None:
+    if not path:
+        return None
+    from .io.yaml_file import read_priors
+
+    return read_priors(path, model.parameter_names)
 
 
 def _weights(text: str) -> str | tuple[float, float]:
@@ -257,11 +265,14 @@ def cmd_diagnose(args: argparse.Namespace) -> int:
     initial = _initial(args.init, model)
     candidates = _names(args.candidates, tuple(_library()), '--candidates') or None
     free = _names(args.free, model.parameter_names, '--free')
-    options = {'free': free} if free else None
+    options: dict[str, Any] = {'free': free} if free else {}
+    priors = _priors(args.priors, model)
+    if priors:
+        options['priors'] = priors
     print(f'diagnosing {args.log}: base fit, residual tests, candidate effects ...', file=sys.stderr, flush=True)
     t0 = time.perf_counter()
     d = diagnose(record, model, initial, candidates=candidates, alpha=args.alpha, max_effects=args.max_effects,
-                 estimator_options=options, segment=args.segment if args.segment > 0 else None, workers=args.workers)
+                 estimator_options=options or None, segment=args.segment if args.segment > 0 else None, workers=args.workers)
     elapsed = time.perf_counter() - t0
     print(_format_diagnosis(d))
     print(f'({elapsed:.1f} s)')
@@ -446,6 +457,7 @@ def build_parser() -> argparse.ArgumentParser:
                           "(a22 = 25, a44 = 1) or W_PITCH,W_DEPTH per rad^2 and m^2")
     fit.add_argument('--intervals', choices=INTERVAL_METHODS, default='auto',
                      help='95 %% intervals: auto = linearised where a check at both ends holds, profile likelihood elsewhere')
+    fit.add_argument('--priors', help='YAML of Gaussian priors NAME: {value: v, std: s} (a coefficient with a prior is estimated)')
     fit.add_argument('--continuation', choices=('auto', 'off'), default='auto',
                      help='fit growing spans of the record before the whole (auto), or the whole record only')
     fit.add_argument('--segments', default='auto',
@@ -486,6 +498,7 @@ def build_parser() -> argparse.ArgumentParser:
     diag.add_argument('log')
     diag.add_argument('--vehicle')
     diag.add_argument('--init', default='seed')
+    diag.add_argument('--priors', help='YAML of Gaussian priors NAME: {value: v, std: s} for every fit of the diagnosis')
     diag.add_argument('--free', help='comma-separated coefficients to estimate (default: all 10; hold the added-mass terms '
                       'Z_wdot,Z_qdot,M_wdot,M_qdot at --init when known, or constant forces are absorbed by them)')
     diag.add_argument('--candidates', help='comma-separated library effects to consider (default: all)')

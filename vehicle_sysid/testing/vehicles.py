@@ -45,7 +45,7 @@ from __future__ import annotations
 from types import MappingProxyType
 from typing import Mapping
 
-from ..core.vehicle import Vehicle
+from ..core.vehicle import Vehicle, vehicle_from_mapping
 
 __all__ = ['NPS_AUV_II', 'NPS_AUV_II_COEFFICIENTS', 'NPS_AUV_II_DIMENSIONAL']
 
@@ -64,19 +64,9 @@ NPS_AUV_II_DIMENSIONAL: Mapping[str, float] = MappingProxyType({
 
 
 def _nps_vehicle(d: Mapping[str, float]) -> Vehicle:
-    length, rho = d['length'], d['rho']
-    mass = d['weight'] / d['gravity']
-    return Vehicle(
-        m=mass / (rho * length**3),
-        Iy=d['inertia_yy'] / (rho * length**5),
-        xg=d['xg'] / length,
-        zg=d['zg'] / length,
-        W=d['weight'] / (rho * length**4),
-        B=d['buoyancy'] / (rho * length**4),
-        Gamma=d['speed'] / length,
-        length=length,
-        name='NPS AUV II',
-    )
+    """The dimensional data through the package's own reader (mass from the weight and g)."""
+    keys = {k: d[k] for k in ('length', 'speed', 'rho', 'inertia_yy', 'xg', 'zg', 'weight', 'buoyancy')}
+    return vehicle_from_mapping({**keys, 'mass': d['weight'] / d['gravity'], 'name': 'NPS AUV II'}, 'NPS AUV II')
 
 
 #: NPS AUV II as a seed-model :class:`Vehicle` (m~ = 0.03567, I~y = 0.003170, z~g = 0.01151,
