@@ -336,6 +336,7 @@ class OutputErrorEstimator:
             raise ModelError(msg)
         self.segments = segments
         self.level, self._z = level, z_value(level)
+        self._simulations = [0]
         self.input_check = bool(input_check)
 
     # ------------------------------------------------------------------ fit
@@ -376,6 +377,7 @@ class OutputErrorEstimator:
             msg = 'records: expected one or more Record objects'
             raise DataError(msg)
         p0 = check_initial(self.model, initial)
+        self._simulations = [0]  # every simulation of this fit, the passes' and the intervals' included
         n_cells = sum(r.n_measurements for r in recs)
         n_free = len(self.free) + sum(len(e) for e in self._estimated_states(recs))
         if n_cells <= n_free:
@@ -388,6 +390,7 @@ class OutputErrorEstimator:
             result = self._fit_auto_segments(recs, p0, span, progress)
         if self.input_check:
             result = self._check_input_sampling(recs, result, p0)
+        result.n_simulations = self._simulations[0]
         result.elapsed_s = _time.perf_counter() - t_start
         return result
 
@@ -570,7 +573,7 @@ class OutputErrorEstimator:
             starts = [x.copy() for x in start_states]
         layout = ParameterLayout.build(self.model, self.free, p_start, starts, estimated)
         return OutputErrorProblem(self.model, recs, layout, weights, self.max_step, self.hold, self.physical_only,
-                                  self._prior)
+                                  self._prior, self._simulations)
 
     def _estimated_states(self, recs: Sequence[Record]) -> list[list[str]]:
         chosen = self.estimate_initial_state

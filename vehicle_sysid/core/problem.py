@@ -171,8 +171,10 @@ class OutputErrorProblem:
 
     def __init__(self, model: PitchPlaneModel, records: Sequence[Record], layout: ParameterLayout,
                  weights: tuple[float, float], max_step: float, hold: str, physical_only: bool = True,
-                 prior: GaussianPrior | None = None) -> None:
+                 prior: GaussianPrior | None = None, simulation_counter: list[int] | None = None) -> None:
         self.model, self.records, self.layout = model, list(records), layout
+        #: shared with the other problems of one fit, so that it can count all its simulations
+        self.simulation_counter = simulation_counter if simulation_counter is not None else [0]
         self.prior = prior
         if prior is not None:
             missing = [n for n in prior.names if n not in layout.names[: layout.n_model]]
@@ -245,6 +247,7 @@ class OutputErrorProblem:
 
     def _simulate(self, rec: Record, p: np.ndarray, x0: np.ndarray, history: InputSignal | None) -> Trajectory:
         self.n_simulations += 1
+        self.simulation_counter[0] += 1
         return simulate(self.model, p, rec.time, rec.elevator, x0, max_step=self.max_step, hold=self.hold,
                         command_history=history, keep_stages=True)
 
