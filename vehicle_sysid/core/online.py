@@ -85,9 +85,10 @@ class WindowFitter:
     window that does not overlap the running estimate's data is added to them and the
     running estimate refitted.  A fit that raises (divergent start, too few samples) or
     does not converge leaves the starting point and the published running estimate
-    unchanged, so one bad window cannot poison the next.  Outputs are weighted as the paper did, or, when
-    priors are given, by 1 / their noise variance estimated from the data (the units
-    priors are in); the standard errors use each output's residual variance either way.
+    unchanged, so one bad window cannot poison the next.  Outputs are weighted as the
+    paper did, or, when priors are given, by 1 / their noise variance estimated from the
+    data (the units priors are in); the standard errors use each output's residual
+    variance either way.
     (Noise weights from third differences of noise-free data measure the trajectory's
     curvature instead; with them 5-s windows of a noise-free closed loop did not converge
     from the seed's eta0 in 100 iterations, with the paper's they did in 27-83.)
@@ -119,11 +120,6 @@ class WindowFitter:
         # fits run in ``executor`` (a process pool keeps a ROS node's callbacks free of the GIL)
         self.executor = executor
         self._last: tuple[np.ndarray, np.ndarray] | None = None  # absolute times, fitted states
-
-    @property
-    def coefficient_names(self) -> list[str]:
-        """The estimated model parameters (the running estimate's)."""
-        return [n for n in self.estimator.free if n in self.model.parameter_names]
 
     def _start_state(self, record: Record) -> Record:
         """Give the record the state the last fit predicts at its start (overlapping windows).
