@@ -376,6 +376,9 @@ def cmd_closed_loop(args: argparse.Namespace) -> int:
         plot_running_estimate(picture, history, dict(SEED_TRUE),
                               title='running estimate over DDS' + (f' (the vehicle has {", ".join(effects)}; the model not)' if effects else ''))
         print(f'picture: {picture}')
+    else:
+        print('running estimate: no refit converged - the identifier\'s model cannot follow these data '
+              '(the diagnosis below says what it lacks)')
     replayed = running_history(out / 'replay_estimates.jsonl')
     if history and replayed:
         a, b = history[-1]['coefficients'], replayed[-1]['coefficients']
