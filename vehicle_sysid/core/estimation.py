@@ -49,6 +49,8 @@ STEP_RULES = ('lm', 'paper')
 INTERVAL_METHODS = ('auto', 'linearised', 'profile', 'none')
 #: a record is fitted as segments when longer than this many segment spans
 SHOOTING_FACTOR = 1.5
+PRIORS_NEED_NOISE_WEIGHTS = ("priors need weights='noise' or 1 / noise variance: with the paper's weights their units "
+                             "do not match the cost's")
 #: a fitted coefficient this many prior standard deviations from its prior is reported
 PRIOR_CONFLICT = 5.0
 #: body lengths travelled in the first continuation span (1.6 s for the seed torpedo)
@@ -358,9 +360,8 @@ class OutputErrorEstimator:
         progress : callable(iteration, cost, lambda), optional
             Called after every iteration (iterations counted across stages).
         prior : GaussianPrior, optional
-            Prior knowledge for this fit instead of the estimator's ``priors`` (e.g. the
-            posterior of an earlier window: :func:`~vehicle_sysid.core.prior.posterior_of`);
-            its coefficients are estimated.
+            Prior knowledge for this fit instead of the estimator's ``priors`` (possibly
+            correlated: a full information matrix); its coefficients are estimated.
 
         Raises
         ------
@@ -390,14 +391,13 @@ class OutputErrorEstimator:
             result = self._fit_auto_segments(recs, p0, span, progress)
         if self.input_check:
             result = self._check_input_sampling(recs, result, p0)
-        result.n_simulations = self._simulations[0]
+        result.n_simulations = self._simulations[0]  # the passes' and the intervals' too
         result.elapsed_s = _time.perf_counter() - t_start
         return result
 
     def _with_prior(self, prior: GaussianPrior) -> 'OutputErrorEstimator':
         if isinstance(self.weights, tuple) and self.weights == paper_weights(self.model):
-            msg = "a prior needs weights='noise' or 1 / noise variance: with the paper's weights their units do not match the cost's"
-            raise ModelError(msg)
+            raise ModelError(PRIORS_NEED_NOISE_WEIGHTS)
         for name in prior.names:
             self.model.index(name)
         other = copy.copy(self)
@@ -444,7 +444,8 @@ class OutputErrorEstimator:
         """
         capped = copy.copy(self)
         capped.max_iterations = min(self.max_iterations, FIRST_PASS_ITERATIONS)
-        if not _cut(recs, span) and max(r.duration for r in recs) > SHOOTING_FACTOR * PROBE_SPAN:
+        probed = not _cut(recs, span) and max(r.duration for r in recs) > SHOOTING_FACTOR * PROBE_SPAN
+        if probed:
             # the start is stable or nearly: the first seconds tell whether the vehicle is
             first = capped._fit_segmented([r.head(PROBE_SPAN) for r in recs], p0, None, None)
             first.converged = False  # a probe, not the answer
@@ -459,7 +460,7 @@ class OutputErrorEstimator:
         try:
             second = self._fit_segmented(recs, first.values if np.all(np.isfinite(first.values)) else p0, span, progress)
         except SimulationDiverged as err:
-            if first.strategy.startswith('a probe'):
+            if probed:
                 # a probe is never the answer: the whole record, uncut, from the user's start
                 second = self._fit_segmented(recs, p0, None, progress)
                 second.warnings.append(f'a refit in segments of {span:.1f} s diverged ({err}); fitted uncut from the start')
@@ -666,7 +667,7 @@ class OutputErrorEstimator:
         return FitResult(
             parameter_names=model.parameter_names, values=p, std=std, free=layout.names, correlation=corr,
             initial_states=x0s, initial_state_std=layout.state_std(std_free), cost=ev.cost, cost_initial=solution.cost_initial,
-            cost_history=out.history, iterations=sum(stage_iterations), n_simulations=problem.n_simulations,
+            cost_history=out.history, iterations=sum(stage_iterations), n_simulations=problem.simulation_counter[0],
             converged=converged, message=message, fit_percent=fits, elapsed_s=0.0, step_rule=self.step_rule,
             intervals=intervals, level=self.level, gap_chi2=out.gap_chi2,
             segments=[(float(r.time[0]), float(r.time[-1])) for r in problem.records], strategy=strategy,
@@ -719,27 +720,28 @@ def _cut(recs: Sequence[Record], span: float | None) -> bool:
     return span is not None and max(r.duration for r in recs) > SHOOTING_FACTOR * span
 
 
-def _fastest_rate(model: PitchPlaneModel, p: np.ndarray) -> float | None:
-    """|real part| of the fitted linear model's fastest pole (1/s); None without a trim."""
+def _poles(model: PitchPlaneModel, p: np.ndarray) -> np.ndarray | None:
+    """Poles (1/s) of the model linearised about its trim at ``p``; None without a trim."""
     from .linear import linearise, trim
 
     try:
         a, _, _ = linearise(model, p, trim(model, p))
     except (ModelError, SimulationDiverged):
         return None
-    rate = float(np.max(np.abs(np.linalg.eigvals(a))))
-    return rate if math.isfinite(rate) else None
+    poles = np.linalg.eigvals(a)
+    return poles if np.all(np.isfinite(poles)) else None
+
+
+def _fastest_rate(model: PitchPlaneModel, p: np.ndarray) -> float | None:
+    """|fastest pole| of the linearised model (1/s); None without a trim."""
+    poles = _poles(model, p)
+    return None if poles is None else float(np.max(np.abs(poles)))
 
 
 def _shooting_span(model: PitchPlaneModel, p: np.ndarray) -> float | None:
     """Seconds in which the fastest unstable pole of the linearised model grows e^3-fold (None: stable)."""
-    from .linear import linearise, trim
-
-    try:
-        a, _, _ = linearise(model, p, trim(model, p))
-    except (ModelError, SimulationDiverged):
-        return None
-    growth = float(np.max(np.linalg.eigvals(a).real))
+    poles = _poles(model, p)
+    growth = -math.inf if poles is None else float(np.max(poles.real))
     if not growth > 1e-3:
         return None
     return float(np.clip(SHOOTING_EFOLDS / growth, 2.0, 20.0))
@@ -785,8 +787,7 @@ def _check_priors(model: PitchPlaneModel, priors: Mapping[str, tuple[float, floa
             raise ModelError(msg)
         out[name] = (value, sd)
     if out and isinstance(weights, str) and weights == 'paper':
-        msg = "priors need weights='noise' or 1 / noise variance: with the paper's weights their units do not match the cost's"
-        raise ModelError(msg)
+        raise ModelError(PRIORS_NEED_NOISE_WEIGHTS)
     return out
 
 

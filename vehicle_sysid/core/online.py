@@ -115,7 +115,6 @@ class WindowFitter:
         self.initial = model.parameter_vector(initial)
         self.start = self.initial.copy()
         self.running_start = self.initial.copy()
-        self.running_states: dict[int, np.ndarray] = {}  # id(window record) -> its fitted initial state
         self.warm_start = warm_start
         # fits run in ``executor`` (a process pool keeps a ROS node's callbacks free of the GIL)
         self.executor = executor
@@ -157,21 +156,20 @@ class WindowFitter:
         return own, own_message
 
     def fit_running(self, record: Record, own: FitResult | None = None) -> tuple[FitResult | None, str]:
-        """Refit the running estimate if ``record`` adds data; (None, why) when it does not."""
-        if not self.running.offer(record):
+        """Refit the running estimate if ``record`` adds data; (None, why) when it does not.
+
+        A window joins with the starting state its own fit found, and every kept window
+        then carries the state the last converged running fit found for it.
+        """
+        x0 = own.initial_states[0] if own is not None and own.initial_states else None
+        if not self.running.offer(record.with_initial_state(x0)):
             return None, 'window overlaps the running estimate\'s data'
-        if own is not None and own.initial_states:
-            self.running_states[id(record)] = own.initial_states[0].copy()
-        windows = [w.with_initial_state(self.running_states.get(id(w))) for w in self.running.windows]
-        running, message = self._run(_fit_one, self.estimator, windows, self.running_start)
+        running, message = self._run(_fit_one, self.estimator, self.running.windows, self.running_start)
         if running is None or not running.converged or not np.all(np.isfinite(running.values)):
             # the data stay: with the next window's, they may determine what this fit could not
             return running, message
         self.running_start = running.values.copy()
-        for w, x0 in zip(self.running.windows, running.initial_states):
-            self.running_states[id(w)] = x0.copy()
-        kept = {id(w) for w in self.running.windows}
-        self.running_states = {k: v for k, v in self.running_states.items() if k in kept}
+        self.running.windows = [w.with_initial_state(x) for w, x in zip(self.running.windows, running.initial_states)]
         return running, message
 
     def _run(self, function, estimator, records, start) -> tuple[FitResult | None, str]:

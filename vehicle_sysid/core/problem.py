@@ -11,7 +11,7 @@ and, on request, their exact Jacobian from the forward sensitivities.  Step rule
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Mapping, Sequence
 
 import numpy as np
 
@@ -202,7 +202,6 @@ class OutputErrorProblem:
                         for h, r in zip(self._histories, self.records)]
         #: weighted sum of squared measurements: residuals below 1e-12 of it are round-off
         self.data_energy = float(sum(np.sum((np.nan_to_num(r.measurements) * self.sqrt_w) ** 2) for r in self.records))
-        self.n_simulations = 0
         # The last trial's trajectories with their stage states: when a step rule accepts
         # the trial, its Jacobian is computed from them without integrating the states again.
         self._last_theta: np.ndarray | None = None
@@ -246,7 +245,6 @@ class OutputErrorProblem:
         return Evaluation(residuals, self._jacobian(trajs) if jacobian else None, trajs)
 
     def _simulate(self, rec: Record, p: np.ndarray, x0: np.ndarray, history: InputSignal | None) -> Trajectory:
-        self.n_simulations += 1
         self.simulation_counter[0] += 1
         return simulate(self.model, p, rec.time, rec.elevator, x0, max_step=self.max_step, hold=self.hold,
                         command_history=history, keep_stages=True)
@@ -267,10 +265,8 @@ class OutputErrorProblem:
         return np.concatenate([*blocks, prior_rows])
 
 
-def check_initial(model: PitchPlaneModel, initial) -> np.ndarray:
+def check_initial(model: PitchPlaneModel, initial: Mapping[str, float] | np.ndarray | None) -> np.ndarray:
     """The full starting parameter vector from a mapping, an array or None (model defaults)."""
-    from collections.abc import Mapping
-
     if initial is None:
         p0 = model.parameter_vector()
     elif isinstance(initial, Mapping):

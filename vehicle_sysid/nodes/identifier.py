@@ -239,7 +239,7 @@ class IdentifierNode(Node):
         msg = self.running_message(window, running, running_why)
         if msg is not None:
             self.pub_running.publish(msg)
-            self.append_running(msg)
+            self.append_to_file(msg, running=True)  # its own line, after its window's
             for warning in running.warnings:
                 self.get_logger().warning(f'running estimate: {warning}')
         if self.pub_diagnosis is not None:
@@ -350,10 +350,6 @@ class IdentifierNode(Node):
         self.pub_diagnosis.publish(msg)
         effects = f' ({", ".join(msg.effects)})' if msg.effects else ''
         self.get_logger().info(f'window {window.start:.2f}-{window.end:.2f} s diagnosis: {msg.verdict}{effects} {msg.message}')
-
-    def append_running(self, msg: CoefficientEstimate) -> None:
-        """The running estimate as its own line (``"running": true``), after its window's line."""
-        self.append_to_file(msg, running=True)
 
     def append_to_file(self, msg: CoefficientEstimate, running: bool = False) -> None:
         if self.estimates_handle is None:

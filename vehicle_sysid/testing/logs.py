@@ -19,12 +19,13 @@ from typing import Callable, Mapping, Sequence
 
 import numpy as np
 
-from ..core.coefficients import COEFFICIENT_NAMES, SEED_TRUE
+from ..core.coefficients import SEED_TRUE
 from ..core.errors import DataError, ModelError
 from ..core.record import Record
 from ..core.vehicle import SEED_TORPEDO, Vehicle
 from ..io.csv_log import write_csv_log
-from .truth import DEFAULT_STEP, EFFECT_PARAMETERS, TruthEffects, TruthModel, TruthTrim, ZohCommand, discrete_lqr, linearise
+from .truth import (DEFAULT_STEP, EFFECT_PARAMETERS, TruthEffects, TruthModel, TruthTrim, ZohCommand, checked_coefficients,
+                    discrete_lqr, linearise)
 from .truth import trim as truth_trim
 
 __all__ = [
@@ -217,7 +218,7 @@ class Scenario:
     name: str = 'generated'
 
     def __post_init__(self) -> None:
-        self.coefficients = {n: float(self.coefficients[n]) for n in _checked_names(self.coefficients)}
+        self.coefficients = checked_coefficients(self.coefficients)
         self.effects = tuple((str(n), dict(p)) for n, p in self.effects)
         TruthEffects.from_list(self.effects)  # validates names and values
         for label in ('duration', 'control_period', 'sample_period', 'truth_step', 'elevator_limit'):
@@ -247,16 +248,6 @@ class Scenario:
 
     def truth_effects(self) -> TruthEffects:
         return TruthEffects.from_list(self.effects)
-
-
-def _checked_names(coefficients: Mapping[str, float]) -> tuple[str, ...]:
-    if not isinstance(coefficients, Mapping):
-        raise ModelError(f'scenario: coefficients must be a mapping, got {type(coefficients).__name__}')
-    missing = [n for n in COEFFICIENT_NAMES if n not in coefficients]
-    unknown = sorted(set(coefficients) - set(COEFFICIENT_NAMES))
-    if missing or unknown:
-        raise ModelError(f'scenario: coefficients missing {", ".join(missing) or "none"}, unknown {", ".join(unknown) or "none"}')
-    return COEFFICIENT_NAMES
 
 
 @dataclass

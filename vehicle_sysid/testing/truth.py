@@ -54,7 +54,7 @@ from ..core.vehicle import Vehicle
 
 __all__ = [
     'DEFAULT_STEP', 'EFFECT_PARAMETERS', 'TruthEffects', 'TruthModel', 'TruthTrim', 'TruthTrajectory',
-    'ZohCommand', 'rhs', 'integrate', 'trim', 'linearise', 'discrete_lqr',
+    'ZohCommand', 'rhs', 'integrate', 'trim', 'linearise', 'discrete_lqr', 'checked_coefficients',
 ]
 
 #: Default RK4 step of the truth (s): ten times finer than the product's 0.05 s.
@@ -214,7 +214,7 @@ class _Body:
     def build(cls, vehicle: Vehicle, coefficients: Mapping[str, float]) -> '_Body':
         if not isinstance(vehicle, Vehicle):
             raise ModelError(f'vehicle must be a Vehicle, got {type(vehicle).__name__}')
-        c = _coefficients(coefficients)
+        c = checked_coefficients(coefficients)
         m, g = vehicle.m, vehicle.Gamma
         a11, a12 = m - c['Z_wdot'] / 2, -(m * vehicle.xg + c['Z_qdot'] / 2)
         a21, a22 = -(m * vehicle.xg + c['M_wdot'] / 2), vehicle.Iy - c['M_qdot'] / 2
@@ -240,7 +240,8 @@ class _Body:
         return -self.gamma * math.sin(theta) + chi * math.cos(theta)
 
 
-def _coefficients(coefficients: Mapping[str, float]) -> dict[str, float]:
+def checked_coefficients(coefficients: Mapping[str, float]) -> dict[str, float]:
+    """The 10 coefficients as floats; ModelError naming what is missing, unknown or not finite."""
     if not isinstance(coefficients, Mapping):
         raise ModelError(f'coefficients must be a mapping of the 10 names, got {type(coefficients).__name__}')
     missing = [n for n in COEFFICIENT_NAMES if n not in coefficients]
@@ -347,7 +348,7 @@ class TruthModel:
         if not (isinstance(step, (int, float)) and 0 < step < math.inf):
             raise DataError(f'step must be a positive number of seconds, got {step!r}')
         self.vehicle = vehicle
-        self.coefficients = _coefficients(coefficients)
+        self.coefficients = checked_coefficients(coefficients)
         self.effects = effects if effects is not None else TruthEffects()
         if not isinstance(self.effects, TruthEffects):
             raise ModelError(f'effects must be TruthEffects, got {type(self.effects).__name__}')
