@@ -4,6 +4,15 @@
     python benchmarks/bench_diagnose.py --effect actuator_lag --workers 2
     python benchmarks/bench_diagnose.py --false-alarms 40  # clean seeded logs: how often not 'adequate'
     python benchmarks/bench_diagnose.py --power 4          # each effect at 1, 1/2, 1/4, 1/8 of its size, seeds 1-4
+    python benchmarks/bench_diagnose.py --random 100 --first 1000 --jobs 2 --out docs/diagnosis_random.json
+                                                           # randomised logs of vehicle_sysid.testing.diagnosis_cases
+
+The randomised cases (``--random``) are drawn from their seeds by
+:func:`vehicle_sysid.testing.diagnosis_cases.random_case` (two vehicles, 6-120 s, five
+excitations, 5-50 Hz, a truth integrated 2-20 times finer than the log, zero, one or two
+effects from barely visible to large, ten or six free) and scored by ``judge_case``;
+seeds 0-99 are the tuning set, 1000 on the held-out set (judged, never tuned on).
+Replay one: ``--random 1 --first SEED -v``.
 
 The logs are the tests' (tests/core/test_diagnosis.py): a seeded closed loop with a PRBS
 on the elevator, noise 5e-4 rad and 5e-3 m, added-mass terms held at their known values.
@@ -16,8 +25,11 @@ from __future__ import annotations
 import vehicle_sysid  # noqa: F401  (first: it keeps BLAS single-threaded; see its __init__)
 
 import argparse
+import json
 import statistics
 import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict
 
 from vehicle_sysid.core.autopilot import DepthAutopilot, simulate_closed_loop
 from vehicle_sysid.core.coefficients import COEFFICIENT_NAMES, INERTIA_NAMES, SEED_TRUE
@@ -69,7 +81,15 @@ def main() -> None:
     parser.add_argument('--false-alarms', type=int, default=0, metavar='N', help='also diagnose N clean logs (seeds 100...)')
     parser.add_argument('--power', type=int, default=0, metavar='N',
                         help='only the detection power: each effect at 1, 1/2, 1/4, 1/8 of its size over seeds 1..N')
+    parser.add_argument('--random', type=int, default=0, metavar='N', help='diagnose N randomised cases (seeds --first ...)')
+    parser.add_argument('--first', type=int, default=0, help='first seed of --random')
+    parser.add_argument('--jobs', type=int, default=1, help='cases diagnosed at once (--random)')
+    parser.add_argument('--out', help='JSON of every --random case and the rates')
+    parser.add_argument('-v', '--verbose', action='store_true', help='describe every --random case')
     args = parser.parse_args()
+    if args.random:
+        randomised(range(args.first, args.first + args.random), args.jobs, args.out, args.verbose)
+        return
     if args.power:
         power(args.power, args.workers, [args.effect] if args.effect else sorted(TRUTH))
         return
@@ -97,6 +117,41 @@ def power(n_seeds: int, workers: int, effects: list[str]) -> None:
                 if d.effect != effect:
                     misses.append(f'{seed} {d.verdict} {"+".join(e.name for e in d.effects) or "-"}')
             print(f'{effect:<22} {scale:>6.3g}  {named:>5} of {n_seeds}  {explained:>4} of {n_seeds}   {"; ".join(misses)}', flush=True)
+
+
+def _judge(seed: int):
+    from vehicle_sysid.testing.diagnosis_cases import judge_case, random_case
+
+    return judge_case(random_case(seed))
+
+
+def randomised(seeds: range, jobs: int, out: str | None, verbose: bool) -> None:
+    """Diagnose randomised cases; print one line each and the issue's rates."""
+    from vehicle_sysid.testing.diagnosis_cases import random_case, rates, tally
+
+    outcomes = []
+    t0 = time.perf_counter()
+    with ProcessPoolExecutor(jobs) as pool:
+        for c in pool.map(_judge, seeds):
+            outcomes.append(c)
+            shown = ', '.join(f'{n}{"" if c.visible.get(n) else "(invisible)"} LR {c.statistic.get(n, float("nan")):.3g}'
+                              for n in c.truth) or 'clean'
+            alts = '; '.join(f'{k}~{"/".join(v)}' for k, v in c.alternatives.items() if v)
+            print(f'{c.seed:>6} {c.outcome:<17} truth {shown:<52} said {c.verdict:<11} {"+".join(c.named) or "-":<30}'
+                  f'{alts:<30} {c.duration_s:6.1f} s log {c.elapsed_s:6.1f} s  {c.message[:60]}', flush=True)
+            if verbose:
+                print('       ' + random_case(c.seed).describe())
+    wall = time.perf_counter() - t0
+    counts, r = tally(outcomes), rates(outcomes)
+    print('counts: ' + ', '.join(f'{k} {v}' for k, v in counts.items() if v))
+    print(f'correct or honest alias {100 * r["correct_of_visible"]:.1f} % of visible-effect logs, wrongly named '
+          f'{100 * r["wrong_of_visible"]:.1f} %, false alarms {100 * r["false_alarm_of_clean"]:.1f} % of clean logs '
+          f'(not adequate {100 * r["not_adequate_of_clean"]:.1f} %); {len(outcomes)} cases in {wall:.0f} s')
+    if out:
+        doc = {'seeds': [seeds.start, seeds.stop], 'counts': counts, 'rates': r, 'wall_s': wall,
+               'cases': [asdict(c) for c in outcomes]}
+        with open(out, 'w') as fh:
+            json.dump(doc, fh, indent=1, default=float)
 
 
 if __name__ == '__main__':

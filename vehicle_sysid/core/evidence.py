@@ -1,0 +1,77 @@
+"""Likelihood evidence for comparing fits of nested models on the same records.
+
+The measurement errors are taken as Gaussian with an unknown variance per output
+(pitch, depth); maximised over those variances, the log-likelihood of a fit is, up to
+constants,
+
+    -2 log L = sum_o N_o ln(SS_o / N_o),
+
+SS_o being output o's sum of squared residuals over its N_o measurements.  Nested
+models are compared by the likelihood-ratio statistic LR = -2 log L(small) - (-2 log L(big)),
+which is chi-square with k degrees of freedom (k added parameters) when the small
+model is true, and by BIC = -2 log L + (free parameters) ln(N).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+from scipy.special import chdtrc  # chi-square survival function (scipy.stats takes 1 s to import)
+
+from .estimation import FitResult
+from .record import Record
+
+__all__ = ['minus_two_log_likelihood', 'measurement_count', 'bic', 'LikelihoodRatio', 'likelihood_ratio',
+           'BIC_INDISTINGUISHABLE']
+
+#: BIC difference below which two models are "not worth more than a bare mention"
+#: apart (Kass and Raftery 1995): the data cannot tell them apart.
+BIC_INDISTINGUISHABLE = 2.0
+
+
+def _output_sums(result: FitResult, records: Sequence[Record]) -> list[tuple[float, int]]:
+    """Per output (pitch, depth): sum of squared residuals and number of measurements."""
+    sums = []
+    for o in (0, 1):
+        ss, n = 0.0, 0
+        for rec, tr in zip(records, result.trajectories):
+            meas = rec.measurements[:, o]
+            ok = np.isfinite(meas)
+            d = tr.outputs[ok, o] - meas[ok]
+            ss += float(d @ d)
+            n += int(ok.sum())
+        sums.append((ss, n))
+    return sums
+
+
+def minus_two_log_likelihood(result: FitResult, records: Sequence[Record]) -> float:
+    """-2 log L of ``result`` on ``records`` (constants dropped), a variance per output."""
+    return sum(n * math.log(max(ss / n, 1e-300)) for ss, n in _output_sums(result, records) if n)
+
+
+def measurement_count(records: Sequence[Record]) -> int:
+    """Number of finite pitch and depth measurements."""
+    return int(sum(np.isfinite(r.measurements).sum() for r in records))
+
+
+def bic(result: FitResult, records: Sequence[Record]) -> float:
+    """Schwarz's criterion: -2 log L + (number of free parameters, initial states included) ln N."""
+    return minus_two_log_likelihood(result, records) + len(result.free) * math.log(max(measurement_count(records), 1))
+
+
+@dataclass(frozen=True)
+class LikelihoodRatio:
+    """The likelihood-ratio test of a bigger model against a smaller one."""
+
+    statistic: float
+    dof: int
+    p_value: float
+
+
+def likelihood_ratio(small: FitResult, big: FitResult, records: Sequence[Record], dof: int) -> LikelihoodRatio:
+    """LR of ``big`` (``dof`` more parameters) against ``small``; a worse big fit counts as 0."""
+    statistic = max(minus_two_log_likelihood(small, records) - minus_two_log_likelihood(big, records), 0.0)
+    return LikelihoodRatio(statistic, dof, float(chdtrc(dof, statistic)))

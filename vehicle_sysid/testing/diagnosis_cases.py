@@ -1,0 +1,191 @@
+"""Randomised logs for judging :func:`~vehicle_sysid.core.diagnosis.diagnose`.
+
+A :class:`DiagnosisCase` is drawn from one integer seed (:func:`random_case`), so a
+failure can be replayed with the seed alone: a vehicle (the seed torpedo or the NPS
+AUV II), a scenario of :func:`~vehicle_sysid.testing.logs.random_scenario` (length
+6-120 s, five excitation kinds, 5-50 Hz, noise and truth step varied), none, one or
+two undeclared effects sized from barely visible to large, and the coefficients the
+user frees (all ten, or the added-mass group given at its true value), started up to
++-20 % from the truth.
+
+:func:`judge_case` runs the diagnosis as ``vehicle-sysid diagnose`` does and scores it:
+
+* an effect is *visible* when refitting the base model with the truth's effect added
+  (started at the truth) lowers -2 log L significantly: p < alpha / (library size),
+  the same Bonferroni level the diagnosis uses;
+* ``correct``: every visible truth effect is named, or listed as an alternative the
+  data cannot tell from a named one, and every named effect is a truth effect or has
+  one among its alternatives; ``wrong``: a named effect with no truth effect in it or
+  its alternatives; ``missed``: a visible effect not named (nothing wrong named);
+  on clean logs ``clean`` or ``false_alarm`` (any effect named, or any verdict but
+  ``adequate``: counted apart as ``unexplained_clean``);
+  invisible effects are ``invisible`` whatever was said, unless something wrong
+  was named.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Mapping
+
+import numpy as np
+
+from ..core.coefficients import COEFFICIENT_NAMES, INERTIA_NAMES, SEED_TRUE
+from ..core.diagnosis import Diagnosis, diagnose
+from ..core.effects import EFFECT_LIBRARY, make_effect
+from ..core.errors import SysidError
+from ..core.estimation import OutputErrorEstimator
+from ..core.evidence import minus_two_log_likelihood
+from ..core.model import PitchPlaneModel
+from ..core.noise import noise_weights
+from ..core.vehicle import SEED_TORPEDO
+from .logs import GeneratedLog, Scenario, make_log, random_effect, random_scenario
+from .vehicles import NPS_AUV_II, NPS_AUV_II_COEFFICIENTS
+
+__all__ = ['DiagnosisCase', 'CaseOutcome', 'random_case', 'judge_case', 'OUTCOMES']
+
+OUTCOMES = ('correct', 'wrong', 'missed', 'invisible', 'clean', 'false_alarm', 'unexplained_clean', 'error')
+SIX_FREE = tuple(n for n in COEFFICIENT_NAMES if n not in INERTIA_NAMES)
+
+
+@dataclass(frozen=True)
+class DiagnosisCase:
+    """One randomised diagnosis problem (replay: ``random_case(seed)``)."""
+
+    seed: int
+    vehicle_name: str
+    scenario: Scenario
+    free: tuple[str, ...]
+    initial: Mapping[str, float]
+
+    @property
+    def effect_names(self) -> tuple[str, ...]:
+        return tuple(name for name, _ in self.scenario.effects)
+
+    def describe(self) -> str:
+        s = self.scenario
+        effects = ', '.join(f'{n}({", ".join(f"{k}={v:.3g}" for k, v in p.items())})' for n, p in s.effects) or 'clean'
+        return (f'seed {self.seed}: {self.vehicle_name}, {s.duration:.1f} s, {s.excitation}, {1 / s.sample_period:.3g} Hz, '
+                f'noise {s.pitch_noise:.2g} rad / {s.depth_noise:.2g} m, {len(self.free)} free; {effects}')
+
+
+@dataclass
+class CaseOutcome:
+    """The diagnosis of one case and how it was judged."""
+
+    seed: int
+    outcome: str
+    truth: tuple[str, ...]
+    visible: dict[str, bool]
+    verdict: str
+    named: tuple[str, ...]
+    alternatives: dict[str, list[str]]
+    elapsed_s: float
+    duration_s: float
+    message: str = ''
+    statistic: dict[str, float] = field(default_factory=dict)
+
+
+def random_case(seed: int, *, clean_probability: float = 0.25, two_probability: float = 0.15) -> DiagnosisCase:
+    """Draw the case of ``seed``: clean with ``clean_probability``, two effects with
+    ``two_probability``, otherwise one."""
+    rng = np.random.default_rng([seed, 7])
+    nps = rng.uniform() < 0.25
+    vehicle, truth = (NPS_AUV_II, dict(NPS_AUV_II_COEFFICIENTS)) if nps else (SEED_TORPEDO, dict(SEED_TRUE))
+    scenario = random_scenario(rng, vehicle, truth, effect_probability=0.0, name=f'case-{seed}')
+    draw = rng.uniform()
+    count = 0 if draw < clean_probability else 2 if draw < clean_probability + two_probability else 1
+    names = [str(n) for n in rng.choice(sorted(EFFECT_LIBRARY), size=count, replace=False)]
+    effects = tuple(random_effect(rng, n, vehicle) for n in names)
+    # the truth's integrator step: 2 to 20 times finer than the log's rows
+    step = scenario.control_period / int(rng.integers(2, 21))
+    scenario = Scenario(**{**scenario.__dict__, 'effects': effects, 'truth_step': step})
+    free = tuple(COEFFICIENT_NAMES) if rng.uniform() < 0.5 else SIX_FREE
+    initial = {n: v * (1 + 0.2 * rng.uniform(-1, 1)) if n in free else v for n, v in truth.items()}
+    return DiagnosisCase(seed, 'NPS AUV II' if nps else 'seed torpedo', scenario, free, initial)
+
+
+def judge_case(case: DiagnosisCase, alpha: float = 0.05, workers: int = 1, log: GeneratedLog | None = None) -> CaseOutcome:
+    """Diagnose the case's log with the command line's defaults and score the answer."""
+    log = log or make_log(case.scenario)
+    model = PitchPlaneModel(case.scenario.vehicle)
+    t0 = time.perf_counter()
+    try:
+        d = diagnose(log.record, model, dict(case.initial), alpha=alpha, estimator_options={'free': list(case.free)},
+                     workers=workers)
+    except SysidError as err:
+        return CaseOutcome(case.seed, 'error', case.effect_names, {}, 'error', (), {}, time.perf_counter() - t0,
+                           case.scenario.duration, str(err))
+    elapsed = time.perf_counter() - t0
+    statistic = {name: _truth_statistic(case, d, name) for name in case.effect_names}
+    threshold = _chi2_critical(alpha / len(EFFECT_LIBRARY))
+    visible = {name: statistic[name] > threshold(len(EFFECT_LIBRARY[name].parameter_names)) for name in case.effect_names}
+    named = tuple(e.name for e in d.effects)
+    outcome = _score(case.effect_names, visible, d)
+    return CaseOutcome(case.seed, outcome, case.effect_names, visible, d.verdict, named,
+                       {k: list(v) for k, v in d.alternatives.items()}, elapsed, case.scenario.duration, d.note, statistic)
+
+
+def _score(truth: tuple[str, ...], visible: Mapping[str, bool], d: Diagnosis) -> str:
+    named = [e.name for e in d.effects]
+    said = {n: {n, *d.alternatives.get(n, [])} for n in named}
+    wrong = [n for n in named if not said[n] & set(truth)]
+    if not truth:
+        if named:
+            return 'false_alarm'
+        return 'clean' if d.verdict == 'adequate' else 'unexplained_clean'
+    if wrong:
+        return 'wrong'
+    shown = [t for t in truth if visible[t]]
+    if not shown:
+        return 'invisible'
+    covered = set().union(*said.values()) if said else set()
+    return 'correct' if all(t in covered for t in shown) else 'missed'
+
+
+def _truth_statistic(case: DiagnosisCase, d: Diagnosis, name: str) -> float:
+    """-2 log L of the base fit minus that of the base model with the truth's effect ``name``
+    added, fitted from the truth (coefficients and effect), on the diagnosis's segments."""
+    params = dict(case.scenario.effects)[name]
+    kwargs = {'omega': params['omega_wave']} if name == 'periodic_disturbance' else {}
+    effect = make_effect(name, **kwargs)
+    model = PitchPlaneModel(case.scenario.vehicle, effects=[effect])
+    start = model.parameter_vector({**case.scenario.coefficients, **params})
+    options = {'free': [*case.free, *effect.parameter_names], 'weights': noise_weights(d.records), 'segments': None,
+               'intervals': 'none', 'input_check': False, 'horizons': None,
+               'estimate_initial_state': ('chi0', 'theta0', 'q0', 'xi0')}
+    try:
+        # from the base fit's starting states of the segments (the truth's are not the segments')
+        records = [r.with_initial_state(x0) for r, x0 in zip(d.records, d.base.initial_states)]
+        fit = OutputErrorEstimator(model, **options).fit(records, start)
+    except SysidError:
+        return float('nan')
+    return max(minus_two_log_likelihood(d.base, d.records) - minus_two_log_likelihood(fit, d.records), 0.0)
+
+
+def _chi2_critical(p: float):
+    """k -> the chi-square(k) value exceeded with probability ``p``."""
+    from scipy.special import chdtri
+
+    return lambda k: float(chdtri(k, p))
+
+
+def tally(outcomes: list[CaseOutcome]) -> dict[str, int]:
+    """Count of each outcome."""
+    return {o: sum(c.outcome == o for c in outcomes) for o in OUTCOMES}
+
+
+def rates(outcomes: list[CaseOutcome]) -> dict[str, float]:
+    """The issue's figures: correct (or honest alias) among visible-effect logs, wrong
+    among visible-effect logs, false alarms among clean logs."""
+    counts = tally(outcomes)
+    visible = counts['correct'] + counts['wrong'] + counts['missed']
+    clean = counts['clean'] + counts['false_alarm'] + counts['unexplained_clean']
+    return {
+        'correct_of_visible': counts['correct'] / visible if visible else math.nan,
+        'wrong_of_visible': counts['wrong'] / visible if visible else math.nan,
+        'false_alarm_of_clean': counts['false_alarm'] / clean if clean else math.nan,
+        'not_adequate_of_clean': (counts['false_alarm'] + counts['unexplained_clean']) / clean if clean else math.nan,
+    }
