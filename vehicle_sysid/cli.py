@@ -297,7 +297,7 @@ def _format_diagnosis(d) -> str:
              + (f'; {d.note}' if d.note else '')]
     for name, others in d.alternatives.items():
         if others:
-            lines.append(f'  {name}: these data cannot tell it from {", ".join(others)} (BIC within 2)')
+            lines.append(f'  {name}: these data cannot tell it from {", ".join(others)} (BIC within 6: no strong evidence either way)')
     lines.append(f'{"":<22}{"before":>14}{"after":>14}')
     lines.append(f'{"cost (Eq. 8)":<22}{b.cost:>14.5g}{a.cost:>14.5g}')
     for name, unit, scale in (('pitch', 'deg', 57.29577951308232), ('depth', 'm', 1.0)):

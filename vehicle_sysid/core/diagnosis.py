@@ -4,31 +4,39 @@
    cross-correlation, spectrum; :mod:`vehicle_sysid.core.residuals`).  Without given
    weights each output is weighted by 1 / its noise variance, estimated from the third
    differences of its measurements.
-2. If both residuals are white (Ljung-Box p >= alpha/2 each), the verdict is
-   ``adequate``: nothing is added.
-3. Otherwise every candidate effect is scored by the correlation of the residual with
-   its sensitivity directions at the current fit (projected off the base parameters'),
-   then refitted with the effect added twice: warm-started at the current fit, and from
-   the user's initial coefficients (the current fit has often bent its coefficients to
-   mimic the effect, and there the effect's direction is flat).  These screening refits
-   are short (``screen_iterations``); the contenders -- candidates whose screened BIC is
-   within a margin of the best one's -- are then refitted to convergence from where
-   they stopped, so that the effect chosen and its alternatives are judged converged
-   while a wrong effect is not followed along its valley.  The better refit is judged
-   by the likelihood-ratio statistic for Gaussian errors with an unknown variance per
-   output,
-
-       LR = sum_o N_o ln(SS_o(base) / SS_o(with effect))  ~  chi^2(k),
-
-   k being the effect's parameter count, and by BIC.  The best candidate is accepted
-   when its p-value is below alpha / (number of candidates) (Bonferroni) and BIC drops;
-   a refit of the current model from the candidate's values guards against crediting
-   the effect with what was only a better optimum.
-4. Forward selection repeats 3 on the augmented model until the residual is white,
-   nothing is significant, or ``max_effects`` are in.  The verdict is ``explained`` only
-   when the residual is white at the end; if nothing was significant, or the significant
-   effects leave it coloured, it is ``unexplained`` (the effects tried and found
-   significant are still listed, but no effect is named).
+2. Whiteness: Ljung-Box per output, judged against white noise projected off the fit's
+   own parameter directions (:func:`~vehicle_sysid.core.residuals.fitted_white_noise_p_values`;
+   white when p >= alpha/2 for both).  The base model is always screened (step 3) once;
+   if nothing is significant and the residual is white the verdict is ``adequate``:
+   nothing is added.  Library effects that the free coefficients can mimic
+   (:func:`~vehicle_sysid.core.effect_directions.absorption`: a size too small to
+   detect would move a coefficient by more than two standard errors) are named with the
+   coefficients they would bias.
+3. A selection round *screens* every candidate effect: short refits
+   (``screen_iterations``) with the effect added, warm-started at the current fit and
+   from the user's initial coefficients (the current fit has often bent its coefficients
+   to mimic the effect, and there the effect's direction is flat).  A screen that failed
+   or did not move (likelihood-ratio statistic below one unit) is retried from the
+   effect's other ``starting_points`` with a longer screen, so a valley the default
+   start does not see is not lost.  The *contenders* -- candidates whose screened BIC is
+   within a margin of the best one's -- are then refitted to convergence, so that the
+   effect chosen and the effects it is compared with are judged converged.
+4. Each candidate is judged by the likelihood-ratio statistic for Gaussian errors with
+   an unknown variance per output (:mod:`vehicle_sysid.core.evidence`),
+   LR ~ chi^2(k), and by BIC.  The best is *accepted* when its p-value is below
+   alpha / (number of candidates) (Bonferroni), BIC drops and its parameters are not
+   degenerate (a "wave" longer than the record is a bias; a servo faster than the
+   integrator step is a delay); a refit of the current model from the candidate's
+   values guards against crediting the effect with what was only a better optimum
+   (then the current fit is *rebased* and the round repeated without using up an
+   effect).  The other significant candidates that the data cannot tell from it --
+   converged refits whose BIC is within 6 of its own (no "strong" evidence either way)
+   -- are its ``alternatives``.
+5. Forward selection repeats 3-4 on the augmented model while the residual is coloured,
+   until nothing is significant, or ``max_effects`` are in.  The *verdict* is ``explained``
+   only when the residual is white at the end and the final fit converged; if nothing
+   was significant, or the significant effects leave it coloured, it is ``unexplained``
+   (the effects found significant are still listed, but no effect is named).
 
 The periodic disturbance is tried from the spectral peak of each output's residual
 (located on a zero-padded transform) and the better fit kept; its frequency is refined
@@ -41,35 +49,42 @@ import math
 import multiprocessing
 from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass, field
-from typing import Mapping, Sequence
+from typing import Callable, Mapping, Sequence
 
 import numpy as np
-from scipy.special import chdtrc  # chi-square survival function (scipy.stats takes 1 s to import)
+from scipy.special import chdtri  # inverse chi-square survival function (scipy.stats takes 1 s to import)
 
 from .effect_base import Effect
+from .effect_directions import BIAS_LIMIT, Absorption, absorption, residual_correlation
 from .effects import EFFECT_LIBRARY, make_effect
-from .errors import SysidError
-from .estimation import FitResult, OutputErrorEstimator
+from .errors import DataError, ModelError, SimulationDiverged, SysidError
+from .estimation import FitResult, OutputErrorEstimator, paper_weights
+from .evidence import BIC_INDISTINGUISHABLE, bic, likelihood_ratio, measurement_count, minus_two_log_likelihood
 from .model import PitchPlaneModel
-from .record import Record, split_record
 from .noise import noise_weights
-from .residuals import ResidualAnalysis, analyse_residual
-from .simulation import simulate_with_sensitivities
+from .record import Record, split_record
+from .residuals import ResidualAnalysis, analyse_residual, fitted_white_noise_p_values
 
 __all__ = ['Candidate', 'Diagnosis', 'diagnose', 'diagnosis_summary', 'VERDICTS']
 
 VERDICTS = ('adequate', 'explained', 'unexplained')
-#: BIC difference below which two candidates are reported as indistinguishable
-BIC_INDISTINGUISHABLE = 2.0
+OUTPUTS = ('pitch', 'depth')
 #: A screened candidate is refitted to convergence when its BIC is within
 #: max(CONTENTION_FLOOR, CONTENTION_FRACTION x (current BIC - best screened BIC)) of the
 #: best screened one's.  The floor is Kass and Raftery's "very strong" BIC difference.
-#: Measured on the tests' seven logs (seed 3, 49 candidates, 5 against 60 iterations):
-#: a wrong effect's BIC moved by up to 0.80 of that drop (actuator_lag on the buoyancy
-#: log, 2.28 drops behind after screening), but none overtook the best screened one;
-#: the nearest ended 0.40 drops behind (actuator_lag on the pitch-bias log).
 CONTENTION_FLOOR = 10.0
 CONTENTION_FRACTION = 0.5
+#: A screen whose likelihood-ratio statistic stays below this did not move: retried.
+RETRY_BELOW = 1.0
+#: A retried screen runs this many times ``screen_iterations``.
+RETRY_LENGTH = 3
+#: Rounds that may be repeated because a refit found a better optimum of the current model.
+MAX_REBASES = 2
+#: Times the segments are halved when the base model diverges on them.
+MAX_HALVINGS = 2
+#: A servo time constant below this fraction of the integrator step is a delay in disguise
+#: (RK4 no longer represents the lag: see ActuatorLag).
+LAG_BELOW_STEP = 0.5
 
 
 @dataclass
@@ -87,6 +102,7 @@ class Candidate:
     fit: FitResult | None = field(repr=False, default=None)
     effect: Effect | None = field(repr=False, default=None)
     message: str = ''
+    retried: bool = False
 
 
 @dataclass
@@ -122,8 +138,11 @@ class Diagnosis:
     candidates : evidence for every candidate of every round
     model : the model with ``effects`` added
     records : the segments fitted
-    alternatives : for each chosen effect, the significant candidates of its round whose
-        BIC is within 2 of it: the data cannot tell them apart
+    alternatives : for each chosen effect, the significant candidates of its round that
+        the data cannot tell from it (BIC within 6)
+    note : what went wrong or what to beware of, in words ('' when nothing)
+    absorbed : library effects that the final fit's free coefficients can mimic: a size
+        too small to detect would move the coefficients named by > 2 standard errors
     """
 
     verdict: str
@@ -137,6 +156,7 @@ class Diagnosis:
     records: list[Record] = field(repr=False, default_factory=list)
     alternatives: dict[str, list[str]] = field(default_factory=dict)
     note: str = ''
+    absorbed: list[Absorption] = field(default_factory=list)
 
     @property
     def effect(self) -> str | None:
@@ -144,68 +164,75 @@ class Diagnosis:
         return self.effects[0].name if self.effects and self.verdict == 'explained' else None
 
 
-def _gaussian_terms(result: FitResult, records: Sequence[Record]) -> tuple[float, int]:
-    """-2 log L (constants dropped) with a variance per output, and the number of cells."""
-    total, cells = 0.0, 0
-    for o in (0, 1):
-        ss, n = 0.0, 0
-        for rec, tr in zip(records, result.trajectories):
-            meas = rec.measurements[:, o]
-            ok = np.isfinite(meas)
-            d = tr.outputs[ok, o] - meas[ok]
-            ss += float(d @ d)
-            n += int(ok.sum())
-        if n:
-            total += n * math.log(max(ss / n, 1e-300))
-            cells += n
-    return total, cells
+# ---------------------------------------------------------------------------- state
+@dataclass(frozen=True)
+class _Context:
+    """What every step of one diagnosis reads: the data, the options, the workers."""
+
+    records: list[Record]
+    base_model: PitchPlaneModel
+    options: dict                 # estimator options, weights filled in
+    pool: list                    # candidate library names / Effect instances
+    cold_start: dict | None       # the user's initial coefficients
+    alpha: float
+    max_effects: int
+    max_lag: int
+    screen_iterations: int
+    candidate_iterations: int
+    executor: ProcessPoolExecutor | None
+
+    @property
+    def duration(self) -> float:
+        return sum(r.duration for r in self.records)
+
+    @property
+    def weights(self) -> tuple[float, float]:
+        """Per output (pitch, depth), as the fits weight them."""
+        given = self.options['weights']
+        return paper_weights(self.base_model) if given == 'paper' else tuple(given)
+
+    def with_iterations(self, iterations: int) -> dict:
+        return {**self.options, 'max_iterations': iterations}
+
+    def submit(self, function: Callable, jobs: list[tuple]) -> list:
+        """``function(*job)`` for every job: futures of the worker processes, or (no workers) the results."""
+        if self.executor is None:
+            return [function(*job) for job in jobs]
+        return [self.executor.submit(function, *job) for job in jobs]
+
+    def summary(self, fit: FitResult) -> Summary:
+        return _summary(fit, self.records, self.max_lag, self.alpha)
 
 
-def _summary(result: FitResult, records: Sequence[Record], max_lag: int, alpha: float) -> Summary:
-    residuals, rms, pv = {}, {}, {}
-    for o, name in enumerate(('pitch', 'depth')):
-        e_parts, u_parts, dts = [], [], []
-        for rec, tr in zip(records, result.trajectories):
-            meas = rec.measurements[:, o]
-            ok = np.isfinite(meas)
-            e_parts.append(meas[ok] - tr.outputs[ok, o])
-            u_parts.append(rec.elevator[ok])
-            if ok.sum() > 1:
-                dts.append(float(np.median(np.diff(rec.time[ok]))))
-        e, u = np.concatenate(e_parts), np.concatenate(u_parts)
-        lag = min(max_lag, max(1, e.size // 5))
-        analysis = analyse_residual(e, u, dts[0] if dts else 1.0, lag)
-        residuals[name], rms[name], pv[name] = analysis, analysis.rms, analysis.p_value
-    m2ll, n = _gaussian_terms(result, records)
-    k = len(result.free)
-    return Summary(result.cost, rms, dict(result.fit_percent), m2ll + 2 * k, m2ll + k * math.log(max(n, 1)), pv, residuals, alpha)
+@dataclass
+class _Selection:
+    """Where the forward selection stands."""
+
+    base: FitResult
+    before: Summary
+    current: FitResult
+    model: PitchPlaneModel
+    summary: Summary
+    chosen: list[Effect] = field(default_factory=list)
+    alternatives: dict[str, list[str]] = field(default_factory=dict)
+    evidence: list[Candidate] = field(default_factory=list)
+    rounds: int = 0
+    #: refits from the user's start submitted beside the base fit (round 1 only)
+    early_cold: dict[str, object] = field(default_factory=dict)
+    #: what the user should know, in words
+    notes: list[str] = field(default_factory=list)
+
+    def more(self, ctx: _Context) -> bool:
+        return len(self.chosen) < ctx.max_effects and self.rounds < ctx.max_effects + MAX_REBASES
+
+    @property
+    def earlier(self) -> dict[str, float]:
+        """Fitted values of the effects chosen so far."""
+        base_names = set(self.base.parameter_names)
+        return {n: v for n, v in zip(self.current.parameter_names, self.current.values) if n not in base_names}
 
 
-def _residual_correlation(model: PitchPlaneModel, result: FitResult, records: Sequence[Record], names: Sequence[str],
-                          weights: tuple[float, float]) -> float:
-    """Largest |correlation| of the weighted residual with an effect parameter's sensitivity,
-    after projecting out the directions the base parameters can already explain."""
-    p = model.parameter_vector({**dict(zip(result.parameter_names, result.values))})
-    sqrt_w = np.sqrt(weights)
-    cols, res = [], []
-    for rec, x0 in zip(records, result.initial_states):
-        tr = simulate_with_sensitivities(model, p, rec.time, rec.elevator, model.initial_state(x0, rec.elevator[0]))
-        mask = np.isfinite(rec.measurements)
-        cols.append((tr.output_sensitivities * sqrt_w[None, :, None])[mask])
-        res.append(((rec.measurements - tr.outputs) * sqrt_w)[mask])
-    jac, r = np.concatenate(cols), np.concatenate(res)
-    base_idx = [model.index(n) for n in result.free if n in model.parameter_names]
-    eff_idx = [model.index(n) for n in names]
-    q, _ = np.linalg.qr(jac[:, base_idx])
-    best = 0.0
-    for j in eff_idx:
-        v = jac[:, j] - q @ (q.T @ jac[:, j])
-        nv, nr = np.linalg.norm(v), np.linalg.norm(r)
-        if nv > 0 and nr > 0:
-            best = max(best, abs(float(v @ r)) / (nv * nr))
-    return best
-
-
+# ---------------------------------------------------------------------------- the algorithm
 def diagnose(
     records: Record | Sequence[Record],
     model: PitchPlaneModel | None = None,
@@ -232,6 +259,7 @@ def diagnose(
     candidates : names of library effects or Effect instances; default the whole library.
     alpha : whiteness and significance level.
     max_effects : most effects added by forward selection.
+    max_lag : most lags of the whiteness test.
     estimator_options : keyword arguments of :class:`OutputErrorEstimator` (``free``,
         ``weights`` ...).  Without ``weights``, each output is weighted by the inverse of its
         noise variance estimated from the third differences of its measurements (the cost
@@ -240,163 +268,274 @@ def diagnose(
         Records are fitted as consecutive segments of this length, each with its own
         estimated initial state (multiple shooting; :func:`~vehicle_sysid.core.record.split_record`).
     screen_iterations : int
-        Iteration cap (per continuation stage) of every candidate's screening refits.
-        A wrong effect crawls along a valley for hundreds of iterations; the right one
-        led the screening in every test log.  A candidate that is not a contender is
-        judged where its screening stopped.
+        Iteration cap of every candidate's screening refits (a retried screen: 3x).
     candidate_iterations : int
-        Iteration cap of the refit that finishes each contender (the chosen effect's
-        refit converged within it in every test log; elevator_bias took 62).
+        Iteration cap of the refit that finishes each contender.
     workers : int
         Candidates are refitted in this many forked processes (1: in this process).
         Forking copies this process, so effects defined in a script work; use 1 inside
         programs with threads.
+
+    Raises
+    ------
+    DataError
+        No records, or records too short to estimate their noise.
+    ModelError
+        A bad option value or an unknown candidate effect.
+    SimulationDiverged
+        The base model's simulation from ``initial`` diverges.
     """
-    recs = [records] if isinstance(records, Record) else list(records)
-    if not recs or not all(isinstance(r, Record) for r in recs):
-        raise SysidError(f'records: need at least one Record, got {"none" if not recs else type(recs[0]).__name__}')
-    if not 0 < alpha < 1:
-        raise SysidError(f'alpha must be between 0 and 1, got {alpha!r}')
-    for label, value in (('max_effects', max_effects), ('screen_iterations', screen_iterations),
-                         ('candidate_iterations', candidate_iterations), ('workers', workers)):
-        if not (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
-            raise SysidError(f'{label} must be an integer >= 1, got {value!r}')
-    for spec in candidates or ():
-        if not isinstance(spec, Effect):
-            make_effect(spec)  # names an unknown effect before any fitting
-    if segment is not None:
-        recs = [part for r in recs for part in split_record(r, segment)]
-    base_model = model or PitchPlaneModel()
-    options = dict(estimator_options or {})
-    options.setdefault('estimate_initial_state', ('chi0', 'theta0', 'q0', 'xi0'))
-    # diagnose cuts the segments itself, and ranks candidates by cost: no intervals needed
-    options.setdefault('segments', None)
-    options.setdefault('intervals', 'linearised')
-    options.setdefault('input_check', False)
-    cold_start = dict(initial) if initial is not None else None
-    if 'weights' not in options:
-        options['weights'] = noise_weights(recs)
-    base_est = OutputErrorEstimator(base_model, **options)
-    pool = list(candidates) if candidates is not None else list(EFFECT_LIBRARY)
-    screen = {**options, 'max_iterations': screen_iterations}
+    recs = _checked_records(records)
+    _check_options(alpha, max_effects, screen_iterations, candidate_iterations, workers, candidates)
     # forked workers copy this process (effects defined in a script included)
     executor = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context('fork')) if workers > 1 else None
+    pool = list(candidates) if candidates is not None else list(EFFECT_LIBRARY)
+    settings = (model or PitchPlaneModel(), pool, dict(initial) if initial is not None else None, alpha, max_effects, max_lag,
+                screen_iterations, candidate_iterations, executor)
     try:
-        early_cold: dict[str, Future] = {}
-        if executor is None:
-            base = base_est.fit(recs, initial)
-        else:
-            # The refits from the user's start do not need the base fit: they run beside it.
-            # (Not the periodic disturbance: its frequency comes from the base residual.)
-            base_future = executor.submit(base_est.fit, recs, initial)
-            if cold_start is not None:
-                for effect in _candidate_effects([s for s in pool if s != 'periodic_disturbance'], None, set()):
-                    early_cold[effect.name] = executor.submit(_cold_refit, effect, base_model, {}, recs, screen,
-                                                              [*base_est.free, *effect.parameter_names], cold_start)
-            base = base_future.result()
-        before = _summary(base, recs, max_lag, alpha)
-        if before.white:
-            return Diagnosis('adequate', [], base, base, before, before, [], base_model, recs)
-
-        chosen: list[Effect] = []
-        alternatives: dict[str, list[str]] = {}
-        evidence: list[Candidate] = []
-        current, current_model, current_summary = base, base_model, before
-        round_no, duration = 0, sum(r.duration for r in recs)
-        # a rebased round (a better optimum of the current model) is repeated without using up an effect
-        while len(chosen) < max_effects and round_no < max_effects + MAX_REBASES:
-            round_no += 1
-            effects = _candidate_effects(pool, current_summary, {e.name for e in chosen})
-            # what was free in the current fit stays free, and each effect's parameters join it
-            kept = [n for n in current.free if n in current_model.parameter_names]
-            frees = [[*kept, *e.parameter_names] for e in effects]
-            earlier = {n: v for n, v in zip(current.parameter_names, current.values) if n not in base_model.parameter_names}
-            warm = _submit(executor, _warm_refit, [(e, current, current_model, recs, screen, free, base_est.weights)
-                                                   for e, free in zip(effects, frees)])
-            cold: list = []
-            for e, free in zip(effects, frees):
-                # a refit started beside the base fit serves only while the base fit is the current one
-                early = early_cold.pop(e.name, None) if round_no == 1 and current is base else None
-                if early is None and cold_start is not None:
-                    early = _submit(executor, _cold_refit, [(e, current_model, earlier, recs, screen, free, cold_start)])[0]
-                cold.append(early)
-            early_cold.clear()
-            round_candidates = []
-            for effect, w, c in zip(effects, warm, cold):
-                corr, warm_fit = _result(w)
-                outcomes = [warm_fit] + ([] if c is None else [_result(c)])
-                round_candidates.append(_candidate_from(effect, round_no, corr, outcomes, current, recs))
-            round_candidates = _best_per_effect(round_candidates)
-            contenders = _contenders(round_candidates, current_summary.bic)
-            finish = [(c, current, current_model, recs, {**options, 'max_iterations': candidate_iterations}) for c in contenders]
-            finished = {id(c): _result(f) for c, f in zip(contenders, _submit(executor, _finish_candidate, finish))}
-            round_candidates = [finished.get(id(c), c) for c in round_candidates]
-            evidence.extend(round_candidates)
-            threshold = alpha / max(len(round_candidates), 1)
-            ok = [c for c in round_candidates if c.fit is not None and c.p_value < threshold and c.bic < current_summary.bic
-                  and not _degenerate(c, duration)]
-            if not ok:
+        ctx, state = _fit_base_on_segments(recs, segment, estimator_options, settings, initial)
+        # the base model is screened even when its residual looks white (a likelihood-ratio
+        # test sees effects that a whiteness test misses); then while the residual is coloured
+        while state.more(ctx) and (state.rounds == 0 or not state.summary.white):
+            state.rounds += 1
+            screened = _screen_round(ctx, state)
+            judged = _finish_contenders(ctx, state, screened)
+            state.evidence.extend(judged)
+            best, significant = _best_significant(ctx, state, judged)
+            if best is None:
                 break
-            best = min(ok, key=lambda c: (c.p_value, c.bic))
-            # Was it the effect, or did the refit just find a better optimum of the current model?
-            # Refit the current model from the candidate's values without the effect: if that
-            # explains the data as well, the current fit is replaced and the round repeated.
-            rebased = _refit_without(best, current, current_model, recs, options, screen_iterations, candidate_iterations)
-            if rebased is not None and rebased.cost < current.cost:
-                m2ll_re, _ = _gaussian_terms(rebased, recs)
-                m2ll_best, _ = _gaussian_terms(best.fit, recs)
-                if chdtrc(len(best.parameters), max(m2ll_re - m2ll_best, 0.0)) >= threshold:
-                    current = rebased
-                    current_summary = _summary(current, recs, max_lag, alpha)
-                    if round_no == 1:
-                        base, before = current, current_summary
-                    if current_summary.white:
-                        break
-                    continue
-            chosen.append(best.effect)
-            # candidates the data cannot tell from the chosen one (BIC within 2: "not worth
-            # more than a bare mention"), e.g. a pitch sensor bias and a fin offset in level flight
-            alternatives[best.name] = [c.name for c in ok if c is not best and c.bic - best.bic < BIC_INDISTINGUISHABLE]
-            current, current_model = best.fit, current_model.with_effects([best.effect])
-            current_summary = _summary(current, recs, max_lag, alpha)
-            if current_summary.white:
-                break
-        if not chosen and current_summary.white:
-            return Diagnosis('adequate', [], base, current, before, current_summary, evidence, current_model, recs)
-        # Effects that help but leave the residual coloured do not explain it, nor does a fit
-        # that stopped before converging: say so.
-        verdict = 'explained' if chosen and current_summary.white and current.converged else 'unexplained'
-        note = ''
-        if chosen and not current.converged:
-            note = f'the fit with {", ".join(e.name for e in chosen)} did not converge ({current.message})'
-        return Diagnosis(verdict, chosen, base, current, before, current_summary, evidence, current_model, recs, alternatives, note)
+            if _rebase(ctx, state, best, len(judged)):
+                continue
+            _accept(ctx, state, best, significant)
+        return _verdict(ctx, state)
     finally:
         if executor is not None:
             # without waiting for refits started beside the base fit (a white residual needs none)
             executor.shutdown(wait=False, cancel_futures=True)
 
 
-#: rounds that may be repeated because a refit found a better optimum of the current model
-MAX_REBASES = 2
+def _checked_records(records: Record | Sequence[Record]) -> list[Record]:
+    recs = [records] if isinstance(records, Record) else list(records)
+    if not recs or not all(isinstance(r, Record) for r in recs):
+        got = 'none' if not recs else type(next(r for r in recs if not isinstance(r, Record))).__name__
+        raise DataError(f'records: need at least one Record, got {got}')
+    return recs
 
 
-def _degenerate(candidate: Candidate, duration: float) -> bool:
-    """A parameter value that makes the effect another one: a 'wave' longer than the record is a bias or trend."""
-    if candidate.name == 'periodic_disturbance' and candidate.fit is not None:
-        omega = abs(candidate.fit.value('omega_wave'))
-        return omega == 0.0 or 2 * math.pi / omega > duration
+def _check_options(alpha: float, max_effects: int, screen_iterations: int, candidate_iterations: int, workers: int,
+                   candidates: Sequence[str | Effect] | None) -> None:
+    if not (isinstance(alpha, (int, float)) and 0 < alpha < 1):
+        raise ModelError(f'alpha must be between 0 and 1, got {alpha!r}')
+    for label, value in (('max_effects', max_effects), ('screen_iterations', screen_iterations),
+                         ('candidate_iterations', candidate_iterations), ('workers', workers)):
+        if not (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
+            raise ModelError(f'{label} must be an integer >= 1, got {value!r}')
+    for spec in candidates or ():
+        if not isinstance(spec, Effect):
+            make_effect(spec)  # names an unknown effect before any fitting
+
+
+def _estimator_options(given: Mapping[str, object] | None, recs: Sequence[Record]) -> dict:
+    options = dict(given or {})
+    options.setdefault('estimate_initial_state', ('chi0', 'theta0', 'q0', 'xi0'))
+    # diagnose cuts the segments itself, and ranks candidates by likelihood: no intervals needed
+    options.setdefault('segments', None)
+    options.setdefault('intervals', 'linearised')
+    options.setdefault('input_check', False)
+    if options.get('weights', 'noise') == 'noise':
+        options['weights'] = noise_weights(recs)
+    return options
+
+
+def _fit_base_on_segments(recs: list[Record], segment: float | None, estimator_options: Mapping[str, object] | None,
+                          settings: tuple, initial: Mapping[str, float] | None) -> tuple[_Context, _Selection]:
+    """The context and the base fit, on segments of ``segment`` seconds; when the base
+    model's simulation leaves its range within a segment (an open-loop unstable model
+    fed the commands of a loop it does not explain), on segments half as long, twice."""
+    for halving in range(MAX_HALVINGS + 1):
+        parts = recs if segment is None else [part for r in recs for part in split_record(r, segment)]
+        ctx = _Context(parts, settings[0], _estimator_options(estimator_options, parts), *settings[1:])
+        try:
+            state = _fit_base(ctx, initial)
+        except SimulationDiverged as err:
+            if segment is None or halving == MAX_HALVINGS:
+                raise
+            diverged, segment = f'the base model diverged on {segment:g}-s segments ({err})', segment / 2
+            continue
+        if halving:
+            state.notes.append(f'{diverged.split(" (")[0]}: fitted on {segment:g}-s segments')
+        return ctx, state
+    raise AssertionError('unreachable')
+
+
+def _fit_base(ctx: _Context, initial: Mapping[str, float] | None) -> _Selection:
+    """The base model's fit; with workers, the refits from the user's start run beside it
+    (they do not need it; not the periodic disturbance, whose frequency comes from its residual)."""
+    estimator = OutputErrorEstimator(ctx.base_model, **ctx.options)
+    early: dict[str, object] = {}
+    if ctx.executor is None:
+        base = estimator.fit(ctx.records, initial)
+    else:
+        future = ctx.executor.submit(estimator.fit, ctx.records, initial)
+        if ctx.cold_start is not None:
+            screen = ctx.with_iterations(ctx.screen_iterations)
+            for effect in _candidate_effects([s for s in ctx.pool if s != 'periodic_disturbance'], None, set()):
+                early[effect.name] = ctx.executor.submit(_cold_refit, effect, ctx.base_model, {}, ctx.records, screen,
+                                                         [*estimator.free, *effect.parameter_names], ctx.cold_start)
+        base = future.result()
+    before = ctx.summary(base)
+    return _Selection(base, before, base, ctx.base_model, before, early_cold=early)
+
+
+def _screen_round(ctx: _Context, state: _Selection) -> list[Candidate]:
+    """Every candidate effect refitted briefly (warm and from the user's start), failed screens retried."""
+    effects = _candidate_effects(ctx.pool, state.summary, {e.name for e in state.chosen})
+    # what was free in the current fit stays free, and each effect's parameters join it
+    kept = [n for n in state.current.free if n in state.model.parameter_names]
+    frees = [[*kept, *e.parameter_names] for e in effects]
+    screen = ctx.with_iterations(ctx.screen_iterations)
+    warm = ctx.submit(_warm_refit, [(e, state.current, state.model, ctx.records, screen, free, ctx.weights, None)
+                                    for e, free in zip(effects, frees)])
+    cold: list = []
+    for e, free in zip(effects, frees):
+        # a refit started beside the base fit serves only while the base fit is the current one
+        early = state.early_cold.pop(e.name, None) if state.current is state.base else None
+        if early is None and ctx.cold_start is not None:
+            early = ctx.submit(_cold_refit, [(e, state.model, state.earlier, ctx.records, screen, free, ctx.cold_start)])[0]
+        cold.append(early)
+    state.early_cold.clear()
+    screened = []
+    for effect, w, c in zip(effects, warm, cold):
+        corr, warm_fit = _result(w)
+        outcomes = [warm_fit] + ([] if c is None else [_result(c)])
+        screened.append(_candidate_from(effect, state.rounds, corr, outcomes, state.current, ctx.records))
+    screened = _best_per_effect(screened)
+    return _retry_failed(ctx, state, screened, dict(zip([e.name for e in effects], frees)))
+
+
+def _retry_failed(ctx: _Context, state: _Selection, screened: list[Candidate], frees: dict[str, list[str]]) -> list[Candidate]:
+    """Screens that failed or did not move, refitted from the effect's other starting points
+    with a longer screen; the best refit of each effect stands for it."""
+    longer = ctx.with_iterations(RETRY_LENGTH * ctx.screen_iterations)
+    jobs, owners = [], []
+    for cand in screened:
+        if cand.effect is None or not (cand.fit is None or cand.statistic < RETRY_BELOW):
+            continue
+        for start in cand.effect.starting_points:
+            jobs.append((cand.effect, state.current, state.model, ctx.records, longer, frees[cand.name], ctx.weights,
+                         dict(zip(cand.effect.parameter_names, start))))
+            owners.append(cand)
+    for cand, outcome in zip(owners, ctx.submit(_warm_refit, jobs)):
+        _, fit = _result(outcome)
+        cand.retried = True
+        if isinstance(fit, FitResult) and (cand.fit is None or fit.cost < cand.cost):
+            _judge(cand, fit, state.current, ctx.records)
+    return screened
+
+
+def _finish_contenders(ctx: _Context, state: _Selection, screened: list[Candidate]) -> list[Candidate]:
+    """The candidates near the best screened one refitted to convergence from where they stopped."""
+    contenders = _contenders(screened, state.summary.bic)
+    finish = ctx.with_iterations(ctx.candidate_iterations)
+    jobs = [(c, state.current, state.model, ctx.records, finish) for c in contenders]
+    finished = {id(c): _result(f) for c, f in zip(contenders, ctx.submit(_finish_candidate, jobs))}
+    return [finished.get(id(c), c) for c in screened]
+
+
+def _best_significant(ctx: _Context, state: _Selection, judged: list[Candidate]) -> tuple[Candidate | None, list[Candidate]]:
+    """The best candidate passing the Bonferroni test with a lower BIC and sane parameters,
+    and all that pass."""
+    threshold = ctx.alpha / max(len(judged), 1)
+    significant = [c for c in judged if c.fit is not None and c.p_value < threshold and c.bic < state.summary.bic
+                   and not _degenerate(c, ctx)]
+    if not significant:
+        return None, []
+    return min(significant, key=lambda c: (c.p_value, c.bic)), significant
+
+
+def _rebase(ctx: _Context, state: _Selection, best: Candidate, n_candidates: int) -> bool:
+    """Was it the effect, or did the refit only find a better optimum of the current model?
+
+    The current model is refitted from the candidate's values without the effect; if that
+    explains the data as well (the effect's LR against it not significant), it replaces the
+    current fit and the round is repeated (it does not use up an effect)."""
+    rebased = _refit_without(best, state.current, state.model, ctx.records, ctx.options, ctx.screen_iterations,
+                             ctx.candidate_iterations)
+    if rebased is None or not rebased.cost < state.current.cost:
+        return False
+    if likelihood_ratio(rebased, best.fit, ctx.records, len(best.parameters)).p_value < ctx.alpha / max(n_candidates, 1):
+        return False
+    state.current, state.summary = rebased, ctx.summary(rebased)
+    if not state.chosen:
+        state.base, state.before = state.current, state.summary
+    return True
+
+
+def _accept(ctx: _Context, state: _Selection, best: Candidate, significant: list[Candidate]) -> None:
+    """Add ``best`` to the model; the significant candidates the data cannot tell from it are its alternatives."""
+    state.chosen.append(best.effect)
+    state.alternatives[best.name] = [c.name for c in significant if c is not best and c.bic - best.bic < BIC_INDISTINGUISHABLE]
+    state.current, state.model = best.fit, state.model.with_effects([best.effect])
+    state.summary = ctx.summary(state.current)
+
+
+
+
+def _verdict(ctx: _Context, state: _Selection) -> Diagnosis:
+    """Adequate, explained or unexplained, with what to beware of."""
+    notes = list(state.notes)
+    if not state.chosen and state.summary.white:
+        verdict = 'adequate'
+    else:
+        # effects that help but leave the residual coloured do not explain it, nor does a
+        # fit that stopped before converging
+        verdict = 'explained' if state.chosen and state.summary.white and state.current.converged else 'unexplained'
+    if state.chosen and not state.current.converged:
+        notes.append(f'the fit with {", ".join(e.name for e in state.chosen)} did not converge ({state.current.message})')
+    absorbed = _absorbed(ctx, state)
+    if absorbed and verdict != 'unexplained':
+        notes.append('; '.join(f'{a.effect} would be absorbed by {", ".join(a.coefficients)}' for a in absorbed)
+                     + f': a size of it too small to detect would move them by more than {BIAS_LIMIT:g} standard errors '
+                       '(hold them at known values, or give priors, to test for it)')
+    return Diagnosis(verdict, state.chosen, state.base, state.current, state.before, state.summary, state.evidence,
+                     state.model, ctx.records, state.alternatives, '; '.join(notes), absorbed)
+
+
+def _absorbed(ctx: _Context, state: _Selection) -> list[Absorption]:
+    """Library effects not in the model that the final fit's free parameters can mimic."""
+    used = {e.name for e in state.model.effects}
+    found = []
+    for effect in _candidate_effects(ctx.pool, state.summary, used):
+        if effect.name in {a.effect for a in found}:
+            continue
+        # the size that would not be found: the LR at the Bonferroni level of a round
+        undetectable = float(chdtri(len(effect.parameter_names), ctx.alpha / max(len(ctx.pool), 1)))
+        try:
+            a = absorption(state.model.with_effects([effect]), state.current, ctx.records, effect, ctx.weights, undetectable)
+        except SysidError:
+            continue
+        if a.absorbed:
+            found.append(a)
+    return found
+
+
+# ---------------------------------------------------------------------------- steps' helpers
+def _degenerate(candidate: Candidate, ctx: _Context) -> bool:
+    """A parameter value that makes the effect another one: a 'wave' longer than the record
+    is a bias or trend; a servo much faster than the integrator step is a delay."""
+    fit = candidate.fit
+    if fit is None:
+        return False
+    if candidate.name == 'periodic_disturbance':
+        omega = abs(fit.value('omega_wave'))
+        return omega == 0.0 or 2 * math.pi / omega > ctx.duration
+    if candidate.name == 'actuator_lag':
+        return fit.value('tau_servo') < LAG_BELOW_STEP * float(ctx.options.get('max_step', 0.05))
     return False
 
 
-def _submit(executor: ProcessPoolExecutor | None, function, jobs: list[tuple]) -> list:
-    """``function(*job)`` for every job: futures of the worker processes, or (no executor) the results."""
-    if executor is None:
-        return [function(*job) for job in jobs]
-    return [executor.submit(function, *job) for job in jobs]
-
-
 def _result(outcome):
-    """The value of a future from :func:`_submit`, or the value itself."""
+    """The value of a future from :meth:`_Context.submit`, or the value itself."""
     return outcome.result() if isinstance(outcome, Future) else outcome
 
 
@@ -428,9 +567,11 @@ def _in_contention(value: float, best: float, reference: float) -> bool:
     return value <= best + max(CONTENTION_FLOOR, CONTENTION_FRACTION * (reference - best))
 
 
-def _peak_omegas(summary: Summary) -> list[float]:
+def _peak_omegas(summary: Summary | None) -> list[float]:
     """Angular frequencies (rad/s) of the residual spectra's peaks, least white output first,
-    without near-duplicates (within 0.1 rad/s)."""
+    without near-duplicates (within 0.1 rad/s); none before a residual exists."""
+    if summary is None:
+        return []
     order = sorted(summary.p_value, key=summary.p_value.get)
     omegas: list[float] = []
     for name in order:
@@ -450,11 +591,6 @@ def _best_per_effect(candidates: list[Candidate]) -> list[Candidate]:
     return list(best.values())
 
 
-def _with_initial_states(recs: Sequence[Record], states: Sequence[np.ndarray]) -> list[Record]:
-    """The records with these starting states (the estimator refines estimated ones)."""
-    return [r.with_initial_state(x0) for r, x0 in zip(recs, states)]
-
-
 def _refit_without(cand: Candidate, current: FitResult, current_model: PitchPlaneModel, recs: Sequence[Record],
                    options: Mapping[str, object], screen_iterations: int, candidate_iterations: int) -> FitResult | None:
     """The current model refitted from the candidate's values, without its effect.
@@ -466,7 +602,7 @@ def _refit_without(cand: Candidate, current: FitResult, current_model: PitchPlan
     try:
         screened = _refit_from(current_model, recs, current_model.parameter_vector(values), cand.fit.initial_states, options,
                                max_iterations=screen_iterations)
-        m2ll_screened, m2ll_cand, m2ll_current = (_gaussian_terms(f, recs)[0] for f in (screened, cand.fit, current))
+        m2ll_screened, m2ll_cand, m2ll_current = (minus_two_log_likelihood(f, recs) for f in (screened, cand.fit, current))
         if screened.converged or not _in_contention(m2ll_screened, m2ll_cand, m2ll_current):
             return screened
         return _refit_from(current_model, recs, screened.values, screened.initial_states, options, max_iterations=candidate_iterations)
@@ -478,31 +614,29 @@ def _refit_from(model: PitchPlaneModel, recs: Sequence[Record], values: np.ndarr
                 options: Mapping[str, object], **overrides: object) -> FitResult:
     """``model`` fitted over the whole records (no continuation stages) from ``values`` and
     these initial states, with ``overrides`` of the estimator ``options``."""
-    return OutputErrorEstimator(model, **{**options, 'horizons': None, **overrides}).fit(_with_initial_states(recs, initial_states), values)
+    started = [r.with_initial_state(x0) for r, x0 in zip(recs, initial_states)]
+    return OutputErrorEstimator(model, **{**options, 'horizons': None, **overrides}).fit(started, values)
 
 
 def _judge(cand: Candidate, fit: FitResult, current: FitResult, recs: Sequence[Record]) -> None:
     """Fill in the candidate's likelihood-ratio statistic, p-value, cost and BIC from ``fit``."""
-    m2ll_before, _ = _gaussian_terms(current, recs)
-    m2ll_after, n = _gaussian_terms(fit, recs)
-    cand.statistic = max(m2ll_before - m2ll_after, 0.0)
-    cand.p_value = float(chdtrc(len(cand.parameters), cand.statistic))
-    cand.cost = fit.cost
-    cand.bic = m2ll_after + len(fit.free) * math.log(max(n, 1))
-    cand.fit = fit
-    cand.message = fit.message
+    test = likelihood_ratio(current, fit, recs, len(cand.parameters))
+    cand.statistic, cand.p_value = test.statistic, test.p_value
+    cand.cost, cand.bic, cand.fit, cand.message = fit.cost, bic(fit, recs), fit, fit.message
 
 
 def _warm_refit(effect: Effect, current: FitResult, current_model: PitchPlaneModel, recs: Sequence[Record],
-                options: Mapping[str, object], free: Sequence[str], weights: tuple[float, float]) -> tuple[float, FitResult | str]:
+                options: Mapping[str, object], free: Sequence[str], weights: tuple[float, float],
+                effect_start: Mapping[str, float] | None) -> tuple[float, FitResult | str]:
     """The residual's correlation with the effect's directions, and the current model with
-    ``effect`` fitted from the current fit (or why that failed)."""
+    ``effect`` fitted from the current fit (effect parameters at ``effect_start``, default
+    their defaults), or why that failed."""
     model = current_model.with_effects([effect])
     try:
-        corr = _residual_correlation(model, current, recs, tuple(effect.parameter_names), weights)
+        corr = residual_correlation(model, current, recs, effect, weights)
     except SysidError:
         corr = float('nan')
-    warm = model.parameter_vector(dict(zip(current.parameter_names, current.values)))
+    warm = model.parameter_vector({**dict(zip(current.parameter_names, current.values)), **(effect_start or {})})
     try:
         return corr, _refit_from(model, recs, warm, current.initial_states, options, free=list(free))
     except SysidError as err:
@@ -525,11 +659,11 @@ def _candidate_from(effect: Effect, round_no: int, corr: float, outcomes: Sequen
                     recs: Sequence[Record]) -> Candidate:
     """A candidate judged by the better of its refits (from the current fit, from the user's start).
 
-    Both are needed (measured on the tests' logs): the current fit has bent its
-    coefficients to mimic the missing effect, and there the effect's direction can be
-    flat (an undeclared delay or servo lag is found only from the user's start), while
-    from the user's start an effect can fail to reach what the current fit already
-    learnt (an undeclared quadratic drag is found only from the current fit).
+    Both are needed: the current fit has bent its coefficients to mimic the missing
+    effect, and there the effect's direction can be flat (an undeclared delay or servo
+    lag is found only from the user's start), while from the user's start an effect can
+    fail to reach what the current fit already learnt (an undeclared quadratic drag is
+    found only from the current fit).
     """
     cand = Candidate(effect.name, tuple(effect.parameter_names), corr, float('nan'), 1.0, float('nan'), float('nan'),
                      round_no, None, effect)
@@ -556,15 +690,43 @@ def _finish_candidate(cand: Candidate, current: FitResult, current_model: PitchP
     return cand
 
 
+def _summary(result: FitResult, records: Sequence[Record], max_lag: int, alpha: float) -> Summary:
+    """Error measures of ``result``; whiteness judged against white noise projected as the fit projects it."""
+    residuals, rms, q, lags = {}, {}, {}, {}
+    for o, name in enumerate(OUTPUTS):
+        e_parts, u_parts, dts = [], [], []
+        for rec, tr in zip(records, result.trajectories):
+            meas = rec.measurements[:, o]
+            ok = np.isfinite(meas)
+            e_parts.append(meas[ok] - tr.outputs[ok, o])
+            u_parts.append(rec.elevator[ok])
+            if ok.sum() > 1:
+                dts.append(float(np.median(np.diff(rec.time[ok]))))
+        e, u = np.concatenate(e_parts), np.concatenate(u_parts)
+        lags[o] = min(max_lag, max(1, e.size // 5))
+        analysis = analyse_residual(e, u, dts[0] if dts else 1.0, lags[o])
+        residuals[name], rms[name], q[o] = analysis, analysis.rms, analysis.ljung_box
+    if result.residual_jacobian is not None and result.row_kind is not None:
+        projected = fitted_white_noise_p_values(result.residual_jacobian, result.row_kind, q, lags)
+        p_value = {name: projected[o] for o, name in enumerate(OUTPUTS)}
+    else:
+        p_value = {name: residuals[name].p_value for name in OUTPUTS}
+    m2ll = minus_two_log_likelihood(result, records)
+    k = len(result.free)
+    n = measurement_count(records)
+    return Summary(result.cost, rms, dict(result.fit_percent), m2ll + 2 * k, m2ll + k * math.log(max(n, 1)), p_value,
+                   residuals, alpha)
+
+
 def diagnosis_summary(d: Diagnosis) -> dict:
     """The diagnosis as plain numbers and names (picklable, JSON-ready apart from NaN).
 
-    Keys: ``verdict``, ``effect``, ``effects``, ``parameters`` (the chosen effects'
-    parameters: name -> (value, standard error)), ``cost_before``, ``cost_after``,
-    ``alternatives`` (chosen effect -> indistinguishable candidates),
-    ``rms_before`` / ``rms_after`` and ``whiteness_p_before`` / ``whiteness_p_after``
-    (per output: pitch in rad, depth in m), ``candidates`` (first round: name, statistic,
-    p-value, cost).
+    Keys: ``verdict``, ``note``, ``effect``, ``effects``, ``parameters`` (the chosen
+    effects' parameters: name -> (value, standard error)), ``cost_before``,
+    ``cost_after``, ``alternatives`` (chosen effect -> indistinguishable candidates),
+    ``absorbed`` (effect -> coefficients it would bias), ``rms_before`` / ``rms_after``
+    and ``whiteness_p_before`` / ``whiteness_p_after`` (per output: pitch in rad, depth
+    in m), ``candidates`` (first round: name, statistic, p-value, cost).
     """
     params = {}
     for effect in d.effects:
@@ -577,6 +739,7 @@ def diagnosis_summary(d: Diagnosis) -> dict:
         'effect': d.effect,
         'effects': [e.name for e in d.effects],
         'alternatives': {k: list(v) for k, v in d.alternatives.items()},
+        'absorbed': {a.effect: list(a.coefficients) for a in d.absorbed},
         'parameters': params,
         'cost_before': float(d.before.cost),
         'cost_after': float(d.after.cost),

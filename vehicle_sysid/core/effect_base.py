@@ -47,6 +47,10 @@ class Effect:
         Extra states the effect adds (at most one effect may define ``servo``).
     description : str
         One line saying what physics the effect stands for.
+    starting_points : tuple of tuples of float
+        Further starts of the effect's parameters for a diagnosis whose refit from
+        ``default_parameters`` failed or did not move (e.g. other time constants of a
+        servo: a valley in tau that the default start does not see).
     """
 
     name: str = 'effect'
@@ -54,6 +58,7 @@ class Effect:
     default_parameters: tuple[float, ...] = ()
     state_names: tuple[str, ...] = ()
     description: str = ''
+    starting_points: tuple[tuple[float, ...], ...] = ()
 
     # Which hooks are overridden is decided once, so the model skips the rest.
     def hooks(self) -> frozenset[str]:

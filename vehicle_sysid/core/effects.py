@@ -73,6 +73,7 @@ class ActuatorLag(Effect):
     name = 'actuator_lag'
     parameter_names = ('tau_servo',)
     default_parameters = (0.05,)  # tau = 0 is no lag, but not a valid state equation
+    starting_points = ((0.12,), (0.3,))
     state_names = ('fin',)
     description = 'first-order elevator servo: d fin/dt = (command - fin) / tau'
 
@@ -120,6 +121,7 @@ class ActuatorDelay(Effect):
     name = 'actuator_delay'
     parameter_names = ('delay',)
     default_parameters = (0.0,)
+    starting_points = ((0.06,), (0.15,))
     description = 'the fins act on the command issued delay seconds earlier'
 
     def command(self, t, interval, signal, p):
@@ -150,6 +152,7 @@ class ElevatorBias(Effect):
     name = 'elevator_bias'
     parameter_names = ('elevator_bias',)
     default_parameters = (0.0,)
+    starting_points = ((0.01,), (-0.01,))
     description = 'fin zero offset added to the commanded angle'
 
     def fin_offset(self, p):
@@ -160,6 +163,7 @@ class PitchSensorBias(Effect):
     name = 'pitch_sensor_bias'
     parameter_names = ('pitch_bias',)
     default_parameters = (0.0,)
+    starting_points = ((0.01,), (-0.01,))
     description = 'constant offset on the measured pitch'
 
     def output_offset(self, p):

@@ -27,24 +27,28 @@ from .record import Record
 __all__ = ['minus_two_log_likelihood', 'measurement_count', 'bic', 'LikelihoodRatio', 'likelihood_ratio',
            'BIC_INDISTINGUISHABLE']
 
-#: BIC difference below which two models are "not worth more than a bare mention"
-#: apart (Kass and Raftery 1995): the data cannot tell them apart.
-BIC_INDISTINGUISHABLE = 2.0
+#: BIC difference below which the evidence for one model over another is not "strong"
+#: (Kass and Raftery 1995: 0-2 not worth more than a bare mention, 2-6 positive, 6-10
+#: strong): the data cannot tell them apart.
+BIC_INDISTINGUISHABLE = 6.0
+
+
+def _output_residuals(result: FitResult, records: Sequence[Record]) -> list[np.ndarray]:
+    """Per output (pitch, depth): the residuals at its measurements, records in order."""
+    out = []
+    for o in (0, 1):
+        parts = []
+        for rec, tr in zip(records, result.trajectories):
+            meas = rec.measurements[:, o]
+            ok = np.isfinite(meas)
+            parts.append(tr.outputs[ok, o] - meas[ok])
+        out.append(np.concatenate(parts) if parts else np.zeros(0))
+    return out
 
 
 def _output_sums(result: FitResult, records: Sequence[Record]) -> list[tuple[float, int]]:
     """Per output (pitch, depth): sum of squared residuals and number of measurements."""
-    sums = []
-    for o in (0, 1):
-        ss, n = 0.0, 0
-        for rec, tr in zip(records, result.trajectories):
-            meas = rec.measurements[:, o]
-            ok = np.isfinite(meas)
-            d = tr.outputs[ok, o] - meas[ok]
-            ss += float(d @ d)
-            n += int(ok.sum())
-        sums.append((ss, n))
-    return sums
+    return [(float(r @ r), r.size) for r in _output_residuals(result, records)]
 
 
 def minus_two_log_likelihood(result: FitResult, records: Sequence[Record]) -> float:
@@ -75,3 +79,4 @@ def likelihood_ratio(small: FitResult, big: FitResult, records: Sequence[Record]
     """LR of ``big`` (``dof`` more parameters) against ``small``; a worse big fit counts as 0."""
     statistic = max(minus_two_log_likelihood(small, records) - minus_two_log_likelihood(big, records), 0.0)
     return LikelihoodRatio(statistic, dof, float(chdtrc(dof, statistic)))
+

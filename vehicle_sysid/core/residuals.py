@@ -10,6 +10,15 @@ output was measured, assumed evenly spaced) and the input ``u`` on the same rows
   from chi^2 with max_lag degrees of freedom (small p: not white);
 - the periodogram and its peak (frequency in Hz and angular rad/s; the peak located on an
   8x zero-padded transform, the periodogram itself on the record's own grid).
+
+A fitted model's residual is not the noise itself but its projection off the fitted
+parameters' sensitivity directions, e = (I - H) noise: every estimated parameter -- in
+a multiple-shooting fit, four initial states per segment -- removes a direction and
+colours the residual, and Ljung-Box's chi^2(max_lag) then calls white data coloured
+(measured: a clean 69-s log cut into 5-s segments gave Q = 37 at 20 lags where the noise
+itself gave 15).  :func:`fitted_white_noise_p_values` takes that into account: it draws
+white noise, projects it as the fit does (the weighted Jacobian at the fit), and
+compares the observed Q with the Q of those projected draws.
 """
 
 from __future__ import annotations
@@ -21,7 +30,10 @@ from scipy.special import chdtrc  # chi-square survival function (scipy.stats ta
 
 from .errors import DataError
 
-__all__ = ['ResidualAnalysis', 'analyse_residual']
+__all__ = ['ResidualAnalysis', 'analyse_residual', 'ljung_box', 'fitted_white_noise_p_values', 'NULL_DRAWS']
+
+#: Projected white-noise draws behind :func:`fitted_white_noise_p_values` (p-value resolution 1/400).
+NULL_DRAWS = 400
 
 
 @dataclass
@@ -93,3 +105,49 @@ def analyse_residual(residual: np.ndarray, inputs: np.ndarray, dt: float, max_la
     fine_power = np.abs(np.fft.rfft(e0, 8 * n)) ** 2
     peak = float(fine[8:][np.argmax(fine_power[8:])]) if n > 2 else 0.0
     return ResidualAnalysis(lags, acf, cross_lags, ccf, 2.58 / np.sqrt(n), q, p, freqs, power, peak, float(np.sqrt(np.mean(e**2))))
+
+
+def ljung_box(e: np.ndarray, max_lag: int) -> np.ndarray:
+    """Ljung-Box Q of each column of ``e`` (n, B), each demeaned; shape (B,)."""
+    e0 = e - e.mean(axis=0)
+    n = e0.shape[0]
+    var = np.einsum('ij,ij->j', e0, e0)
+    var[var == 0] = 1.0
+    q = np.zeros(e0.shape[1])
+    for k in range(1, max_lag + 1):
+        r = np.einsum('ij,ij->j', e0[: n - k], e0[k:]) / var
+        q += r * r / (n - k)
+    return n * (n + 2) * q
+
+
+def fitted_white_noise_p_values(jacobian: np.ndarray, row_kind: np.ndarray, observed: dict[int, float],
+                                lags: dict[int, int], draws: int = NULL_DRAWS, seed: int = 0) -> dict[int, float]:
+    """Per output, the p-value of its residual's Ljung-Box Q under "the noise is white".
+
+    Parameters
+    ----------
+    jacobian : ndarray (n_rows, n_free)
+        Weighted residual Jacobian at the fit (every residual row, prior rows included).
+    row_kind : ndarray (n_rows,)
+        Output of each row (0 pitch, 1 depth, 2 a prior's row); the rows of one output
+        in time order.
+    observed : {output: Q}
+        Ljung-Box statistics of the fit's residuals.
+    lags : {output: max_lag}
+        The lags each Q was computed with.
+    draws, seed : int
+        Number of projected white-noise draws and their seed (the answer is reproducible).
+
+    Returns
+    -------
+    {output: p}, with p = (1 + number of draws with Q >= observed) / (1 + draws).
+    """
+    q_basis, _ = np.linalg.qr(jacobian)
+    noise = np.random.default_rng(seed).standard_normal((jacobian.shape[0], draws))
+    projected = noise - q_basis @ (q_basis.T @ noise)
+    p_values = {}
+    for output, q_obs in observed.items():
+        rows = np.flatnonzero(row_kind == output)
+        simulated = ljung_box(projected[rows], lags[output])
+        p_values[output] = float((1 + np.count_nonzero(simulated >= q_obs)) / (1 + draws))
+    return p_values

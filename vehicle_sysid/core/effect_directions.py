@@ -1,0 +1,138 @@
+"""How a candidate effect's parameters move the outputs, against what the fit can already do.
+
+At a fit, every parameter p_j has a weighted output-sensitivity column J_j (the change
+of the noise-weighted pitch and depth at every measured row per unit of p_j, from the
+forward sensitivity equations).  For an effect added to the model:
+
+* :func:`residual_correlation` -- the largest |correlation| of the fit's weighted
+  residual with an effect column after projecting off the columns of the free
+  parameters: how much of what the fit left over the effect could explain.
+* :func:`absorption` -- each effect column regressed on the free parameters' columns
+  (coefficients and initial states): J_e = sum_k beta_k J_k + rest.  An effect of size s
+  changes the best fit's coefficients by beta_k s and the cost only by |rest|^2 s^2 / sigma^2
+  (chi-square units, sigma^2 the fit's residual variance).  The largest size that stays
+  below a detection threshold (the likelihood-ratio statistic ``undetectable``) is
+  s* = sqrt(undetectable) sigma / |rest|; the effect is *absorbed* when that unseen size
+  moves some coefficient by more than ``BIAS_LIMIT`` of its standard errors.  Those
+  coefficients are named: if the effect is present they are biased and neither the
+  residual nor the likelihood can tell (e.g. a buoyancy offset against Z_wdot and
+  M_wdot, which scale the static heave force through the mass matrix).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from .effect_base import Effect
+from .estimation import FitResult
+from .model import PitchPlaneModel
+from .record import Record
+from .simulation import InputSignal, simulate_with_sensitivities
+
+__all__ = ['Absorption', 'absorption', 'residual_correlation', 'BIAS_LIMIT']
+
+#: An effect is absorbed when a size of it that the likelihood cannot detect moves a
+#: free coefficient by more than this many of its standard errors.
+BIAS_LIMIT = 2.0
+
+
+@dataclass(frozen=True)
+class Absorption:
+    """How well the free parameters mimic one effect (see the module docstring).
+
+    Attributes
+    ----------
+    effect : str
+    r2 : float
+        Smallest R^2 over the effect's parameter columns (the best-surviving direction).
+    coefficients : tuple of str
+        The free coefficients an undetectable size of the effect moves by more than
+        ``BIAS_LIMIT`` standard errors, most moved first (empty: not absorbed).
+    shift : tuple of float
+        Their shifts in standard errors, same order.
+    """
+
+    effect: str
+    r2: float
+    coefficients: tuple[str, ...] = ()
+    shift: tuple[float, ...] = ()
+
+    @property
+    def absorbed(self) -> bool:
+        return bool(self.coefficients)
+
+
+def _columns(model: PitchPlaneModel, fit: FitResult, records: Sequence[Record],
+             weights: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
+    """Weighted sensitivity matrix (cells, model parameters + 4 per record) and residual (cells,)."""
+    p = model.parameter_vector(dict(zip(fit.parameter_names, fit.values)))
+    sqrt_w = np.sqrt(np.asarray(weights, dtype=float))
+    n_p, blocks, residual = len(model.parameter_names), [], []
+    for k, (rec, x0) in enumerate(zip(records, fit.initial_states)):
+        history = None if rec.command_history is None else InputSignal(*rec.command_history)
+        tr = simulate_with_sensitivities(model, p, rec.time, rec.elevator, model.initial_state(x0, rec.elevator[0]),
+                                         initial_state_columns=True, command_history=history)
+        mask = np.isfinite(rec.measurements)
+        sens = tr.output_sensitivities * sqrt_w[None, :, None]
+        cols = np.zeros((int(mask.sum()), n_p + 4 * len(records)))
+        cols[:, :n_p] = sens[..., :n_p][mask]
+        cols[:, n_p + 4 * k:n_p + 4 * k + 4] = sens[..., n_p:n_p + 4][mask]
+        blocks.append(cols)
+        residual.append(((rec.measurements - tr.outputs) * sqrt_w)[mask])
+    return np.concatenate(blocks), np.concatenate(residual)
+
+
+def _free_columns(model: PitchPlaneModel, fit: FitResult, n_records: int) -> list[int]:
+    """Column indices of the fit's free model parameters and of every record's initial state."""
+    n_p = len(model.parameter_names)
+    return [model.index(n) for n in fit.free if n in model.parameter_names] + list(range(n_p, n_p + 4 * n_records))
+
+
+def residual_correlation(model: PitchPlaneModel, fit: FitResult, records: Sequence[Record], effect: Effect,
+                         weights: tuple[float, float]) -> float:
+    """Largest |correlation| of ``fit``'s weighted residual with a column of ``effect``
+    (a parameter of ``model``) projected off the fit's free columns."""
+    jac, r = _columns(model, fit, records, weights)
+    q, _ = np.linalg.qr(jac[:, _free_columns(model, fit, len(records))])
+    nr, best = np.linalg.norm(r), 0.0
+    for name in effect.parameter_names:
+        col = jac[:, model.index(name)]
+        v = col - q @ (q.T @ col)
+        nv = np.linalg.norm(v)
+        if nv > 0 and nr > 0:
+            best = max(best, abs(float(v @ r)) / (nv * nr))
+    return best
+
+
+def absorption(model: PitchPlaneModel, fit: FitResult, records: Sequence[Record], effect: Effect,
+               weights: tuple[float, float], undetectable: float) -> Absorption:
+    """Which of ``fit``'s coefficients an undetectable size of ``effect`` would bias.
+
+    ``model`` is the fit's model with ``effect`` added; ``undetectable`` the likelihood-ratio
+    statistic below which the effect would not be found (chi-square units)."""
+    jac, residual = _columns(model, fit, records, weights)
+    free = _free_columns(model, fit, len(records))
+    base = jac[:, free]
+    dof = max(residual.size - len(free), 1)
+    sigma = float(np.sqrt(residual @ residual / dof))
+    std = dict(zip(fit.parameter_names, fit.std))
+    names = [model.parameter_names[j] if j < len(model.parameter_names) else '' for j in free]
+    worst_r2, shifts = 1.0, {}
+    for name in effect.parameter_names:
+        col = jac[:, model.index(name)]
+        total = float(col @ col)
+        if total == 0:
+            continue
+        beta, *_ = np.linalg.lstsq(base, col, rcond=None)
+        rest = col - base @ beta
+        unexplained = float(rest @ rest)
+        worst_r2 = min(worst_r2, 1.0 - unexplained / total)
+        size = np.sqrt(undetectable) * sigma / np.sqrt(max(unexplained, 1e-300))
+        for k, coefficient in enumerate(names):
+            if coefficient and std.get(coefficient, 0) > 0:
+                shifts[coefficient] = max(shifts.get(coefficient, 0.0), abs(beta[k]) * size / std[coefficient])
+    biased = sorted((c for c, v in shifts.items() if v > BIAS_LIMIT), key=lambda c: -shifts[c])
+    return Absorption(effect.name, max(worst_r2, 0.0), tuple(biased), tuple(float(shifts[c]) for c in biased))
