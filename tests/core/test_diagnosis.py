@@ -13,10 +13,10 @@ import pytest
 
 from vehicle_sysid.core.autopilot import simulate_closed_loop
 from vehicle_sysid.core.coefficients import COEFFICIENT_NAMES, INERTIA_NAMES, SEED_TRUE
-from vehicle_sysid.core.diagnosis import diagnose, diagnosis_summary
+from vehicle_sysid.core.diagnosis import Candidate, _degenerate, diagnose, diagnosis_summary
 from vehicle_sysid.core.effect_base import Effect
 from vehicle_sysid.core.effects import EFFECT_LIBRARY, VISIBLE_EXAMPLES, make_effect
-from vehicle_sysid.core.errors import SimulationDiverged, SysidError
+from vehicle_sysid.core.errors import DataError, ModelError, SimulationDiverged, SysidError
 from vehicle_sysid.core.excitation import make_excitation
 from vehicle_sysid.core.model import PitchPlaneModel
 from vehicle_sysid.core.record import split_record
@@ -140,15 +140,17 @@ def test_summary_is_plain_numbers(model, p_true, autopilot):
 
 
 def test_bad_arguments_are_named(table1_exact):
-    with pytest.raises(SysidError, match='alpha must be between 0 and 1, got 1.5'):
+    with pytest.raises(ModelError, match='alpha must be between 0 and 1, got 1.5'):
         diagnose(table1_exact, alpha=1.5)
-    with pytest.raises(SysidError, match='max_effects must be an integer >= 1, got 0'):
+    with pytest.raises(ModelError, match='max_effects must be an integer >= 1, got 0'):
         diagnose(table1_exact, max_effects=0)
-    with pytest.raises(SysidError, match='screen_iterations must be an integer >= 1, got 2.5'):
+    with pytest.raises(ModelError, match='screen_iterations must be an integer >= 1, got 2.5'):
         diagnose(table1_exact, screen_iterations=2.5)
-    with pytest.raises(SysidError, match='records: need at least one Record, got none'):
+    with pytest.raises(DataError, match='records: need at least one Record, got none'):
         diagnose([])
-    with pytest.raises(SysidError, match="unknown effect 'waves'"):
+    with pytest.raises(DataError, match='records: need at least one Record, got str'):
+        diagnose([table1_exact, 'log.csv'])
+    with pytest.raises(ModelError, match="unknown effect 'waves'"):
         diagnose(table1_exact, candidates=['waves'])
 
 
@@ -169,3 +171,72 @@ def test_a_divergent_start_is_the_same_error_in_a_worker(table1_exact, workers):
     with pytest.raises(SimulationDiverged, match=r'initial parameter set diverges \(simulation diverged at t = ') as info:
         diagnose(table1_exact, initial={**SEED_TRUE, 'M_w': 0.2}, estimator_options={'weights': (25.0, 1.0)}, workers=workers)
     assert info.value.time > 0 and info.value.state_name in ('chi', 'theta', 'q')
+
+
+class SquaredFinOffset(Effect):
+    """A fin offset of p^2: flat at its default p = 0, where no refit can start moving."""
+
+    name = 'squared_fin_offset'
+    parameter_names = ('root_offset',)
+    default_parameters = (0.0,)
+    starting_points = ((0.1,),)
+
+    def fin_offset(self, p):
+        return float(p[0] ** 2), np.array([2 * p[0]])
+
+
+class SquaredFinOffsetWithoutStarts(SquaredFinOffset):
+    starting_points = ()
+
+
+def test_a_screen_that_cannot_move_is_retried_from_the_effects_starting_points(autopilot):
+    record = _log_with('elevator_bias', autopilot)  # 0.02 rad: root_offset 0.141
+    found = diagnose(record, initial=dict(SEED_TRUE), estimator_options=OPTIONS, candidates=[SquaredFinOffset()])
+    assert found.verdict == 'explained' and found.effect == 'squared_fin_offset'
+    assert found.candidates[0].retried
+    k = found.final.parameter_names.index('root_offset')
+    assert abs(found.final.values[k]) == pytest.approx(0.02 ** 0.5, rel=0.1)
+    # the same effect without starting points stays where the flat start left it
+    lost = diagnose(record, initial=dict(SEED_TRUE), estimator_options=OPTIONS, candidates=[SquaredFinOffsetWithoutStarts()])
+    assert lost.verdict == 'unexplained' and lost.effects == []
+    assert lost.candidates[0].statistic < 1.0
+
+
+class _Fit:
+    def __init__(self, **values):
+        self._values = values
+
+    def value(self, name):
+        return self._values[name]
+
+
+class _Ctx:
+    duration = 30.0
+    options = {'max_step': 0.05}
+
+
+@pytest.mark.parametrize('name, values, degenerate', [
+    ('periodic_disturbance', {'omega_wave': 0.15}, True),    # a 42-s "wave" in a 30-s record: a bias or a trend
+    ('periodic_disturbance', {'omega_wave': 0.25}, False),   # 25 s: a wave
+    ('actuator_lag', {'tau_servo': 0.02}, True),             # below half the 0.05-s RK4 step: a delay
+    ('actuator_lag', {'tau_servo': 0.03}, False),
+    ('actuator_delay', {'delay': 0.001}, False),
+])
+def test_degenerate_parameter_values_make_an_effect_another_one(name, values, degenerate):
+    candidate = Candidate(name, tuple(values), 0.0, 10.0, 1e-6, 1.0, 1.0, 1, fit=_Fit(**values))
+    assert _degenerate(candidate, _Ctx()) is degenerate
+
+
+def test_an_effect_the_free_added_mass_absorbs_is_named_with_the_coefficients_it_would_bias(model, p_true, autopilot):
+    record = _log(model, p_true, autopilot, 1)
+    ten = diagnose(record, initial=dict(SEED_TRUE), estimator_options={'weights': OPTIONS['weights']},
+                   candidates=['buoyancy_offset'])
+    assert ten.verdict == 'adequate'
+    [absorbed] = ten.absorbed
+    assert absorbed.effect == 'buoyancy_offset' and set(absorbed.coefficients) & {'Z_wdot', 'M_wdot'}
+    assert min(absorbed.shift) > 2.0
+    assert 'absorbed effects' in ten.note and 'buoyancy_offset -> ' in ten.note
+    # with the added mass held, the trim terms carry it instead, and no held coefficient is named
+    six = diagnose(record, initial=dict(SEED_TRUE), estimator_options=OPTIONS, candidates=['buoyancy_offset'])
+    assert six.verdict == 'adequate'
+    assert all(not set(a.coefficients) & set(INERTIA_NAMES) for a in six.absorbed)

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from vehicle_sysid.core.errors import DataError
-from vehicle_sysid.core.residuals import analyse_residual
+from vehicle_sysid.core.residuals import analyse_residual, fitted_white_noise_p_values, ljung_box
 
 
 def test_white_noise_passes_the_whiteness_test_in_most_seeded_runs():
@@ -33,3 +33,55 @@ def test_bad_arguments_are_named():
         analyse_residual(np.zeros(10), np.zeros(10), 0.1, max_lag=20)
     with pytest.raises(DataError, match='must be finite'):
         analyse_residual(np.array([0.0, np.nan, 1.0, 2.0]), np.zeros(4), 0.1, max_lag=1)
+
+
+def test_ljung_box_of_columns_matches_the_single_series_statistic():
+    rng = np.random.default_rng(3)
+    e = rng.normal(size=(250, 3))
+    q = ljung_box(e, 12)
+    for j in range(3):
+        assert q[j] == pytest.approx(analyse_residual(e[:, j], rng.normal(size=250), 0.05, 12).ljung_box, rel=1e-12)
+
+
+def _segment_jacobian(n: int, segments: int) -> np.ndarray:
+    """Columns like a multiple-shooting fit's: four smooth local responses per segment."""
+    t = np.linspace(0.0, 1.0, n // segments)
+    cols = []
+    for k in range(segments):
+        for shape in (np.ones_like(t), t, np.exp(-3 * t), np.sin(4 * t)):
+            col = np.zeros(n)
+            col[k * t.size:(k + 1) * t.size] = shape
+            cols.append(col)
+    return np.array(cols).T
+
+
+def test_projected_white_noise_keeps_the_stated_false_alarm_rate_where_ljung_box_does_not():
+    # white noise fitted by 4 local columns per 20-row segment: the raw test rejects far
+    # too often; the projected null holds the 5 % level (60 seeded trials, 2.2 % - 8.8 %
+    # is the binomial 90 % band around 3 of 60)
+    n, lags = 400, 20
+    jac = _segment_jacobian(n, 20)
+    q_basis, _ = np.linalg.qr(jac)
+    raw = projected = 0
+    for seed in range(60):
+        noise = np.random.default_rng(seed).normal(size=n)
+        e = noise - q_basis @ (q_basis.T @ noise)
+        q = float(ljung_box(e[:, None], lags)[0])
+        raw += analyse_residual(e, np.zeros(n) + 1.0, 0.05, lags).p_value < 0.05
+        p = fitted_white_noise_p_values(jac, np.zeros(n, dtype=int), {0: q}, {0: lags}, draws=200, seed=1000 + seed)[0]
+        projected += p < 0.05
+    assert raw >= 20
+    assert projected <= 6
+
+
+def test_projected_white_noise_still_sees_coloured_noise():
+    n, lags = 400, 20
+    jac = _segment_jacobian(n, 20)
+    q_basis, _ = np.linalg.qr(jac)
+    rng = np.random.default_rng(7)
+    ar = np.zeros(n)
+    for i in range(1, n):
+        ar[i] = 0.6 * ar[i - 1] + rng.normal()
+    e = ar - q_basis @ (q_basis.T @ ar)
+    p = fitted_white_noise_p_values(jac, np.zeros(n, dtype=int), {0: float(ljung_box(e[:, None], lags)[0])}, {0: lags})[0]
+    assert p == pytest.approx(1 / 401)  # no draw reaches it

@@ -16,7 +16,7 @@
    (``screen_iterations``) with the effect added, warm-started at the current fit and
    from the user's initial coefficients (the current fit has often bent its coefficients
    to mimic the effect, and there the effect's direction is flat).  A screen that failed
-   or did not move (likelihood-ratio statistic below one unit) is retried from the
+   or did not move (likelihood-ratio statistic below 0.01) is retried from the
    effect's other ``starting_points`` with a longer screen, so a valley the default
    start does not see is not lost.  The *contenders* -- candidates whose screened BIC is
    within a margin of the best one's -- are then refitted to convergence, so that the
@@ -74,8 +74,10 @@ OUTPUTS = ('pitch', 'depth')
 #: best screened one's.  The floor is Kass and Raftery's "very strong" BIC difference.
 CONTENTION_FLOOR = 10.0
 CONTENTION_FRACTION = 0.5
-#: A screen whose likelihood-ratio statistic stays below this did not move: retried.
-RETRY_BELOW = 1.0
+#: A screen whose likelihood-ratio statistic stays below this did not move (the
+#: convergence tolerance of a fit): retried.  Under "no effect" chi^2(1) < 0.01 has
+#: probability 8 %, so clean logs rarely pay for retries.
+RETRY_BELOW = 0.01
 #: A retried screen runs this many times ``screen_iterations``.
 RETRY_LENGTH = 3
 #: Rounds that may be repeated because a refit found a better optimum of the current model.
@@ -415,21 +417,28 @@ def _screen_round(ctx: _Context, state: _Selection) -> list[Candidate]:
 
 def _retry_failed(ctx: _Context, state: _Selection, screened: list[Candidate], frees: dict[str, list[str]]) -> list[Candidate]:
     """Screens that failed or did not move, refitted from the effect's other starting points
-    with a longer screen; the best refit of each effect stands for it."""
+    (from the current fit and from the user's start) with a longer screen; the best refit
+    of each effect stands for it."""
     longer = ctx.with_iterations(RETRY_LENGTH * ctx.screen_iterations)
-    jobs, owners = [], []
+    warm_jobs, cold_jobs, owners = [], [], []
     for cand in screened:
         if cand.effect is None or not (cand.fit is None or cand.statistic < RETRY_BELOW):
             continue
         for start in cand.effect.starting_points:
-            jobs.append((cand.effect, state.current, state.model, ctx.records, longer, frees[cand.name], ctx.weights,
-                         dict(zip(cand.effect.parameter_names, start))))
+            effect_start = dict(zip(cand.effect.parameter_names, start))
+            warm_jobs.append((cand.effect, state.current, state.model, ctx.records, longer, frees[cand.name], ctx.weights,
+                              effect_start))
+            if ctx.cold_start is not None:
+                cold_jobs.append((cand.effect, state.model, {**state.earlier, **effect_start}, ctx.records, longer,
+                                  frees[cand.name], ctx.cold_start))
             owners.append(cand)
-    for cand, outcome in zip(owners, ctx.submit(_warm_refit, jobs)):
-        _, fit = _result(outcome)
+    warm = ctx.submit(_warm_refit, warm_jobs)
+    cold = ctx.submit(_cold_refit, cold_jobs) if cold_jobs else [None] * len(owners)
+    for cand, w, c in zip(owners, warm, cold):
         cand.retried = True
-        if isinstance(fit, FitResult) and (cand.fit is None or fit.cost < cand.cost):
-            _judge(cand, fit, state.current, ctx.records)
+        for fit in (_result(w)[1], _result(c)):
+            if isinstance(fit, FitResult) and (cand.fit is None or fit.cost < cand.cost):
+                _judge(cand, fit, state.current, ctx.records)
     return screened
 
 
@@ -494,9 +503,10 @@ def _verdict(ctx: _Context, state: _Selection) -> Diagnosis:
         notes.append(f'the fit with {", ".join(e.name for e in state.chosen)} did not converge ({state.current.message})')
     absorbed = _absorbed(ctx, state)
     if absorbed and verdict != 'unexplained':
-        notes.append('; '.join(f'{a.effect} would be absorbed by {", ".join(a.coefficients)}' for a in absorbed)
-                     + f': a size of it too small to detect would move them by more than {BIAS_LIMIT:g} standard errors '
-                       '(hold them at known values, or give priors, to test for it)')
+        listed = '; '.join(f'{a.effect} -> ' + ', '.join(f'{c} {v:.0f}' for c, v in list(zip(a.coefficients, a.shift))[:3])
+                           for a in absorbed)
+        notes.append(f'absorbed effects (a size too small to detect would move these by the standard errors given): {listed}'
+                     ' - hold them at known values, or give priors, to test for it')
     return Diagnosis(verdict, state.chosen, state.base, state.current, state.before, state.summary, state.evidence,
                      state.model, ctx.records, state.alternatives, '; '.join(notes), absorbed)
 
@@ -645,10 +655,11 @@ def _warm_refit(effect: Effect, current: FitResult, current_model: PitchPlaneMod
 
 def _cold_refit(effect: Effect, current_model: PitchPlaneModel, earlier: Mapping[str, float], recs: Sequence[Record],
                 options: Mapping[str, object], free: Sequence[str], cold_start: Mapping[str, float]) -> FitResult | str:
-    """The current model with ``effect`` fitted from the user's start (effects of earlier
-    rounds at their fitted ``earlier`` values), or why that failed."""
+    """The current model with ``effect`` fitted from the user's start, with ``earlier``
+    values of other parameters (effects of earlier rounds as fitted, or the effect's own
+    starting point), or why that failed."""
     model = current_model.with_effects([effect])
-    cold = model.parameter_vector({**dict(cold_start), **{n: v for n, v in earlier.items() if n not in effect.parameter_names}})
+    cold = model.parameter_vector({**dict(cold_start), **earlier})
     try:
         return OutputErrorEstimator(model, **{**options, 'free': list(free)}).fit(recs, cold)
     except SysidError as err:

@@ -123,14 +123,24 @@ def judge_case(case: DiagnosisCase, alpha: float = 0.05, workers: int = 1, log: 
     threshold = _chi2_critical(alpha / len(EFFECT_LIBRARY))
     visible = {name: statistic[name] > threshold(len(EFFECT_LIBRARY[name].parameter_names)) for name in case.effect_names}
     named = tuple(e.name for e in d.effects)
-    outcome = _score(case.effect_names, visible, d)
+    lag = dict(case.scenario.effects).get('actuator_lag', {}).get('tau_servo')
+    outcome = _score(case.effect_names, visible, d, lag)
     return CaseOutcome(case.seed, outcome, case.effect_names, visible, d.verdict, named,
                        {k: list(v) for k, v in d.alternatives.items()}, elapsed, case.scenario.duration, d.note, statistic)
 
 
-def _score(truth: tuple[str, ...], visible: Mapping[str, bool], d: Diagnosis) -> str:
+#: A servo faster than half the product's 0.05-s RK4 step is a delay to the product (see
+#: ActuatorLag): naming it ``actuator_delay`` is right.
+LAG_AS_DELAY = 0.025
+
+
+def _score(truth: tuple[str, ...], visible: Mapping[str, bool], d: Diagnosis, lag: float | None = None) -> str:
     named = [e.name for e in d.effects]
     said = {n: {n, *d.alternatives.get(n, [])} for n in named}
+    if lag is not None and lag < LAG_AS_DELAY:
+        for names in said.values():
+            if 'actuator_delay' in names:
+                names.add('actuator_lag')
     wrong = [n for n in named if not said[n] & set(truth)]
     if not truth:
         if named:

@@ -1,0 +1,47 @@
+import math
+
+import numpy as np
+import pytest
+
+from vehicle_sysid.core.coefficients import SEED_TRUE
+from vehicle_sysid.core.estimation import OutputErrorEstimator
+from vehicle_sysid.core.evidence import bic, likelihood_ratio, measurement_count, minus_two_log_likelihood
+from vehicle_sysid.core.model import PitchPlaneModel
+
+
+@pytest.fixture(scope='module')
+def fits(table1_rounded):
+    """The Table 1 record fitted with two and with six free coefficients (nested)."""
+    model = PitchPlaneModel()
+    small = OutputErrorEstimator(model, free=['M_q', 'M_de'], intervals='none').fit(table1_rounded, dict(SEED_TRUE))
+    big = OutputErrorEstimator(model, free=['Z_w', 'Z_q', 'M_w', 'M_q', 'Z_de', 'M_de'], intervals='none').fit(table1_rounded, dict(SEED_TRUE))
+    return table1_rounded, small, big
+
+
+def test_minus_two_log_likelihood_is_the_sum_over_outputs_of_n_log_mean_square(fits):
+    record, small, _ = fits
+    expected = 0.0
+    for o in (0, 1):
+        ok = np.isfinite(record.measurements[:, o])
+        r = small.trajectories[0].outputs[ok, o] - record.measurements[ok, o]
+        expected += ok.sum() * math.log(np.mean(r * r))
+    assert minus_two_log_likelihood(small, [record]) == pytest.approx(expected, rel=1e-12)
+
+
+def test_bic_adds_log_n_per_free_parameter(fits):
+    record, small, _ = fits
+    n = measurement_count([record])
+    assert n == int(np.isfinite(record.measurements).sum())
+    assert bic(small, [record]) == pytest.approx(minus_two_log_likelihood(small, [record]) + len(small.free) * math.log(n))
+
+
+def test_likelihood_ratio_is_the_drop_and_its_chi_square_tail(fits):
+    record, *pair = fits
+    # the fits minimise the paper's weighted cost, not -2 log L: order them by the latter
+    worse, better = sorted(pair, key=lambda f: -minus_two_log_likelihood(f, [record]))
+    drop = minus_two_log_likelihood(worse, [record]) - minus_two_log_likelihood(better, [record])
+    test = likelihood_ratio(worse, better, [record], dof=4)
+    assert drop > 0 and test.statistic == pytest.approx(drop) and test.dof == 4
+    assert test.p_value == pytest.approx(math.exp(-drop / 2) * (1 + drop / 2), rel=1e-9)  # chi^2(4) tail
+    assert likelihood_ratio(better, worse, [record], dof=4).statistic == 0.0  # a worse fit counts as no gain
+    assert likelihood_ratio(better, worse, [record], dof=4).p_value == 1.0
