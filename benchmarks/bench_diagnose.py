@@ -2,6 +2,7 @@
 
     python benchmarks/bench_diagnose.py                    # every library effect once, then a clean log
     python benchmarks/bench_diagnose.py --effect actuator_lag --workers 2
+    python benchmarks/bench_diagnose.py --workers 2 --duration 120   # the 2-minute logs
     python benchmarks/bench_diagnose.py --false-alarms 40  # clean seeded logs: how often not 'adequate'
     python benchmarks/bench_diagnose.py --power 4          # each effect at 1, 1/2, 1/4, 1/8 of its size, seeds 1-4
     python benchmarks/bench_diagnose.py --random 100 --first 1000 --jobs 2 --out docs/diagnosis_random.json
@@ -48,18 +49,18 @@ def scaled_truth(effect: str | None, scale: float = 1.0) -> dict[str, float]:
     return {k: v if k == 'omega_wave' else scale * v for k, v in TRUTH.get(effect, {}).items()}
 
 
-def log(effect: str | None, seed: int, scale: float = 1.0):
+def log(effect: str | None, seed: int, scale: float = 1.0, duration: float = 30.0):
     base = PitchPlaneModel()
     autopilot = DepthAutopilot(base, base.parameter_vector())
     effects = [] if effect is None else [make_effect(effect, **({'omega': 2.0} if effect == 'periodic_disturbance' else {}))]
     truth = PitchPlaneModel(effects=effects)
     p = truth.parameter_vector(scaled_truth(effect, scale))
-    return simulate_closed_loop(truth, p, autopilot, 30.0, excitation=make_excitation('prbs', 0.03, 0.5, 1.0, seed=seed),
+    return simulate_closed_loop(truth, p, autopilot, duration, excitation=make_excitation('prbs', 0.03, 0.5, 1.0, seed=seed),
                                 noise_std=NOISE, seed=seed, depth_change_at=1.0).record
 
 
-def run(effect: str | None, seed: int, workers: int = 1) -> tuple[str, float]:
-    record = log(effect, seed)
+def run(effect: str | None, seed: int, workers: int = 1, duration: float = 30.0) -> tuple[str, float]:
+    record = log(effect, seed, duration=duration)
     t0 = time.perf_counter()
     d = diagnose(record, initial=dict(SEED_TRUE), estimator_options=OPTIONS, workers=workers)
     elapsed = time.perf_counter() - t0
@@ -77,6 +78,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument('--effect', choices=sorted(EFFECT_LIBRARY), help='one effect (default: each in turn, then a clean log)')
     parser.add_argument('--seed', type=int, default=3)
+    parser.add_argument('--duration', type=float, default=30.0, help='log length (s) of the per-effect logs')
     parser.add_argument('--workers', type=int, default=1, help='processes refitting candidates (vehicle-sysid diagnose uses 2)')
     parser.add_argument('--false-alarms', type=int, default=0, metavar='N', help='also diagnose N clean logs (seeds 100...)')
     parser.add_argument('--power', type=int, default=0, metavar='N',
@@ -95,7 +97,7 @@ def main() -> None:
         return
     times = []
     for effect in [args.effect] if args.effect else [*sorted(TRUTH), None]:
-        times.append(run(effect, args.seed, args.workers)[1])
+        times.append(run(effect, args.seed, args.workers, args.duration)[1])
     print(f'wall time per diagnosis: median {statistics.median(times):.1f} s, max {max(times):.1f} s')
     if args.false_alarms:
         verdicts = [run(None, 100 + k)[0] for k in range(args.false_alarms)]

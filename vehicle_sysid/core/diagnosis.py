@@ -417,28 +417,30 @@ def _screen_round(ctx: _Context, state: _Selection) -> list[Candidate]:
 
 def _retry_failed(ctx: _Context, state: _Selection, screened: list[Candidate], frees: dict[str, list[str]]) -> list[Candidate]:
     """Screens that failed or did not move, refitted from the effect's other starting points
-    (from the current fit and from the user's start) with a longer screen; the best refit
-    of each effect stands for it."""
+    with a longer screen: from the current fit, and where that fails (a fit bent to mimic
+    the effect can diverge with it) from the user's start; the best refit of each effect
+    stands for it."""
     longer = ctx.with_iterations(RETRY_LENGTH * ctx.screen_iterations)
-    warm_jobs, cold_jobs, owners = [], [], []
-    for cand in screened:
-        if cand.effect is None or not (cand.fit is None or cand.statistic < RETRY_BELOW):
-            continue
-        for start in cand.effect.starting_points:
-            effect_start = dict(zip(cand.effect.parameter_names, start))
-            warm_jobs.append((cand.effect, state.current, state.model, ctx.records, longer, frees[cand.name], ctx.weights,
-                              effect_start))
-            if ctx.cold_start is not None:
-                cold_jobs.append((cand.effect, state.model, {**state.earlier, **effect_start}, ctx.records, longer,
-                                  frees[cand.name], ctx.cold_start))
-            owners.append(cand)
-    warm = ctx.submit(_warm_refit, warm_jobs)
-    cold = ctx.submit(_cold_refit, cold_jobs) if cold_jobs else [None] * len(owners)
-    for cand, w, c in zip(owners, warm, cold):
+    jobs = [(cand, dict(zip(cand.effect.parameter_names, start))) for cand in screened
+            if cand.effect is not None and (cand.fit is None or cand.statistic < RETRY_BELOW)
+            for start in cand.effect.starting_points]
+    warm = ctx.submit(_warm_refit, [(c.effect, state.current, state.model, ctx.records, longer, frees[c.name], ctx.weights, start)
+                                    for c, start in jobs])
+    failed = []
+    for (cand, start), outcome in zip(jobs, warm):
+        fit = _result(outcome)[1]
         cand.retried = True
-        for fit in (_result(w)[1], _result(c)):
-            if isinstance(fit, FitResult) and (cand.fit is None or fit.cost < cand.cost):
+        if isinstance(fit, FitResult):
+            if cand.fit is None or fit.cost < cand.cost:
                 _judge(cand, fit, state.current, ctx.records)
+        elif ctx.cold_start is not None:
+            failed.append((cand, start))
+    cold = ctx.submit(_cold_refit, [(c.effect, state.model, {**state.earlier, **start}, ctx.records, longer, frees[c.name],
+                                     ctx.cold_start) for c, start in failed])
+    for (cand, _), outcome in zip(failed, cold):
+        fit = _result(outcome)
+        if isinstance(fit, FitResult) and (cand.fit is None or fit.cost < cand.cost):
+            _judge(cand, fit, state.current, ctx.records)
     return screened
 
 
