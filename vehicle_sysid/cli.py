@@ -331,12 +331,14 @@ def _diagnosis_json(d, model: PitchPlaneModel, elapsed: float) -> dict[str, Any]
         'effect': d.effect,
         'effects': [e.name for e in d.effects],
         'alternatives': d.alternatives,
+        'absorbed': {a.effect: {'r2': json_number(a.r2), 'shift_in_std': dict(zip(a.coefficients, a.shift))} for a in d.absorbed},
         'cost_before': json_number(d.before.cost),
         'cost_after': json_number(d.after.cost),
         'before': summary(d.before),
         'after': summary(d.after),
         'candidates': [{'name': c.name, 'round': c.round, 'statistic': json_number(c.statistic), 'p_value': json_number(c.p_value),
-                        'cost': json_number(c.cost), 'residual_correlation': json_number(c.residual_correlation), 'message': c.message}
+                        'cost': json_number(c.cost), 'residual_correlation': json_number(c.residual_correlation), 'message': c.message,
+                        'retried': c.retried}
                        for c in d.candidates],
         'coefficients_base': coefficients(d.base),
         'coefficients': coefficients(d.final),
