@@ -42,6 +42,7 @@ class ClosedLoopOptions:
     seed: int = 0
     priors_file: str = ''
     diagnose: bool = False
+    replay: bool = True
 
 
 def start_node(module: str, params: dict[str, object], log: Path, env: dict[str, str]) -> subprocess.Popen:
@@ -126,7 +127,7 @@ def format_running_table(history: list[dict], truth: dict[str, float]) -> str:
 
 
 def run_closed_loop(options: ClosedLoopOptions) -> tuple[list[dict], list[dict]]:
-    """Run live then replay; returns (live estimates, replay estimates)."""
+    """Run live then (``options.replay``) replay; returns (live estimates, replay estimates or [])."""
     out = Path(options.out)
     out.mkdir(parents=True, exist_ok=True)
     bag = out / 'closed_loop_bag'
@@ -169,6 +170,8 @@ def run_closed_loop(options: ClosedLoopOptions) -> tuple[list[dict], list[dict]]
     finally:
         for proc in reversed(procs):
             stop_process(proc)
+    if not options.replay:
+        return read_estimates(live_file), []
     replay = start_node('identifier', {'bag': str(bag), **identify, 'estimates_file': str(replay_file)},
                    out / 'replay.log', env)
     try:

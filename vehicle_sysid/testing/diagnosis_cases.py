@@ -20,7 +20,8 @@ user frees (all ten, or the added-mass group given at its true value), started u
   on clean logs ``clean`` or ``false_alarm`` (any effect named, or any verdict but
   ``adequate``: counted apart as ``unexplained_clean``);
   invisible effects are ``invisible`` whatever was said, unless something wrong
-  was named.
+  was named; ``error``: the diagnosis raised (its message kept); ``unflyable``: the
+  truth's own closed loop diverged (no log; left out of the rates).
 """
 
 from __future__ import annotations
@@ -46,7 +47,7 @@ from .vehicles import NPS_AUV_II, NPS_AUV_II_COEFFICIENTS
 
 __all__ = ['DiagnosisCase', 'CaseOutcome', 'random_case', 'judge_case', 'OUTCOMES']
 
-OUTCOMES = ('correct', 'wrong', 'missed', 'invisible', 'clean', 'false_alarm', 'unexplained_clean', 'error')
+OUTCOMES = ('correct', 'wrong', 'missed', 'invisible', 'clean', 'false_alarm', 'unexplained_clean', 'error', 'unflyable')
 SIX_FREE = tuple(n for n in COEFFICIENT_NAMES if n not in INERTIA_NAMES)
 
 
@@ -108,8 +109,13 @@ def random_case(seed: int, *, clean_probability: float = 0.25, two_probability: 
 
 
 def judge_case(case: DiagnosisCase, alpha: float = 0.05, workers: int = 1, log: GeneratedLog | None = None) -> CaseOutcome:
-    """Diagnose the case's log with the command line's defaults and score the answer."""
-    log = log or make_log(case.scenario)
+    """Diagnose the case's log with the command line's defaults and score the answer
+    (``unflyable``: the truth itself left its range, so there is no log to judge)."""
+    if log is None:
+        try:
+            log = make_log(case.scenario)
+        except SysidError as err:
+            return CaseOutcome(case.seed, 'unflyable', case.effect_names, {}, 'none', (), {}, 0.0, case.scenario.duration, str(err))
     model = PitchPlaneModel(case.scenario.vehicle)
     t0 = time.perf_counter()
     try:
@@ -189,9 +195,10 @@ def tally(outcomes: list[CaseOutcome]) -> dict[str, int]:
 
 def rates(outcomes: list[CaseOutcome]) -> dict[str, float]:
     """The issue's figures: correct (or honest alias) among visible-effect logs, wrong
-    among visible-effect logs, false alarms among clean logs."""
+    among them, false alarms among clean logs.  A diagnosis that raised counts against
+    the visible-effect logs (as neither correct nor wrong)."""
     counts = tally(outcomes)
-    visible = counts['correct'] + counts['wrong'] + counts['missed']
+    visible = counts['correct'] + counts['wrong'] + counts['missed'] + counts['error']
     clean = counts['clean'] + counts['false_alarm'] + counts['unexplained_clean']
     return {
         'correct_of_visible': counts['correct'] / visible if visible else math.nan,
