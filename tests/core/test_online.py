@@ -60,3 +60,53 @@ def test_the_horizon_forgets_old_windows():
     assert running.since == 10.0 and len(running.windows) == 2
     with pytest.raises(SysidError, match='horizon must be a positive number of seconds, got -1'):
         RunningEstimate(horizon=-1)
+
+
+def _shifted(record, t0):
+    return Record(record.time, record.elevator, record.pitch, record.depth, time_origin=t0)
+
+
+@pytest.fixture(scope='module')
+def changed_logs():
+    """20 s of the seed torpedo, then 20 s of it with M_de 30 % weaker (a damaged fin)."""
+    before = make_log(Scenario(duration=20.0, excitation='prbs', amplitude=0.03, unit=0.5, pitch_noise=5e-4, depth_noise=5e-3,
+                               depth_change_at=1.0, seed=21))
+    weaker = {**SEED_TRUE, 'M_de': 0.7 * SEED_TRUE['M_de']}
+    after = make_log(Scenario(coefficients=weaker, duration=20.0, excitation='prbs', amplitude=0.03, unit=0.5,
+                              pitch_noise=5e-4, depth_noise=5e-3, depth_change_at=1.0, seed=22))
+    return before, after
+
+
+def test_a_window_from_a_changed_vehicle_contradicts_the_running_estimate(changed_logs):
+    before, after = changed_logs
+    priors = {n: (1.1 * SEED_TRUE[n], 0.2 * abs(SEED_TRUE[n])) for n in ADDED_MASS}
+    fitter = WindowFitter(PitchPlaneModel(), dict(SEED_TRUE), priors=priors)
+    same = [fitter.fit(w) for w in _windows(before.record, step=5.0)]
+    # the same vehicle's windows agree with what came before them (the first has nothing to agree with)
+    assert same[0].agreement_p is None
+    assert all(f.agreement_p is not None and not f.contradicts for f in same[1:]), [f.agreement_p for f in same]
+    changed = [fitter.fit(_shifted(w, 20.0 + w.time_origin)) for w in _windows(after.record, step=5.0)]
+    assert changed[0].contradicts, changed[0].agreement_p
+    assert changed[0].agreement_statistic > 30
+
+
+def test_with_a_horizon_the_running_estimate_follows_the_change_within_20_s(changed_logs):
+    before, after = changed_logs
+    priors = {n: (1.1 * SEED_TRUE[n], 0.2 * abs(SEED_TRUE[n])) for n in ADDED_MASS}
+    model = PitchPlaneModel()
+    k = model.index('M_de')
+    remembering = WindowFitter(model, dict(SEED_TRUE), priors=priors)
+    forgetting = WindowFitter(model, dict(SEED_TRUE), priors=priors, horizon=10.0)
+    windows = [*_windows(before.record, step=5.0), *(_shifted(w, 20.0 + w.time_origin) for w in _windows(after.record, step=5.0))]
+    last = {}
+    for name, fitter in (('all', remembering), ('10 s', forgetting)):
+        fits = [fitter.fit(w) for w in windows]
+        last[name] = [f.running for f in fits if f.running is not None and f.running.converged][-1]
+    new = 0.7 * SEED_TRUE['M_de']
+    # 20 s after the change the 10-s horizon holds only the changed vehicle's data ...
+    follows = last['10 s']
+    assert abs(follows.values[k] - new) <= 3 * follows.std[k] and abs(follows.values[k] / new - 1) < 0.05
+    # ... while the estimate of all data sits between the two vehicles, far from the new one
+    stuck = last['all']
+    assert SEED_TRUE['M_de'] < stuck.values[k] < new or new < stuck.values[k] < SEED_TRUE['M_de']
+    assert abs(stuck.values[k] - new) > 3 * stuck.std[k]

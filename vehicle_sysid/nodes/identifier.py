@@ -45,7 +45,7 @@ from vehicle_sysid_msgs.msg import CoefficientEstimate, Diagnosis, ElevatorComma
 from ..core.coefficients import COEFFICIENT_NAMES
 from ..core.effects import EFFECT_LIBRARY
 from ..core.errors import SysidError
-from ..core.online import WindowFitter
+from ..core.online import CHANGE_P, WindowFitter
 from ..core.windowing import SampleWindows, Window
 from ..io import conversions
 from ..io.json_number import json_number
@@ -233,8 +233,13 @@ class IdentifierNode(Node):
                 self.windows.mark_used(window)
             else:
                 self.windows.mark_failed(window, 'not converged' if result is not None else message.split(':')[0][:60])
+        # does the window agree with the running estimate so far? (a changed vehicle does not)
+        agreement = self.fitter.agreement(window.record, result)
+        if agreement is not None and agreement[0] < CHANGE_P:
+            message = (f'{message}; contradicts the running estimate so far (LR {agreement[1]:.3g}, p {agreement[0]:.2g}): '
+                       'the vehicle may have changed')
         # the window's own estimate first: the running refit (all windows so far) takes longer
-        self.publish(window, result, message)
+        self.publish(window, result, message, agreement)
         running, running_why = self.fitter.fit_running(window.record, result)
         msg = self.running_message(window, running, running_why)
         if msg is not None:
@@ -308,14 +313,14 @@ class IdentifierNode(Node):
         samples = sum(w.n_measurements for w in self.fitter.running.windows)
         return self.estimate_message(window.start if since is None else since, window.end, samples, running, message)
 
-    def publish(self, window: Window, result: Any, message: str) -> None:
+    def publish(self, window: Window, result: Any, message: str, agreement: tuple[float, float] | None = None) -> None:
         msg = self.estimate_message(window.start, window.end, window.samples, result, message)
         self.pub.publish(msg)
         self.published += 1
         self.last_converged = bool(msg.converged)
-        self.append_to_file(msg)
+        self.append_to_file(msg, agreement=agreement)
         text = f'window {window.start:.2f}-{window.end:.2f} s: {"converged" if msg.converged else "not converged"} ({message}), cost {msg.cost:.3g}'
-        if msg.converged:
+        if msg.converged and not (agreement is not None and agreement[0] < CHANGE_P):
             self.get_logger().info(text)
         else:
             self.get_logger().warning(text)
@@ -351,7 +356,7 @@ class IdentifierNode(Node):
         effects = f' ({", ".join(msg.effects)})' if msg.effects else ''
         self.get_logger().info(f'window {window.start:.2f}-{window.end:.2f} s diagnosis: {msg.verdict}{effects} {msg.message}')
 
-    def append_to_file(self, msg: CoefficientEstimate, running: bool = False) -> None:
+    def append_to_file(self, msg: CoefficientEstimate, running: bool = False, agreement: tuple[float, float] | None = None) -> None:
         if self.estimates_handle is None:
             return
         doc = {
@@ -363,6 +368,8 @@ class IdentifierNode(Node):
         }
         if running:
             doc['running'] = True
+        if agreement is not None:
+            doc['agreement_p'], doc['agreement_statistic'] = json_number(agreement[0]), json_number(agreement[1])
         self.estimates_handle.write(json.dumps(doc) + '\n')
         self.estimates_handle.flush()
         os.fsync(self.estimates_handle.fileno())  # an estimate published is an estimate kept

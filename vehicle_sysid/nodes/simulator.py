@@ -49,6 +49,9 @@ class SimulatorNode(Node):
         seed = declare(self, 'seed', 0, 'noise seed')
         effects = declare(self, 'truth_effects', [''], 'effects the truth has and the identifier may lack, NAME=P1:V1,P2:V2')
         self.depth0 = declare(self, 'initial_depth', 0.0, 'initial depth (m)')
+        self.change_at = declare(self, 'change_at', 0.0, 'simulated seconds after the start at which `change` is applied (0: never)',
+                                 non_negative)
+        change = declare(self, 'change', '', "coefficients changed at change_at, 'NAME:VALUE,...' (e.g. a damaged fin: 'M_de:-0.0015')")
         self.lockstep = declare(self, 'lockstep', False, 'wait for the command answering each measurement before integrating (deterministic closed loop)')
         self.wait_subscribers = declare(self, 'wait_for_subscribers', 0, 'hold simulated time at 0 until the outputs (and /clock) have this many subscriptions in all (max 30 s)', non_negative)
         self.lockstep_timeout = declare(self, 'lockstep_timeout', 1.0, 'longest wall wait for that command (s)', positive)
@@ -60,6 +63,9 @@ class SimulatorNode(Node):
         self.model, self.p = load_model(vehicle_file, coefficients, truth_effects)
         for name, value in values.items():
             self.p[self.model.index(name)] = value
+        self.change = _parse_change(change, self.model.parameter_names)
+        if self.change and not self.change_at > 0:
+            raise ParameterError('change: give change_at > 0 (simulated seconds) for it to happen')
         op = trim(load_model(vehicle_file, coefficients)[0], self.p[: self.model.n_base_parameters])
         self.u = op.elevator
         self.x = self.model.initial_state([op.chi, op.theta, 0.0, self.depth0 / self.model.vehicle.length], op.elevator)
@@ -158,6 +164,11 @@ class SimulatorNode(Node):
         self.pub_applied.publish(applied)
         if self.pub_applied_f64 is not None:
             self.pub_applied_f64.publish(Float64(data=u))
+        if self.change and t - self.t0 >= self.change_at - 1e-9:
+            for name, value in self.change.items():
+                self.p[self.model.index(name)] = value
+            self.get_logger().warning(f'truth changed at {t:.2f} s: ' + ', '.join(f'{n} = {v:g}' for n, v in self.change.items()))
+            self.change = {}
         try:
             seg = simulate(self.model, self.p, np.array([t, t + self.dt]), np.array([u, u]), self.x, max_step=self.dt)
             self.x = seg.states[-1]
@@ -171,6 +182,22 @@ class SimulatorNode(Node):
                 self.pub_clock.publish(Clock(clock=to_time_msg(self.t0 + self.k * self.dt)))
             self.get_logger().info(f'finished {self.duration:g} s of simulated time')
             self.finished = True
+
+
+def _parse_change(spec: str, names: tuple[str, ...]) -> dict[str, float]:
+    """'M_de:-0.0015,Z_de:-0.004' -> {name: value}, every name a parameter of the truth."""
+    change = {}
+    for item in filter(None, (part.strip() for part in spec.split(','))):
+        key, _, val = item.partition(':')
+        if key not in names:
+            raise ParameterError(f'change: {key!r} is not a parameter of the truth (it has {", ".join(names)})')
+        try:
+            change[key] = float(val)
+        except ValueError:
+            raise ParameterError(f'change: {item!r} is not NAME:NUMBER') from None
+        if not math.isfinite(change[key]):
+            raise ParameterError(f'change: {key} must be finite, got {val!r}')
+    return change
 
 
 def _parse_effects(specs: list[str]) -> tuple[list, dict[str, float]]:
