@@ -75,3 +75,38 @@ def test_window_arguments_are_validated():
         SampleWindows(length=0)
     with pytest.raises(ModelError, match='would skip data'):
         SampleWindows(length=1.0, step=2.0)
+
+
+def _stream(w, times, windows):
+    for t in times:
+        for kind in ('elevator', 'pitch', 'depth'):
+            w.add(kind, t, 0.0)
+            assert w.accounting()['balanced']
+        while w.due():
+            win = w.cut()
+            if win is None:
+                break
+            windows.append(win)
+
+
+def test_one_stamp_far_in_the_future_is_dropped_and_cuts_no_windows():
+    w, windows = SampleWindows(5.0, 1.0, 20, 0.5), []
+    _stream(w, [k * 0.05 for k in range(100)], windows)
+    before = len(windows)
+    w.add('pitch', 1e5, 0.0)  # a clock glitch: 28 hours ahead
+    _stream(w, [5.0 + k * 0.05 for k in range(100)], windows)
+    assert w.accounting()['dropped'] == {'stamp far ahead of the stream': 1}
+    assert len(windows) - before == 5  # the windows ending at 5 ... 9 s, as without the glitch
+    assert all(win.ok for win in windows) and w.epochs == 0
+
+
+def test_a_real_jump_forward_is_followed_without_a_window_per_empty_step():
+    w, windows = SampleWindows(5.0, 1.0, 20, 0.5), []
+    _stream(w, [k * 0.05 for k in range(120)], windows)
+    _stream(w, [86400.0 + k * 0.05 for k in range(120)], windows)  # the recording resumes a day later
+    assert len(windows) < 20  # not 86 400 empty ones
+    late = [win for win in windows if win.start >= 86400.0 - 1e-6]
+    assert late and all(win.ok for win in late)
+    w.flush()
+    account = w.accounting()
+    assert account['balanced'] and 'stamp far ahead of the stream' not in account['dropped']

@@ -12,6 +12,13 @@ a later window uses them) when it has fewer than ``min_samples`` measurements, a
 longer than ``max_gap`` between measurements, or no elevator command at its start.  A
 stamp more than ``max_gap`` older than the newest (time jumped backwards, e.g. a bag
 replayed in a loop) starts a new epoch: the buffer is flushed, never mixed across the jump.
+
+A stamp more than ``max_jump`` ahead of the newest is held back, not believed at once:
+if the next sample lies near it too, the stream really jumped (a pause in a recording)
+and it is taken; if the next sample is back near the old newest, it was one bad stamp
+(a clock glitch, a hostile publisher) and it is dropped as ``stamp far ahead of the
+stream``.  Windows that would hold no sample at all (across a real jump) are skipped,
+not cut: a jump of a day must not make tens of thousands of empty windows.
 """
 
 from __future__ import annotations
@@ -50,8 +57,10 @@ class Window:
 class SampleWindows:
     """Buffer of samples cut into overlapping windows (module docstring)."""
 
-    def __init__(self, length: float = 5.0, step: float = 1.0, min_samples: int = 20, max_gap: float = 0.5) -> None:
-        for name, value in (('length', length), ('step', step), ('max_gap', max_gap)):
+    def __init__(self, length: float = 5.0, step: float = 1.0, min_samples: int = 20, max_gap: float = 0.5,
+                 max_jump: float | None = None) -> None:
+        max_jump = length if max_jump is None else max_jump
+        for name, value in (('length', length), ('step', step), ('max_gap', max_gap), ('max_jump', max_jump)):
             if not (isinstance(value, (int, float)) and value > 0 and math.isfinite(value)):
                 msg = f'window {name} must be a positive number of seconds, got {value!r}'
                 raise ModelError(msg)
@@ -62,6 +71,8 @@ class SampleWindows:
             msg = f'window step ({step} s) longer than the window ({length} s) would skip data'
             raise ModelError(msg)
         self.length, self.step, self.min_samples, self.max_gap = float(length), float(step), min_samples, float(max_gap)
+        self.max_jump = float(max_jump)
+        self._held: tuple[str, float, float] | None = None  # a sample far ahead of the stream, not yet believed
         self.received: Counter[str] = Counter()
         self.used: Counter[str] = Counter()
         self.dropped: Counter[str] = Counter()
@@ -83,6 +94,19 @@ class SampleWindows:
         self.received[kind] += 1
         if not (math.isfinite(stamp) and math.isfinite(value)):
             return self._drop_now('not finite')
+        if self._held is not None:
+            held, self._held = self._held, None
+            if abs(stamp - held[1]) <= self.max_jump:
+                self._accept(*held)  # the stream did jump: the held sample was the first after it
+            else:
+                self._drop_now('stamp far ahead of the stream')
+        if math.isfinite(self._newest) and stamp > self._newest + self.max_jump:
+            self._held = (kind, stamp, value)
+            return None
+        return self._accept(kind, stamp, value)
+
+    def _accept(self, kind: str, stamp: float, value: float) -> str | None:
+        """Buffer a sample (or drop it: out of order, duplicate); a stamp far behind starts a new epoch."""
         buf = self._buf[kind]
         if stamp < self._newest - self.max_gap:
             self._new_epoch('time jumped backwards')
@@ -105,6 +129,9 @@ class SampleWindows:
         return reason
 
     def _new_epoch(self, reason: str) -> None:
+        if self._held is not None:
+            self._held = None
+            self.dropped[f'flushed: {reason}'] += 1
         for kind in KINDS:
             for _, _, sid in self._buf[kind]:
                 self._retire(kind, sid, f'flushed: {reason}')
@@ -135,6 +162,9 @@ class SampleWindows:
         """The next window if its end has passed, else None."""
         if not self.due():
             return None
+        self._skip_empty()
+        if not self.due():
+            return None  # the first window with data has not ended yet
         end = self._next_end
         start = end - self.length
         self._next_end = end + self.step
@@ -164,6 +194,13 @@ class SampleWindows:
         self._expire(start + self.step)
         n = sum(len(g) for g in ids[1:])
         return Window(start, end, record, reason, n, tuple(ids))
+
+    def _skip_empty(self) -> None:
+        """Move the next window's end forward, in whole steps, until the window holds a sample."""
+        start = self._next_end - self.length
+        first = min((t for b in self._buf.values() for t, _, _ in b if t >= start - 1e-9), default=None)
+        if first is not None and first > self._next_end + 1e-9:
+            self._next_end += math.ceil((first - self._next_end) / self.step - 1e-9) * self.step
 
     def _check(self, series: dict[str, tuple[np.ndarray, np.ndarray]], start: float) -> str:
         et = series['elevator'][0]
@@ -207,6 +244,9 @@ class SampleWindows:
 
     def flush(self, reason: str = 'pending at shutdown') -> None:
         """Retire everything buffered (used if it was in a fitted window)."""
+        if self._held is not None:
+            self._held = None
+            self.dropped[reason] += 1
         for kind in KINDS:
             for _, _, sid in self._buf[kind]:
                 self._retire(kind, sid, reason)
@@ -215,7 +255,7 @@ class SampleWindows:
 
     @property
     def buffered(self) -> int:
-        return sum(len(b) for b in self._buf.values())
+        return sum(len(b) for b in self._buf.values()) + (self._held is not None)
 
     def accounting(self) -> dict[str, object]:
         received = sum(self.received.values())
