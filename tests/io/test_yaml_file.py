@@ -34,3 +34,38 @@ def test_coefficient_file_rejects_unknown_names(tmp_path):
     path.write_text('Z_w: -0.03\nZ_x: 1\n')
     with pytest.raises(ReaderError, match="unknown coefficient 'Z_x'"):
         read_coefficients(path, ('Z_w',))
+
+
+def test_yaml_aliases_are_refused_before_anything_expands(tmp_path):
+    bomb = 'a: &a ["x","x","x","x","x","x","x","x","x"]\n' + ''.join(
+        f'{chr(98 + k)}: &{chr(98 + k)} [*{chr(97 + k)},*{chr(97 + k)},*{chr(97 + k)},*{chr(97 + k)},*{chr(97 + k)},*{chr(97 + k)}]\n'
+        for k in range(8)) + 'm: *i\n'
+    path = tmp_path / 'bomb.yaml'
+    path.write_text(bomb)
+    with pytest.raises(ReaderError, match=r'bomb.yaml: not valid YAML at line 2: YAML aliases \(\*a\) are not accepted$'):
+        read_vehicle(path)
+
+
+def test_scientific_notation_without_a_dot_is_a_number(tmp_path):
+    path = tmp_path / 'coefficients.yaml'
+    path.write_text('Z_w: -3e-2\nM_de: -2.2E-3\nZ_de: 6e+0\n')
+    assert read_coefficients(path, ('Z_w', 'M_de', 'Z_de')) == {'Z_w': -0.03, 'M_de': -0.0022, 'Z_de': 6.0}
+
+
+def test_a_key_given_twice_is_refused_not_silently_overwritten(tmp_path):
+    path = tmp_path / 'coefficients.yaml'
+    path.write_text('Z_w: -0.03\nZ_w: -0.05\n')
+    with pytest.raises(ReaderError, match=r"not valid YAML at line 2: key 'Z_w' given twice"):
+        read_coefficients(path, ('Z_w',))
+
+
+def test_huge_values_are_quoted_short_and_huge_integers_are_not_numbers(tmp_path):
+    path = tmp_path / 'vehicle.yaml'
+    path.write_text('m: 0.01489\nIy: 0.00104\nxg: -0.02\nzg: 0.002\nW: 0.04\nB: 0.04\nGamma: 4.1\nlength: ' + '9' * 400 + '\n')
+    with pytest.raises(ReaderError, match=r"vehicle key 'length' must be a finite number, got 9+\.\.\.9+$") as info:
+        read_vehicle(path)
+    assert len(str(info.value)) < 200
+    path.write_text('Z_w: "' + 'x' * 100_000 + '"\n')
+    with pytest.raises(ReaderError, match='must be a number') as info:
+        read_coefficients(path, ('Z_w',))
+    assert len(str(info.value)) < 200

@@ -21,6 +21,7 @@ length    l                   m
 from __future__ import annotations
 
 import math
+import reprlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping
@@ -54,7 +55,7 @@ class Vehicle:
         for key in NONDIMENSIONAL_KEYS:
             value = getattr(self, key)
             if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
-                msg = f'vehicle value {key!r} must be a finite number, got {value!r}'
+                msg = f'vehicle value {key!r} must be a finite number, got {reprlib.repr(value)}'
                 raise VehicleError(msg)
         for key in ('m', 'Iy', 'Gamma', 'length'):
             if getattr(self, key) <= 0:
@@ -79,6 +80,14 @@ SEED_TORPEDO = Vehicle(
     length=STANDARD_GRAVITY * 0.01489 / 0.04089,
     name='seed torpedo',
 )
+
+
+def _finite(value: int | float) -> bool:
+    """A finite float, also for an integer too large for one (a 400-digit YAML integer)."""
+    try:
+        return math.isfinite(float(value))
+    except OverflowError:
+        return False
 
 
 def vehicle_from_mapping(values: Mapping[str, Any], source: str = 'vehicle') -> Vehicle:
@@ -116,8 +125,8 @@ def vehicle_from_mapping(values: Mapping[str, Any], source: str = 'vehicle') -> 
     numbers: dict[str, float] = {}
     for key in expected:
         value = values[key]
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(float(value)):
-            msg = f'{source}: vehicle key {key!r} must be a finite number, got {value!r}'
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not _finite(value):
+            msg = f'{source}: vehicle key {key!r} must be a finite number, got {reprlib.repr(value)}'
             raise VehicleError(msg)
         numbers[key] = float(value)
     name = str(values.get('name', Path(source).stem if source != 'vehicle' else 'vehicle'))

@@ -106,16 +106,18 @@ class BagContents:
 
 
 def _read_metadata(path: Path) -> dict:
-    import yaml
+    from .yaml_file import load_yaml_text
 
     meta = path / 'metadata.yaml'
     try:
-        data = yaml.safe_load(meta.read_text(encoding='utf-8'))
+        data = load_yaml_text(meta.read_text(encoding='utf-8'), str(meta))
         info = data['rosbag2_bagfile_information']
         return info
     except FileNotFoundError:
         raise
-    except (yaml.YAMLError, KeyError, TypeError, UnicodeDecodeError, RecursionError) as err:
+    except ReaderError as err:
+        raise ReaderError(f'{meta}: not a rosbag2 metadata file ({err})') from err
+    except (KeyError, TypeError, UnicodeDecodeError) as err:
         msg = f'{meta}: not a rosbag2 metadata file ({type(err).__name__})'
         raise ReaderError(msg) from err
 
