@@ -102,3 +102,13 @@ def test_sensitivities_need_kept_stages_at_one_parameter_vector(model, p_true):
     kept = [simulate(model, q, TIMES, ELEVATOR, x0, keep_stages=True) for q in (p_true, other)]
     with pytest.raises(DataError, match='different parameters'):
         with_sensitivities(model, kept)
+
+
+def test_a_huge_gap_between_rows_is_refused_before_any_memory_is_taken(model, p_true):
+    from vehicle_sysid.core.errors import DataError
+    from vehicle_sysid.core.simulation import simulate
+
+    times = np.concatenate([np.arange(0.0, 5.0, 0.05), 1e6 + np.arange(0.0, 5.0, 0.05)])
+    with pytest.raises(DataError, match=r'would take 2e\+07 RK4 steps of 0.05 s, more than 1e\+07; the longest gap between '
+                                        r'rows is 999995 s \(rows 100-101 of 200\): cut the log there'):
+        simulate(model, p_true, times, np.zeros(times.size), model.initial_state([0.0, 0.0, 0.0, 0.0], 0.0))

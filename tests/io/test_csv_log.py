@@ -51,3 +51,16 @@ def test_binary_file_is_not_text(tmp_path):
     path.write_bytes(b'time,elevator,pitch,depth\n\xff\xfe\x00')
     with pytest.raises(ReaderError, match='not UTF-8 text'):
         read_csv_log(path)
+
+
+def test_an_excel_utf8_csv_with_a_byte_order_mark_reads(tmp_path):
+    path = tmp_path / 'excel.csv'
+    path.write_bytes('\ufefftime,elevator,pitch,depth\n0,0.01,0.0,1.0\n0.05,0.01,0.0,1.0\n'.encode('utf-8'))
+    assert len(read_csv_log(path)) == 2
+
+
+def test_a_column_given_twice_is_refused_naming_both(tmp_path):
+    path = tmp_path / 'twice.csv'
+    path.write_text('time,elevator,pitch,depth,pitch\n0,0.01,0.0,1.0,0.5\n0.05,0.01,0.0,1.0,0.5\n')
+    with pytest.raises(ReaderError, match=r'column\(s\) given twice: pitch \(columns 3, 5\); keep one'):
+        read_csv_log(path)

@@ -91,9 +91,24 @@ class Trajectory:
         return {**self.__dict__, '_path': None}
 
 
+#: Most RK4 steps one simulation may take (10^7: 139 hours at 0.05 s, about 1 GB of
+#: states and sensitivities); beyond, a gap between rows is refused rather than bridged.
+MAX_STEPS = 10_000_000
+#: A row spacing this many times the median one is named as "a gap" in that refusal.
+GAP_FACTOR = 10
+
+
 def _grid_steps(times: np.ndarray, max_step: float) -> np.ndarray:
     spans = np.diff(times)
-    return np.maximum(1, np.ceil(spans / max_step - 1e-9)).astype(int)
+    steps = np.maximum(1, np.ceil(spans / max_step - 1e-9))
+    if float(steps.sum()) > MAX_STEPS:
+        k = int(np.argmax(spans))
+        gap = f'; the longest gap between rows is {spans[k]:.6g} s (rows {k + 1}-{k + 2} of {times.size})' \
+            if spans[k] > GAP_FACTOR * float(np.median(spans)) else ''
+        msg = (f'{times[-1] - times[0]:.6g} s of record would take {steps.sum():.3g} RK4 steps of {max_step:g} s, more than '
+               f'{MAX_STEPS:.0e}{gap}: cut the log there (or into shorter parts) and fit the parts together')
+        raise DataError(msg)
+    return steps.astype(int)
 
 
 def _check_inputs(model: PitchPlaneModel, times: np.ndarray, elevator: np.ndarray, x0: np.ndarray, max_step: float) -> None:

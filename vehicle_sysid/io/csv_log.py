@@ -32,7 +32,7 @@ def read_csv_log(path: str | Path) -> Record:
     """
     path = Path(path)
     try:
-        handle = path.open(newline='', encoding='utf-8')
+        handle = path.open(newline='', encoding='utf-8-sig')  # -sig: Excel's "CSV UTF-8" starts with a BOM
     except FileNotFoundError as err:
         msg = f'{path}: no such file'
         raise ReaderError(msg) from err
@@ -51,6 +51,11 @@ def read_csv_log(path: str | Path) -> Record:
             missing = [c for c in REQUIRED_COLUMNS if c not in names]
             if missing:
                 msg = f'{path}: missing column(s) {", ".join(missing)} (header has {", ".join(h.strip() for h in header) or "nothing"})'
+                raise ReaderError(msg)
+            twice = [c for c in REQUIRED_COLUMNS if names.count(c) > 1]
+            if twice:
+                where = ', '.join(f'{c} (columns {", ".join(str(i + 1) for i, n in enumerate(names) if n == c)})' for c in twice)
+                msg = f'{path}: column(s) given twice: {where}; keep one'
                 raise ReaderError(msg)
             cols = {c: names.index(c) for c in REQUIRED_COLUMNS}
             data: dict[str, list[float]] = {c: [] for c in REQUIRED_COLUMNS}
