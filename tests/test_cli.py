@@ -69,6 +69,13 @@ def test_reproduce_table1_prints_the_table(tmp_path):
     ('time,elevator,pitch,depth\n0,0,x,0\n', ['fit', 'bad.csv'], "ERROR: bad.csv: line 2: pitch is not a number: 'x'"),
     ('time,elevator,pitch,depth\n0,0,0,0\n0.1,0,0,0\n', ['fit', 'bad.csv'], 'ERROR: 4 measured values for 14 free parameters'),
     (None, ['fit', 'missing.csv', '--free', 'Z_x'], 'ERROR: missing.csv: no such file'),
+    (None, ['diagnose', 'missing.csv', '--segment', '-5'], 'ERROR: --segment must be seconds > 0, or 0 for the whole log, got -5.0'),
+    (None, ['diagnose', 'missing.csv', '--segment', 'nan'], 'ERROR: --segment must be seconds > 0, or 0 for the whole log, got nan'),
+    (None, ['diagnose', 'missing.csv', '--workers', '300'], 'ERROR: --workers must be from 1 to 32, got 300'),
+    (None, ['simulate', 'out.csv', '--sample-every', '0'], 'ERROR: --sample-every must be an integer >= 1'),
+    (None, ['simulate', 'out.csv', '--decimals', '-3'], 'ERROR: --decimals must be >= 0, got -3'),
+    (None, ['simulate', 'out.csv', '--pitch-noise', 'nan'], 'ERROR: --pitch-noise must be a finite standard deviation >= 0, got nan'),
+    (None, ['simulate', 'out.csv', '--seed', '-1'], 'ERROR: --seed must be >= 0, got -1'),
 ])
 def test_bad_input_gets_one_error_line_and_no_traceback(tmp_path, setup, args, message):
     if setup is not None:

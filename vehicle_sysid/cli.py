@@ -248,6 +248,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     autopilot = DepthAutopilot(model, p)
     if not (args.duration > 0 and math.isfinite(args.duration)):
         raise SysidError(f'--duration must be positive seconds, got {args.duration}')
+    _check_simulate_options(args)
     run = simulate_closed_loop(model, p, autopilot, args.duration, depth_change=args.depth_change,
                                noise_std=(args.pitch_noise, args.depth_noise), sample_every=args.sample_every,
                                decimals=args.decimals, seed=args.seed)
@@ -256,9 +257,30 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _check_simulate_options(args: argparse.Namespace) -> None:
+    """Name the first bad option of ``simulate`` (argparse only checks the types)."""
+    for flag, value in (('--pitch-noise', args.pitch_noise), ('--depth-noise', args.depth_noise)):
+        if not (value >= 0 and math.isfinite(value)):
+            raise SysidError(f'{flag} must be a finite standard deviation >= 0, got {value}')
+    if args.sample_every < 1:
+        raise SysidError(f'--sample-every must be an integer >= 1 (every n-th row measured), got {args.sample_every}')
+    if args.decimals < 0:
+        raise SysidError(f'--decimals must be >= 0, got {args.decimals}')
+    if args.seed < 0:
+        raise SysidError(f'--seed must be >= 0, got {args.seed}')
+
+
+#: Most diagnosis worker processes (each forks this process).
+MAX_WORKERS = 32
+
+
 def cmd_diagnose(args: argparse.Namespace) -> int:
     from .core.diagnosis import diagnose
 
+    if not (args.segment >= 0 and math.isfinite(args.segment)):
+        raise SysidError(f'--segment must be seconds > 0, or 0 for the whole log, got {args.segment}')
+    if not 1 <= args.workers <= MAX_WORKERS:
+        raise SysidError(f'--workers must be from 1 to {MAX_WORKERS}, got {args.workers}')
     vehicle = _vehicle(args.vehicle)
     model = PitchPlaneModel(vehicle)
     record = load_log(args.log, args)
