@@ -93,9 +93,10 @@ def test_one_stamp_far_in_the_future_is_dropped_and_cuts_no_windows():
     w, windows = SampleWindows(5.0, 1.0, 20, 0.5), []
     _stream(w, [k * 0.05 for k in range(100)], windows)
     before = len(windows)
-    w.add('pitch', 1e5, 0.0)  # a clock glitch: 28 hours ahead
+    for kind in ('elevator', 'pitch', 'depth'):
+        w.add(kind, 1e5, 0.0)  # one message with a clock glitch: 28 hours ahead
     _stream(w, [5.0 + k * 0.05 for k in range(100)], windows)
-    assert w.accounting()['dropped'] == {'stamp far ahead of the stream': 1}
+    assert w.accounting()['dropped'] == {'stamp far ahead of the stream': 3}
     assert len(windows) - before == 5  # the windows ending at 5 ... 9 s, as without the glitch
     assert all(win.ok for win in windows) and w.epochs == 0
 

@@ -109,3 +109,28 @@ def test_faults_are_counted_and_no_estimate_mixes_data_across_a_gap(nodes, tmp_p
     used = int(re.search(r"'used': (\d+)", text).group(1))
     assert used > 0  # the samples of converged windows (a flood makes some windows skip: counted above)
     assert "flushed: time jumped backwards" in text
+
+
+def test_one_message_stamped_a_day_ahead_is_dropped_and_does_not_flood_the_estimates(nodes, tmp_path, model, p_true, autopilot,
+                                                                                   publisher):
+    send, wait_for_identifier = publisher
+    rec = simulate_closed_loop(model, p_true, autopilot, 10.0, excitation=make_excitation('prbs', 0.03, 0.5, 1.0, seed=1)).record
+    est_file = tmp_path / 'est.jsonl'
+    ident = nodes.start('identifier', window=3.0, step=1.5, estimates_file=str(est_file))
+    wait_for_identifier()
+    base = 500.0
+    for k, (t, u, p, d) in enumerate(zip(rec.time, rec.elevator, rec.pitch, rec.depth)):
+        send(base + t, u, p, d)
+        if k == 60:
+            send(base + t + 86400.0, u, p, d)  # a clock glitch
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline and len(read_estimates(est_file)) < 5:
+        send.spin(0.2)
+    send.spin(2.0)
+    assert nodes.stop(ident) == 0
+    estimates = read_estimates(est_file)
+    assert 4 <= len(estimates) <= 6, len(estimates)  # windows ending at 3, 4.5, ... 9 s: nothing across the day
+    assert all(e['window_end'] < base + 11.0 for e in estimates)
+    text = re.search(r"samples: (\{.*\}); windows", nodes.log(ident)).group(1)
+    assert "'balanced': True" in text and "'stamp far ahead of the stream': 3" in text
+    assert 'time jumped backwards' not in text

@@ -13,11 +13,11 @@ longer than ``max_gap`` between measurements, or no elevator command at its star
 stamp more than ``max_gap`` older than the newest (time jumped backwards, e.g. a bag
 replayed in a loop) starts a new epoch: the buffer is flushed, never mixed across the jump.
 
-A stamp more than ``max_jump`` ahead of the newest is held back, not believed at once:
-if the next sample lies near it too, the stream really jumped (a pause in a recording)
-and it is taken; if the next sample is back near the old newest, it was one bad stamp
-(a clock glitch, a hostile publisher) and it is dropped as ``stamp far ahead of the
-stream``.  Windows that would hold no sample at all (across a real jump) are skipped,
+A stamp more than ``max_jump`` ahead of the newest is held back, not believed at once
+(with the other samples of its stamp): if the next later sample follows it within
+``max_jump``, the stream really jumped (a pause in a recording) and they are taken; if
+the next sample is elsewhere (back near the old newest), it was one bad stamp (a clock
+glitch, a hostile publisher) and they are dropped as ``stamp far ahead of the stream``.  Windows that would hold no sample at all (across a real jump) are skipped,
 not cut: a jump of a day must not make tens of thousands of empty windows.
 """
 
@@ -72,7 +72,7 @@ class SampleWindows:
             raise ModelError(msg)
         self.length, self.step, self.min_samples, self.max_gap = float(length), float(step), min_samples, float(max_gap)
         self.max_jump = float(max_jump)
-        self._held: tuple[str, float, float] | None = None  # a sample far ahead of the stream, not yet believed
+        self._held: list[tuple[str, float, float]] = []  # samples far ahead of the stream, not yet believed
         self.received: Counter[str] = Counter()
         self.used: Counter[str] = Counter()
         self.dropped: Counter[str] = Counter()
@@ -94,14 +94,19 @@ class SampleWindows:
         self.received[kind] += 1
         if not (math.isfinite(stamp) and math.isfinite(value)):
             return self._drop_now('not finite')
-        if self._held is not None:
-            held, self._held = self._held, None
-            if abs(stamp - held[1]) <= self.max_jump:
-                self._accept(*held)  # the stream did jump: the held sample was the first after it
+        if self._held:
+            held_stamp = self._held[0][1]
+            if abs(stamp - held_stamp) <= 1e-9:
+                self._held.append((kind, stamp, value))  # the rest of the same message
+                return None
+            held, self._held = self._held, []
+            if held_stamp < stamp <= held_stamp + self.max_jump:
+                for sample in held:  # the stream did jump: the held samples were the first after it
+                    self._accept(*sample)
             else:
-                self._drop_now('stamp far ahead of the stream')
+                self.dropped['stamp far ahead of the stream'] += len(held)
         if math.isfinite(self._newest) and stamp > self._newest + self.max_jump:
-            self._held = (kind, stamp, value)
+            self._held = [(kind, stamp, value)]
             return None
         return self._accept(kind, stamp, value)
 
@@ -129,9 +134,9 @@ class SampleWindows:
         return reason
 
     def _new_epoch(self, reason: str) -> None:
-        if self._held is not None:
-            self._held = None
-            self.dropped[f'flushed: {reason}'] += 1
+        if self._held:
+            self.dropped[f'flushed: {reason}'] += len(self._held)
+            self._held = []
         for kind in KINDS:
             for _, _, sid in self._buf[kind]:
                 self._retire(kind, sid, f'flushed: {reason}')
@@ -244,9 +249,9 @@ class SampleWindows:
 
     def flush(self, reason: str = 'pending at shutdown') -> None:
         """Retire everything buffered (used if it was in a fitted window)."""
-        if self._held is not None:
-            self._held = None
-            self.dropped[reason] += 1
+        if self._held:
+            self.dropped[reason] += len(self._held)
+            self._held = []
         for kind in KINDS:
             for _, _, sid in self._buf[kind]:
                 self._retire(kind, sid, reason)
@@ -255,7 +260,7 @@ class SampleWindows:
 
     @property
     def buffered(self) -> int:
-        return sum(len(b) for b in self._buf.values()) + (self._held is not None)
+        return sum(len(b) for b in self._buf.values()) + len(self._held)
 
     def accounting(self) -> dict[str, object]:
         received = sum(self.received.values())
