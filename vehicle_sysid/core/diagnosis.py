@@ -39,8 +39,11 @@
    (the effects found significant are still listed, but no effect is named).
 
 The periodic disturbance is tried from the spectral peak of each output's residual
-(located on a zero-padded transform) and the better fit kept; its frequency is refined
-with its amplitudes.
+(located on a zero-padded transform) and from the frequency at which its amplitudes,
+through the fitted vehicle's linearised response, would explain the most of the
+residual (:func:`~vehicle_sysid.core.effect_directions.periodic_frequency`, a matched
+filter on a grid at a quarter of the record's frequency resolution); the best fit is
+kept, and its frequency is refined with its amplitudes.
 """
 
 from __future__ import annotations
@@ -55,7 +58,7 @@ import numpy as np
 from scipy.special import chdtri  # inverse chi-square survival function (scipy.stats takes 1 s to import)
 
 from .effect_base import Effect
-from .effect_directions import BIAS_LIMIT, Absorption, absorption, residual_correlation
+from .effect_directions import BIAS_LIMIT, Absorption, absorption, periodic_frequency, residual_correlation
 from .effects import EFFECT_LIBRARY, make_effect
 from .errors import DataError, ModelError, SimulationDiverged, SysidError
 from .estimation import FitResult, OutputErrorEstimator, paper_weights
@@ -391,7 +394,7 @@ def _fit_base(ctx: _Context, initial: Mapping[str, float] | None) -> _Selection:
 
 def _screen_round(ctx: _Context, state: _Selection) -> list[Candidate]:
     """Every candidate effect refitted briefly (warm and from the user's start), failed screens retried."""
-    effects = _candidate_effects(ctx.pool, state.summary, {e.name for e in state.chosen})
+    effects = _candidate_effects(ctx.pool, state.summary, {e.name for e in state.chosen}, _scanned_frequency(ctx, state))
     # what was free in the current fit stays free, and each effect's parameters join it
     kept = [n for n in state.current.free if n in state.model.parameter_names]
     frees = [[*kept, *e.parameter_names] for e in effects]
@@ -551,18 +554,41 @@ def _result(outcome):
     return outcome.result() if isinstance(outcome, Future) else outcome
 
 
-def _candidate_effects(pool: Sequence[str | Effect], summary: Summary | None, used: set[str]) -> list[Effect]:
+def _candidate_effects(pool: Sequence[str | Effect], summary: Summary | None, used: set[str],
+                       scanned: Sequence[float] = ()) -> list[Effect]:
     """The effects to try: library names made into effects, the periodic disturbance once
-    per output's spectral peak (the better fit stands for the effect), chosen ones left out."""
+    per output's spectral peak and per ``scanned`` frequency (the best fit stands for the
+    effect), chosen ones left out."""
     effects: list[Effect] = []
     for spec in pool:
         if isinstance(spec, Effect):
             effects.append(spec)
         elif spec == 'periodic_disturbance':
-            effects.extend(make_effect(spec, omega=w) for w in _peak_omegas(summary))
+            starts = _peak_omegas(summary)
+            starts += [w for w in scanned if all(abs(w - v) > 0.05 * v for v in starts)]
+            effects.extend(make_effect(spec, omega=w) for w in starts)
         else:
             effects.append(make_effect(spec))
     return [e for e in effects if e.name not in used]
+
+
+def _scanned_frequency(ctx: _Context, state: _Selection) -> list[float]:
+    """The periodic disturbance's best frequency by the matched filter
+    (:func:`~vehicle_sysid.core.effect_directions.periodic_frequency`) on a grid from one
+    period per record to the measurements' Nyquist rate (at most 10 rad/s), spaced at a
+    quarter of the record's frequency resolution 2 pi / T; none when it is not a candidate."""
+    if 'periodic_disturbance' not in ctx.pool or any(e.name == 'periodic_disturbance' for e in state.chosen):
+        return []
+    spacing = min(float(np.median(np.diff(r.time[np.isfinite(r.measurements).any(axis=1)]))) for r in ctx.records)
+    low, high = 2 * math.pi / ctx.duration, min(math.pi / spacing, 10.0)
+    if not high > low:
+        return []
+    grid = np.arange(low, high, 0.5 * math.pi / ctx.duration)
+    try:
+        omega, _ = periodic_frequency(state.model, state.current, ctx.records, ctx.weights, grid)
+    except SysidError:
+        return []
+    return [omega]
 
 
 def _contenders(candidates: list[Candidate], current_bic: float) -> list[Candidate]:

@@ -7,6 +7,14 @@ forward sensitivity equations).  For an effect added to the model:
 * :func:`residual_correlation` -- the largest |correlation| of the fit's weighted
   residual with an effect column after projecting off the columns of the free
   parameters: how much of what the fit left over the effect could explain.
+* :func:`periodic_frequency` -- the angular frequency at which a periodic heave force and
+  pitch moment would explain the most of the fit's residual: a matched filter through
+  the vehicle's linearised response (transfer functions at the fitted trim; the
+  transient each segment's start adds lies in its initial-state columns, which are
+  projected off with the coefficients').  The residual's spectral peak misses a slow
+  wave that segments with their own initial states flatten; this scan does not, and is
+  cheap enough for a grid fine enough (half the record's frequency resolution) not to
+  step over a sharp peak.
 * :func:`absorption` -- each effect column regressed on the free parameters' columns
   (coefficients and initial states): J_e = sum_k beta_k J_k + rest.  An effect of size s
   changes the best fit's coefficients by beta_k s and the cost only by |rest|^2 s^2 / sigma^2
@@ -32,7 +40,7 @@ from .model import PitchPlaneModel
 from .record import Record
 from .simulation import InputSignal, simulate_with_sensitivities
 
-__all__ = ['Absorption', 'absorption', 'residual_correlation', 'BIAS_LIMIT']
+__all__ = ['Absorption', 'absorption', 'periodic_frequency', 'residual_correlation', 'BIAS_LIMIT']
 
 #: An effect is absorbed when a size of it that the likelihood cannot detect moves a
 #: free coefficient by more than this many of its standard errors.
@@ -105,6 +113,47 @@ def residual_correlation(model: PitchPlaneModel, fit: FitResult, records: Sequen
         if nv > 0 and nr > 0:
             best = max(best, abs(float(v @ r)) / (nv * nr))
     return best
+
+
+def periodic_frequency(model: PitchPlaneModel, fit: FitResult, records: Sequence[Record], weights: tuple[float, float],
+                       omegas: np.ndarray) -> tuple[float, float]:
+    """The angular frequency of ``omegas`` (rad/s) at which a periodic disturbance's four
+    amplitudes would lower ``fit``'s weighted cost the most, to first order, and that drop.
+
+    Raises ModelError when the fitted model has no trim to linearise about.
+    """
+    from .effects import PeriodicDisturbance
+    from .linear import linearise, trim
+
+    augmented = model.with_effects([PeriodicDisturbance(1.0)])
+    p = augmented.parameter_vector(dict(zip(fit.parameter_names, fit.values)))
+    op = trim(augmented, p)
+    a, _, c = linearise(augmented, p, op)
+    x = augmented.initial_state(op.state, op.elevator)
+    _, _, dfdp, _ = augmented.at(p).evaluate(np.zeros(1), x[None, :], np.array([op.elevator]))
+    inputs = dfdp[0][:, [augmented.index('Z_wave_c'), augmented.index('M_wave_c')]]  # heave force, pitch moment
+    jac, residual = _columns(model, fit, records, weights)
+    q, _ = np.linalg.qr(jac[:, _free_columns(model, fit, len(records))])
+    left = residual - q @ (q.T @ residual)
+    times, outputs = [], []
+    for rec in records:
+        rows, cols = np.nonzero(np.isfinite(rec.measurements))
+        times.append(rec.time[rows])
+        outputs.append(cols)
+    t, o = np.concatenate(times), np.concatenate(outputs)
+    scale = np.sqrt(np.asarray(weights, dtype=float))[o]
+    eye = np.eye(a.shape[0])
+    best, drop = float(omegas[0]), -1.0
+    for omega in omegas:
+        h = c @ np.linalg.solve(1j * omega * eye - a, inputs)  # (2 outputs, 2 inputs)
+        phase = np.exp(1j * omega * t)
+        cols = np.stack([f(h[o, k] * phase) for k in (0, 1) for f in (np.real, np.imag)], axis=1) * scale[:, None]
+        cols -= q @ (q.T @ cols)
+        coef, *_ = np.linalg.lstsq(cols, left, rcond=None)
+        explained = float(np.sum((cols @ coef) ** 2))
+        if explained > drop:
+            best, drop = float(omega), explained
+    return best, drop
 
 
 def absorption(model: PitchPlaneModel, fit: FitResult, records: Sequence[Record], effect: Effect,
