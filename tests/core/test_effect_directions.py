@@ -1,0 +1,41 @@
+"""Sensitivity directions of candidate effects at a fit: what the residual could still show."""
+
+import math
+
+import numpy as np
+import pytest
+
+from vehicle_sysid.core.coefficients import COEFFICIENT_NAMES, INERTIA_NAMES, SEED_TRUE
+from vehicle_sysid.core.diagnosis import diagnose
+from vehicle_sysid.core.effect_directions import periodic_frequency
+from vehicle_sysid.core.model import PitchPlaneModel
+from vehicle_sysid.core.noise import noise_weights
+from vehicle_sysid.testing.logs import Scenario, make_log
+
+SIX_FREE = [n for n in COEFFICIENT_NAMES if n not in INERTIA_NAMES]
+
+
+@pytest.fixture(scope='module')
+def slow_wave_fit():
+    """A 60-s log with a 0.6-rad/s (10.5-s period) heave and pitch wave, fitted without it on 5-s segments."""
+    w = 0.6
+    log = make_log(Scenario(duration=60.0, excitation='prbs', amplitude=0.03, unit=0.5, depth_change_at=1.0, seed=5,
+                            effects=[('periodic_disturbance', {'Z_wave_c': 0.0008, 'Z_wave_s': -0.0004, 'M_wave_c': 0.0002,
+                                                               'M_wave_s': 0.0001, 'omega_wave': w})]))
+    d = diagnose(log.record, initial=dict(SEED_TRUE), estimator_options={'free': SIX_FREE}, candidates=['elevator_bias'],
+                 max_effects=1)
+    return w, d
+
+
+def test_the_matched_filter_finds_a_slow_wave_the_segments_flatten(slow_wave_fit):
+    w, d = slow_wave_fit
+    # the residual's spectral peaks are elsewhere: started there, the wave would be missed
+    assert all(abs(r.peak_omega - w) > 0.5 for r in d.before.residuals.values())
+    grid = np.arange(2 * math.pi / 60.0, 6.0, 0.5 * math.pi / 60.0)
+    omega, drop = periodic_frequency(PitchPlaneModel(), d.base, d.records, noise_weights(d.records), grid)
+    assert omega == pytest.approx(w, abs=2 * math.pi / 60.0 / 2)  # within half the record's resolution
+    assert drop > 50  # chi-square units of the noise-weighted cost
+    # the drop at the true frequency beats every frequency a resolution cell away
+    far = grid[np.abs(grid - w) > 2 * math.pi / 60.0]
+    _, best_far = periodic_frequency(PitchPlaneModel(), d.base, d.records, noise_weights(d.records), far)
+    assert drop > 1.2 * best_far
