@@ -39,3 +39,18 @@ def test_eq17_recovers_damping_and_control(table1_rounded):
     for name in ('Z_wdot', 'Z_qdot', 'M_wdot', 'M_qdot'):
         assert eq17.coefficients[name] == SEED_TRUE[name] or abs(eq17.coefficients[name] / SEED_TRUE[name] - 1) < 1e-12
     assert set(eq17.coefficients) == set(COEFFICIENT_NAMES)
+
+
+def test_the_weak_direction_is_named_in_one_line_without_initial_states(table1_rounded):
+    from vehicle_sysid.core.estimation import OutputErrorEstimator
+    from vehicle_sysid.core.identifiability import weak_direction_text
+    from vehicle_sysid.core.coefficients import COEFFICIENT_NAMES, SEED_TRUE
+    from vehicle_sysid.core.model import PitchPlaneModel
+
+    fit = OutputErrorEstimator(PitchPlaneModel(), estimate_initial_state=('chi0', 'theta0', 'q0', 'xi0'),
+                               intervals='none').fit(table1_rounded, dict(SEED_TRUE))
+    text = weak_direction_text(fit, COEFFICIENT_NAMES)
+    assert text.startswith('weak directions (the data do not size them): ')
+    assert 'chi0' not in text and 'theta0' not in text
+    assert any(n in text for n in ('Z_wdot', 'M_qdot', 'Z_qdot', 'M_wdot'))  # the added mass, as the paper found
+    assert weak_direction_text(fit, ('not_a_parameter',)) == ''

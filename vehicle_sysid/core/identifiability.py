@@ -23,7 +23,7 @@ from .estimation import FitResult, OutputErrorEstimator
 from .model import PitchPlaneModel
 from .record import Record
 
-__all__ = ['IdentifiabilityReport', 'analyse_identifiability', 'fit_eq17', 'Eq17Fit']
+__all__ = ['IdentifiabilityReport', 'analyse_identifiability', 'weak_direction_text', 'fit_eq17', 'Eq17Fit']
 
 
 @dataclass
@@ -93,6 +93,23 @@ def analyse_identifiability(result: FitResult, rel_std_limit: float = 0.5) -> Id
     rel = {n: float(sd / abs(v)) if v != 0 else float('inf') for n, v, sd in zip(free, values, std) if n in names}
     poor = [n for n, r in sorted(rel.items(), key=lambda kv: -kv[1]) if not r <= rel_std_limit]
     return IdentifiabilityReport(tuple(free), s, cond, weak, poor, rel)
+
+
+def weak_direction_text(result: FitResult, names: Sequence[str], rel_std_limit: float = 0.5, most: int = 2) -> str:
+    """The fit's weak directions among ``names`` (e.g. the coefficients, not the initial
+    states) in one line, '' when there are none: "weak directions (the data do not size
+    them): +0.71 M_w +0.70 M_q; ..."."""
+    if result.residual_jacobian is None:
+        return ''
+    keep = set(names)
+    parts = []
+    for direction in analyse_identifiability(result, rel_std_limit).weak_directions:
+        combo = [(n, c) for n, c in direction if n in keep]
+        if combo:
+            parts.append(' '.join(f'{c:+.2f} {n}' for n, c in combo[:4]))
+    if not parts:
+        return ''
+    return 'weak directions (the data do not size them): ' + '; '.join(parts[:most])
 
 
 @dataclass

@@ -45,6 +45,7 @@ from vehicle_sysid_msgs.msg import CoefficientEstimate, Diagnosis, ElevatorComma
 from ..core.coefficients import COEFFICIENT_NAMES
 from ..core.effects import EFFECT_LIBRARY
 from ..core.errors import SysidError
+from ..core.identifiability import weak_direction_text
 from ..core.online import CHANGE_P, WindowFitter
 from ..core.windowing import SampleWindows, Window
 from ..io import conversions
@@ -311,7 +312,9 @@ class IdentifierNode(Node):
             return None
         since = self.fitter.running.since
         samples = sum(w.n_measurements for w in self.fitter.running.windows)
-        return self.estimate_message(window.start if since is None else since, window.end, samples, running, message)
+        weak = weak_direction_text(running, self.fitter.model.parameter_names)
+        return self.estimate_message(window.start if since is None else since, window.end, samples, running,
+                                     f'{message}; {weak}' if weak else message)
 
     def publish(self, window: Window, result: Any, message: str, agreement: tuple[float, float] | None = None) -> None:
         msg = self.estimate_message(window.start, window.end, window.samples, result, message)
