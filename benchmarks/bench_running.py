@@ -11,9 +11,11 @@ separate processes on simulated time (``vehicle_sysid.closed_loop``); the identi
 * the ratio of a lone window's standard error (the median over the run's converged
   windows) to the running estimate's at the end, per coefficient.
 
-Run (ROS environment needed; about 20 s per seed):
+Run (ROS environment needed; about 50 s per seed on this machine):
 
-    . scripts/ros_env.sh && python benchmarks/bench_running.py --seeds 20 [--priors FILE] [--out docs/running.json]
+    . scripts/ros_env.sh && python benchmarks/bench_running.py --seeds 20 --out docs/running_montecarlo.json
+    . scripts/ros_env.sh && python benchmarks/bench_running.py --seeds 10 --priors benchmarks/added_mass_priors.yaml \
+        --out docs/running_montecarlo_priors.json    # added mass 10 % off the truth, std 20 %
 """
 
 from __future__ import annotations

@@ -51,7 +51,7 @@ from __future__ import annotations
 import math
 import multiprocessing
 from concurrent.futures import Future, ProcessPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Callable, Mapping, Sequence
 
 import numpy as np
@@ -295,10 +295,11 @@ def diagnose(
     # forked workers copy this process (effects defined in a script included)
     executor = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context('fork')) if workers > 1 else None
     pool = list(candidates) if candidates is not None else list(EFFECT_LIBRARY)
-    settings = (model or PitchPlaneModel(), pool, dict(initial) if initial is not None else None, alpha, max_effects, max_lag,
-                screen_iterations, candidate_iterations, executor)
+    # the records and the estimator options are filled in once the segments are settled
+    template = _Context([], model or PitchPlaneModel(), {}, pool, dict(initial) if initial is not None else None, alpha,
+                        max_effects, max_lag, screen_iterations, candidate_iterations, executor)
     try:
-        ctx, state = _fit_base_on_segments(recs, segment, estimator_options, settings, initial)
+        ctx, state = _fit_base_on_segments(template, recs, segment, estimator_options, initial)
         # the base model is screened even when its residual looks white (a likelihood-ratio
         # test sees effects that a whiteness test misses); then while the residual is coloured
         while state.more(ctx) and (state.rounds == 0 or not state.summary.white):
@@ -352,14 +353,15 @@ def _estimator_options(given: Mapping[str, object] | None, recs: Sequence[Record
     return options
 
 
-def _fit_base_on_segments(recs: list[Record], segment: float | None, estimator_options: Mapping[str, object] | None,
-                          settings: tuple, initial: Mapping[str, float] | None) -> tuple[_Context, _Selection]:
+def _fit_base_on_segments(template: _Context, recs: list[Record], segment: float | None,
+                          estimator_options: Mapping[str, object] | None,
+                          initial: Mapping[str, float] | None) -> tuple[_Context, _Selection]:
     """The context and the base fit, on segments of ``segment`` seconds; when the base
     model's simulation leaves its range within a segment (an open-loop unstable model
     fed the commands of a loop it does not explain), on segments half as long, twice."""
     for halving in range(MAX_HALVINGS + 1):
         parts = recs if segment is None else [part for r in recs for part in split_record(r, segment)]
-        ctx = _Context(parts, settings[0], _estimator_options(estimator_options, parts), *settings[1:])
+        ctx = replace(template, records=parts, options=_estimator_options(estimator_options, parts))
         try:
             state = _fit_base(ctx, initial)
         except SimulationDiverged as err:

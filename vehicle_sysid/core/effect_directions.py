@@ -13,7 +13,7 @@ forward sensitivity equations).  For an effect added to the model:
   transient each segment's start adds lies in its initial-state columns, which are
   projected off with the coefficients').  The residual's spectral peak misses a slow
   wave that segments with their own initial states flatten; this scan does not, and is
-  cheap enough for a grid fine enough (half the record's frequency resolution) not to
+  cheap enough for a grid fine enough (a quarter of the record's resolution 2 pi / T) not to
   step over a sharp peak.
 * :func:`absorption` -- each effect column regressed on the free parameters' columns
   (coefficients and initial states): J_e = sum_k beta_k J_k + rest.  An effect of size s
