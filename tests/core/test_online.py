@@ -110,3 +110,16 @@ def test_with_a_horizon_the_running_estimate_follows_the_change_within_20_s(chan
     stuck = last['all']
     assert SEED_TRUE['M_de'] < stuck.values[k] < new or new < stuck.values[k] < SEED_TRUE['M_de']
     assert abs(stuck.values[k] - new) > 3 * stuck.std[k]
+
+
+def test_windows_of_an_unchanged_vehicle_rarely_contradict_even_with_ten_free_and_no_priors():
+    # a test that ignored the running estimate's own uncertainty flagged 5 of 60 such windows
+    p = []
+    for seed in (30, 31, 32):
+        log = make_log(Scenario(duration=30.0, excitation='prbs', amplitude=0.03, unit=0.5, pitch_noise=5e-4, depth_noise=5e-3,
+                                depth_change_at=1.0, seed=seed))
+        fitter = WindowFitter(PitchPlaneModel(), dict(SEED_TRUE))
+        p += [f.agreement_p for f in map(fitter.fit, _windows(log.record)) if f.agreement_p is not None]
+    assert len(p) >= 25
+    assert sum(v < 1e-3 for v in p) == 0
+    assert sum(v < 0.05 for v in p) <= 4  # about 1.5 expected at the nominal 5 %

@@ -10,6 +10,11 @@ SS_o being output o's sum of squared residuals over its N_o measurements.  Neste
 models are compared by the likelihood-ratio statistic LR = -2 log L(small) - (-2 log L(big)),
 which is chi-square with k degrees of freedom (k added parameters) when the small
 model is true, and by BIC = -2 log L + (free parameters) ln(N).
+
+Two fits of the same model to different data (a new window, everything before it) are
+compared by the Wald statistic of their difference, d^T (C_a + C_b)^+ d, chi-square with
+the rank of C_a + C_b degrees of freedom when both estimate the same values: directions
+the data leave undetermined (huge variances) then count for nothing, as they should.
 """
 
 from __future__ import annotations
@@ -25,7 +30,7 @@ from .estimation import FitResult
 from .record import Record
 
 __all__ = ['minus_two_log_likelihood', 'measurement_count', 'bic', 'LikelihoodRatio', 'likelihood_ratio',
-           'BIC_INDISTINGUISHABLE']
+           'WaldDifference', 'wald_difference', 'BIC_INDISTINGUISHABLE']
 
 #: BIC difference below which the evidence for one model over another is not "strong"
 #: (Kass and Raftery 1995: 0-2 not worth more than a bare mention, 2-6 positive, 6-10
@@ -80,3 +85,36 @@ def likelihood_ratio(small: FitResult, big: FitResult, records: Sequence[Record]
     statistic = max(minus_two_log_likelihood(small, records) - minus_two_log_likelihood(big, records), 0.0)
     return LikelihoodRatio(statistic, dof, float(chdtrc(dof, statistic)))
 
+
+
+@dataclass(frozen=True)
+class WaldDifference:
+    """The Wald test of two estimates of the same parameters."""
+
+    statistic: float
+    dof: int
+    p_value: float
+
+
+#: Directions of the (correlation-scaled) summed covariance below this fraction of the
+#: largest eigenvalue are left out of the Wald statistic (numerically singular).
+WALD_RCOND = 1e-8
+
+
+def wald_difference(a: FitResult, b: FitResult, names: Sequence[str]) -> WaldDifference:
+    """Do fits ``a`` and ``b`` (independent data) estimate the same ``names``?
+
+    Uses each fit's covariance of those parameters; a name not free in both is skipped.
+    """
+    shared = [n for n in names if n in a.free and n in b.free]
+    if not shared or a.covariance is None or b.covariance is None:
+        return WaldDifference(0.0, 0, 1.0)
+    ia, ib = [a.free.index(n) for n in shared], [b.free.index(n) for n in shared]
+    diff = np.array([a.value(n) - b.value(n) for n in shared])
+    summed = a.covariance[np.ix_(ia, ia)] + b.covariance[np.ix_(ib, ib)]
+    scale = np.sqrt(np.maximum(np.diag(summed), 1e-300))
+    u, s, _ = np.linalg.svd(summed / np.outer(scale, scale))
+    keep = s > WALD_RCOND * s[0] if s.size and s[0] > 0 else np.zeros(s.size, dtype=bool)
+    z = (u[:, keep].T @ (diff / scale)) / np.sqrt(s[keep])
+    statistic, dof = float(z @ z), int(keep.sum())
+    return WaldDifference(statistic, dof, float(chdtrc(dof, statistic)) if dof else 1.0)

@@ -17,7 +17,7 @@ import numpy as np
 
 from .errors import SysidError
 from .estimation import FitResult, OutputErrorEstimator
-from .evidence import likelihood_ratio
+from .evidence import wald_difference
 from .model import PitchPlaneModel
 from .record import Record
 
@@ -79,7 +79,7 @@ class WindowFits:
     running_since: float | None = None
     #: p-value of "this window agrees with the running estimate so far" (None: not tested)
     agreement_p: float | None = None
-    #: likelihood-ratio statistic behind ``agreement_p`` (chi-square, free coefficients' dof)
+    #: Wald statistic behind ``agreement_p`` (chi-square)
     agreement_statistic: float | None = None
 
     @property
@@ -88,10 +88,10 @@ class WindowFits:
         return self.agreement_p is not None and self.agreement_p < CHANGE_P
 
 
-#: A window whose own fit beats the running estimate's coefficients on its data with a
-#: likelihood-ratio tail probability below this contradicts the running estimate: the
-#: vehicle may have changed (one test per window: about one false alarm per 1000 windows
-#: when nothing changed).
+#: A window whose own estimate differs from the running estimate so far with a Wald
+#: tail probability below this contradicts it: the vehicle may have changed.  Measured
+#: on 60 windows of six clean 30-s logs (independent truth, ten free, with and without
+#: added-mass priors): none below 1e-3, 1-2 below 0.05.
 CHANGE_P = 1e-3
 
 
@@ -110,14 +110,16 @@ class WindowFitter:
     curvature instead; with them 5-s windows of a noise-free closed loop did not converge
     from the seed's eta0 in 100 iterations, with the paper's they did in 27-83.)
 
-    Each window is also tested against the running estimate so far (before it joins):
-    its data fitted with the running estimate's coefficients (starting state free) against
-    its own fit, by the likelihood ratio for Gaussian errors with a variance per output,
-    chi-square with as many degrees of freedom as free coefficients.  ``agreement_p``
-    below :data:`CHANGE_P` says the window contradicts it: the vehicle has changed (a
-    coefficient stepped, a fin was damaged) or the model misses something this window
-    excites.  The running estimate still takes the window; with a ``horizon`` it forgets
-    the old data and follows.
+    Each window is also tested against the running estimate so far (before it joins): the
+    Wald statistic of the difference of the two estimates of the free coefficients with
+    the sum of their covariances (:func:`~vehicle_sysid.core.evidence.wald_difference`;
+    directions neither determines count for nothing).  A likelihood ratio of the window's
+    data under the running coefficients would ignore the running estimate's own
+    uncertainty: it flagged 5 of 60 windows of clean logs with ten free.
+    ``agreement_p`` below :data:`CHANGE_P` says the window contradicts it: the vehicle has
+    changed (a coefficient stepped, a fin was damaged) or the model misses something this
+    window excites.  The running estimate still takes the window; with a ``horizon`` it
+    forgets the old data and follows.
 
     Parameters
     ----------
@@ -137,12 +139,8 @@ class WindowFitter:
                                               intervals='linearised', input_check=False,
                                               weights='noise' if priors else 'paper', max_iterations=max_iterations,
                                               priors=priors)
-        # the same window with every coefficient held (at the running estimate's values)
-        self.checker = OutputErrorEstimator(model, free=[], estimate_initial_state=estimate_initial_state, segments=None,
-                                            intervals='none', input_check=False, weights=self.estimator.weights,
-                                            max_iterations=max_iterations)
         self.running = RunningEstimate(horizon)
-        self._running_values: np.ndarray | None = None  # the last converged running estimate
+        self._running: FitResult | None = None  # the last converged running estimate
         self.initial = model.parameter_vector(initial)
         self.start = self.initial.copy()
         self.running_start = self.initial.copy()
@@ -174,26 +172,19 @@ class WindowFitter:
         """The window's own fit, its agreement with the running estimate so far, and the
         running estimate's refit when this window added data."""
         own, own_message = self.fit_own(record)
-        agreement = self.agreement(record, own)
+        agreement = self.agreement(own)
         running, message = self.fit_running(record, own)
         return WindowFits(own, own_message, running, message, self.running.since,
                           *(agreement if agreement is not None else (None, None)))
 
-    def agreement(self, record: Record, own: FitResult | None) -> tuple[float, float] | None:
-        """(p-value, LR statistic) of the window's data under the running estimate's
-        coefficients against its own converged fit; None before a running estimate exists
-        or when either fit fails."""
-        if self._running_values is None or own is None or not own.converged:
+    def agreement(self, own: FitResult | None) -> tuple[float, float] | None:
+        """(p-value, Wald statistic) of the window's own converged estimate against the
+        running estimate so far; None before a running estimate exists or when the
+        window's fit did not converge."""
+        if self._running is None or own is None or not own.converged:
             return None
-        window = record.with_initial_state(own.initial_states[0]) if own.initial_states else record
-        try:
-            held = (_fit_one(self.checker, window, self._running_values) if self.executor is None
-                    else self.executor.submit(_fit_one, self.checker, window, self._running_values).result())
-        except SysidError:
-            return None
-        dof = sum(1 for n in own.free if n in self.model.parameter_names)
-        test = likelihood_ratio(held, own, [window], max(dof, 1))
-        return test.p_value, test.statistic
+        test = wald_difference(own, self._running, self.model.parameter_names)
+        return (test.p_value, test.statistic) if test.dof else None
 
     def fit_own(self, record: Record) -> tuple[FitResult | None, str]:
         """The window on its own (warm-started from the last converged window)."""
@@ -219,7 +210,7 @@ class WindowFitter:
             # the data stay: with the next window's, they may determine what this fit could not
             return running, message
         self.running_start = running.values.copy()
-        self._running_values = running.values.copy()
+        self._running = running
         self.running.windows = [w.with_initial_state(x) for w, x in zip(self.running.windows, running.initial_states)]
         return running, message
 

@@ -235,9 +235,9 @@ class IdentifierNode(Node):
             else:
                 self.windows.mark_failed(window, 'not converged' if result is not None else message.split(':')[0][:60])
         # does the window agree with the running estimate so far? (a changed vehicle does not)
-        agreement = self.fitter.agreement(window.record, result)
+        agreement = self.fitter.agreement(result)
         if agreement is not None and agreement[0] < CHANGE_P:
-            message = (f'{message}; contradicts the running estimate so far (LR {agreement[1]:.3g}, p {agreement[0]:.2g}): '
+            message = (f'{message}; contradicts the running estimate so far (Wald {agreement[1]:.3g}, p {agreement[0]:.2g}): '
                        'the vehicle may have changed')
         # the window's own estimate first: the running refit (all windows so far) takes longer
         self.publish(window, result, message, agreement)
