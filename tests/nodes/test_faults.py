@@ -1,10 +1,15 @@
-"""Faults in the running system: a simulator killed and restarted, and a bounded soak."""
+"""Faults in the running system: a simulator killed and restarted, a bounded soak, Ctrl-C."""
 
 from __future__ import annotations
 
+import os
 import signal
 import statistics
+import subprocess
+import sys
 import time
+
+import pytest
 
 from vehicle_sysid.closed_loop import read_estimates
 
@@ -94,3 +99,18 @@ def test_soak_ten_simulated_minutes_memory_and_fit_time_do_not_grow(nodes, tmp_p
     (tmp_path / 'soak.txt').write_text(f'rss early {early:.0f} kB late {late:.0f} kB; fits {len(fits)}, median first third '
                                       f'{statistics.median(fits[:third]):.3f} s, last third {statistics.median(fits[-third:]):.3f} s\n')
     print((tmp_path / 'soak.txt').read_text())
+
+
+@pytest.mark.parametrize('module', ['identifier', 'simulator', 'autopilot', 'recorder'])
+def test_ctrl_c_ends_a_node_cleanly_without_a_traceback(module, domain, tmp_path):
+    args = [sys.executable, '-m', f'vehicle_sysid.nodes.{module}']
+    if module == 'recorder':
+        args += ['--ros-args', '-p', f'output:={tmp_path / "bag"}']
+    # a session of its own: Ctrl-C in a terminal reaches the whole process group (the fitting process too)
+    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True)
+    time.sleep(4.0)
+    os.killpg(proc.pid, signal.SIGINT)
+    out, _ = proc.communicate(timeout=30)
+    text = out.decode(errors='replace')
+    assert proc.returncode == 0, text[-2000:]
+    assert 'Traceback' not in text and 'Exception' not in text, text[-2000:]

@@ -118,8 +118,11 @@ def run_node(factory: Callable[..., Node], args: list[str] | None = None) -> int
         executor.add_node(node)
         # spin in a thread of its own; this one only watches for the node to finish
         def spin() -> None:
-            while not stop.is_set() and rclpy.ok():
-                executor.spin_once(timeout_sec=0.05)
+            try:
+                while not stop.is_set() and rclpy.ok():
+                    executor.spin_once(timeout_sec=0.05)
+            except (KeyboardInterrupt, ExternalShutdownException):
+                pass  # Ctrl-C shut the context down under the spin: a normal end, not an error
 
         spinner = threading.Thread(target=spin, daemon=True)
         spinner.start()

@@ -23,6 +23,7 @@ import json
 import math
 import multiprocessing
 import os
+import signal
 import queue
 import threading
 import time
@@ -390,6 +391,10 @@ class IdentifierNode(Node):
         if self.estimates_handle is not None:
             self.estimates_handle.close()
         self.pool.shutdown(wait=False, cancel_futures=True)
+        # a fit still running is abandoned: its process goes now, not at interpreter exit
+        for child in multiprocessing.active_children():
+            child.terminate()
+            child.join(timeout=2.0)
 
 
 def _warm_up() -> bool:
@@ -400,7 +405,9 @@ def _warm_up() -> bool:
 
 
 def _lower_priority() -> None:
-    """Fits yield the CPU to the vehicle's control loop."""
+    """Fits yield the CPU to the vehicle's control loop; Ctrl-C is the node's to handle
+    (the terminal sends it to the whole process group), not the fitting process's."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         os.nice(10)
     except OSError:
