@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 import time
 
 import pytest
@@ -96,3 +97,25 @@ def test_echo_prints_messages_like_ros2_topic_echo(nodes):
     assert 'header:\n  stamp:\n    sec:' in blocks[0] and '\npitch: ' in blocks[0] and '\ndepth: ' in blocks[0]
     proc = subprocess.run([sys.executable, '-m', 'vehicle_sysid.cli', 'echo', '/nothing_here', '--wait', '1'], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 1 and proc.stderr.strip() == 'ERROR: topic /nothing_here did not appear within 1 s'
+
+
+def test_an_estimates_file_that_cannot_be_opened_is_one_line_before_anything_starts(nodes, tmp_path):
+    proc = nodes.start('identifier', estimates_file=str(tmp_path / 'missing' / 'est.jsonl'))
+    assert proc.wait(30) == 2
+    lines = [line for line in nodes.log(proc).splitlines() if line.startswith('ERROR')]
+    assert len(lines) == 1 and lines[0].startswith('ERROR: parameter estimates_file = ') and \
+        lines[0].endswith('cannot open it for appending (No such file or directory)'), lines
+    assert 'Traceback' not in nodes.log(proc)
+
+
+def test_a_replay_onto_a_full_disk_says_so_and_fails(nodes, tmp_path, table1_rounded):
+    from tests.io.test_bag import _vehicle_messages
+    from vehicle_sysid.io.bag import write_bag
+
+    bag = write_bag(tmp_path / 'bag', _vehicle_messages(table1_rounded), storage='mcap')
+    proc = nodes.start('identifier', bag=str(bag), window=2.0, step=1.0, estimates_file='/dev/full')
+    assert proc.wait(120) == 1
+    log = nodes.log(proc)
+    assert 'estimates_file: cannot write (No space left on device): estimates are published but not kept' in log
+    assert re.search(r'estimates_file: \d+ estimates published but not written', log), log[-2000:]
+    assert 'Traceback' not in log

@@ -136,7 +136,8 @@ class IdentifierNode(Node):
         self.published = 0
         self.skipped_windows: dict[str, int] = {}
         self.finished = False
-        self.estimates_handle = open(estimates_file, 'a', encoding='utf-8') if estimates_file else None  # noqa: SIM115
+        self.estimates_handle = _open_journal(estimates_file) if estimates_file else None
+        self.journal_failures = 0  # estimates published but not written (full disk, I/O error)
         if self.bag:
             self.worker = threading.Thread(target=self.replay, daemon=True)
             self.worker.start()
@@ -275,6 +276,8 @@ class IdentifierNode(Node):
             self.windows.add(kind, float(t), float(value))
             while self.windows.due():
                 window = self.windows.cut()
+                if window is None:  # the next window with data has not ended yet
+                    break
                 if window.ok:
                     self.fit_and_publish(window)
                 else:
@@ -374,9 +377,17 @@ class IdentifierNode(Node):
             doc['running'] = True
         if agreement is not None:
             doc['agreement_p'], doc['agreement_statistic'] = json_number(agreement[0]), json_number(agreement[1])
-        self.estimates_handle.write(json.dumps(doc) + '\n')
-        self.estimates_handle.flush()
-        os.fsync(self.estimates_handle.fileno())  # an estimate published is an estimate kept
+        try:
+            self.estimates_handle.write(json.dumps(doc) + '\n')
+            self.estimates_handle.flush()
+            os.fsync(self.estimates_handle.fileno())  # an estimate published is an estimate kept
+        except OSError as err:
+            self.journal_failures += 1
+            if self.journal_failures == 1:
+                self.get_logger().error(f'estimates_file: cannot write ({err.strerror or err}): estimates are published '
+                                        'but not kept; counted at shutdown')
+            if self.bag:
+                self.exit_code = 1
 
     def close(self) -> None:
         with self.lock:
@@ -389,12 +400,26 @@ class IdentifierNode(Node):
                 pass
         self.get_logger().info(f'samples: {account}; windows skipped: {self.skipped_windows or "none"}')
         if self.estimates_handle is not None:
-            self.estimates_handle.close()
+            if self.journal_failures:
+                self.get_logger().error(f'estimates_file: {self.journal_failures} estimates published but not written')
+            try:
+                self.estimates_handle.close()
+            except OSError:
+                pass  # the failure was counted when writing
         self.pool.shutdown(wait=False, cancel_futures=True)
         # a fit still running is abandoned: its process goes now, not at interpreter exit
         for child in multiprocessing.active_children():
             child.terminate()
             child.join(timeout=2.0)
+
+
+def _open_journal(path: str):
+    """The estimates file opened for appending; ParameterError naming it when it cannot be."""
+    try:
+        return open(path, 'a', encoding='utf-8')  # noqa: SIM115 - kept open for the node's life
+    except OSError as err:
+        raise ParameterError(f'parameter estimates_file = {path!r}: cannot open it for appending '
+                             f'({err.strerror or err})') from None
 
 
 def _warm_up() -> bool:
