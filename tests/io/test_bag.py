@@ -119,3 +119,31 @@ def test_a_bag_is_never_overwritten(tmp_path):
     (tmp_path / 'bag').mkdir()
     with pytest.raises(Exception, match='already exists'):
         write_bag(tmp_path / 'bag', [])
+
+
+def test_an_mcap_cut_in_its_footer_gives_every_message_and_says_so(tmp_path, table1_rounded):
+    from vehicle_sysid.io.bag import open_log
+
+    bag = write_bag(tmp_path / 'bag', _vehicle_messages(table1_rounded), storage='mcap')
+    whole = read_bag_record(bag)
+    [mcap_file] = sorted(bag.glob('*.mcap'))
+    data = mcap_file.read_bytes()
+    broken = tmp_path / 'broken.mcap'
+    broken.write_bytes(data[:-40])  # a writer killed while closing the file
+    contents = open_log(broken)
+    n_messages = 2 * len(whole) - int(np.isnan(whole.pitch).sum())
+    assert contents.notes == [f'broken.mcap is cut short (it ends inside a record, or its summary is missing): {n_messages} '
+                              f'intact messages recovered, the last logged at {whole.time[-1]:.3f} s']
+    record = read_bag_record(broken)
+    np.testing.assert_array_equal(record.time, whole.time)
+    np.testing.assert_array_equal(record.pitch, whole.pitch)
+
+
+def test_an_mcap_torn_inside_its_only_chunk_is_refused_by_name(tmp_path, table1_rounded):
+    bag = write_bag(tmp_path / 'bag', _vehicle_messages(table1_rounded), storage='mcap')
+    [mcap_file] = sorted(bag.glob('*.mcap'))
+    data = mcap_file.read_bytes()
+    broken = tmp_path / 'torn.mcap'
+    broken.write_bytes(data[: len(data) // 2])  # the one chunk cannot be decompressed: nothing intact to recover
+    with pytest.raises(ReaderError, match=r'torn.mcap: cannot read MCAP \('):
+        read_bag_record(broken)

@@ -100,6 +100,10 @@ class BagContents:
     files: list[Path]
     storage: str  # 'sqlite3' or 'mcap'
     formats: dict[str, str] = field(default_factory=dict)
+    #: MCAP files cut short (no footer, a torn chunk): read by a streaming scan
+    streamed: set[Path] = field(default_factory=set)
+    #: what the user should know about how the log was read (a file cut short, messages recovered)
+    notes: list[str] = field(default_factory=list)
 
     def describe_topics(self) -> str:
         return ', '.join(f'{t} ({m})' for t, m in sorted(self.topics.items())) or 'none'
@@ -167,7 +171,7 @@ def open_log(path: str | Path) -> BagContents:
 def _inspect_mcap(path: Path, files: list[Path]) -> BagContents:
     from mcap.reader import make_reader
 
-    topics, formats = {}, {}
+    topics, formats, streamed, notes = {}, {}, set(), []
     for f in files:
         try:
             with f.open('rb') as handle:
@@ -187,9 +191,49 @@ def _inspect_mcap(path: Path, files: list[Path]) -> BagContents:
         except ReaderError:
             raise
         except Exception as err:  # mcap raises many types on corrupt input
-            msg = f'{f}: cannot read MCAP ({type(err).__name__}: {err})'
-            raise ReaderError(msg) from err
-    return BagContents(path, 'mcap', topics, None, files, 'mcap', formats)
+            scan = _stream_mcap(f)
+            if not scan.messages:
+                msg = f'{f}: cannot read MCAP ({type(err).__name__}: {err})'
+                raise ReaderError(msg) from err
+            streamed.add(f)
+            for topic, name, encoding, _ in scan.channels.values():
+                topics[topic], formats[topic] = name, encoding
+            last = max(m[2] for m in scan.messages) * 1e-9
+            notes.append(f'{f.name} is cut short (it ends inside a record, or its summary is missing): {len(scan.messages)} '
+                         f'intact messages recovered, the last logged at {last:.3f} s')
+    return BagContents(path, 'mcap', topics, None, files, 'mcap', formats, streamed, notes)
+
+
+@dataclass
+class _Scan:
+    """What a streaming read of an MCAP file found before it ended or broke off."""
+
+    channels: dict[int, tuple[str, str, str, int]]  # id -> (topic, schema name, message encoding, schema id)
+    schemas: dict[int, tuple[str, str, bytes]]  # id -> (name, encoding, data)
+    messages: list[tuple[str, str, int, bytes, int]]  # (topic, schema name, log time ns, data, channel id)
+    stop: str  # '' when the file ended cleanly, else why the scan stopped
+
+
+def _stream_mcap(f: Path) -> _Scan:
+    """Every intact record of an MCAP file from its start, up to where it is cut or torn."""
+    from mcap.records import Channel, Message, Schema
+    from mcap.stream_reader import StreamReader
+
+    scan = _Scan({}, {}, [], '')
+    try:
+        with f.open('rb') as handle:
+            for record in StreamReader(handle, skip_magic=False).records:
+                if isinstance(record, Schema):
+                    scan.schemas[record.id] = (record.name, record.encoding, record.data)
+                elif isinstance(record, Channel):
+                    name = scan.schemas.get(record.schema_id, ('', '', b''))[0]
+                    scan.channels[record.id] = (record.topic, name, record.message_encoding, record.schema_id)
+                elif isinstance(record, Message) and record.channel_id in scan.channels:
+                    topic, name, _, _ = scan.channels[record.channel_id]
+                    scan.messages.append((topic, name, int(record.log_time), bytes(record.data), record.channel_id))
+    except Exception as err:  # the cut: a torn record, a truncated chunk, a missing footer
+        scan.stop = f'{type(err).__name__}{": " + str(err) if str(err) else ""}'
+    return scan
 
 
 def _inspect_sqlite(path: Path) -> BagContents:
@@ -231,6 +275,15 @@ def _iter_direct(contents: BagContents, topics: set[str]) -> Iterator[tuple[str,
 
     store = product_typestore()
     for f in contents.files:
+        if f in contents.streamed:
+            scan = _stream_mcap(f)
+            for topic, name, log_time, data, channel_id in scan.messages:
+                if topic in topics:
+                    schema = scan.schemas.get(scan.channels[channel_id][3])
+                    if schema is not None and schema[0] not in store.fielddefs and schema[1] == 'ros2msg':
+                        _register_schema(store, schema[0], schema[2].decode('utf-8'))
+                    yield topic, name, log_time, data
+            continue
         with f.open('rb') as handle:
             for schema, channel, message in make_reader(handle).iter_messages(topics=sorted(topics)):
                 name = schema.name if schema else ''

@@ -47,8 +47,10 @@ class _BoundedSafeLoader(yaml.SafeLoader):
     def construct_mapping(self, node, deep=False):  # noqa: ANN001
         seen = set()
         for key_node, _ in node.value:
+            if not isinstance(key_node, yaml.ScalarNode):
+                continue  # a mapping or list as a key: the base class refuses it ("unhashable key")
             key = self.construct_object(key_node, deep=deep)
-            if isinstance(key, (str, int, float, bool)) and key in seen:
+            if key in seen:
                 raise yaml.constructor.ConstructorError(None, None, f'key {short(key)} given twice', key_node.start_mark)
             seen.add(key)
         return super().construct_mapping(node, deep=deep)
