@@ -174,3 +174,17 @@ def test_fit_takes_priors_from_a_file_and_names_a_bad_one(log_csv, tmp_path):
     assert proc.returncode == 1 and proc.stderr.strip() == f"ERROR: {bad}: prior 'M_wdot' std must be positive, got -1.0"
     proc = run('fit', str(log_csv), '--weights', 'paper', '--priors', str(good), '-q')
     assert proc.returncode == 1 and "priors need weights='noise'" in proc.stderr
+
+
+def test_fit_of_an_mcap_cut_in_its_footer_warns_and_fits(tmp_path, table1_rounded):
+    from tests.io.test_bag import _vehicle_messages
+    from vehicle_sysid.io.bag import write_bag
+
+    bag = write_bag(tmp_path / 'bag', _vehicle_messages(table1_rounded), storage='mcap')
+    [mcap_file] = sorted(bag.glob('*.mcap'))
+    broken = tmp_path / 'broken.mcap'
+    broken.write_bytes(mcap_file.read_bytes()[:-40])
+    proc = run('fit', str(broken), '--free', 'M_q,M_de', '--init', 'true', '-q', cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert 'warning: broken.mcap is cut short (it ends inside a record, or its summary is missing): 127 intact messages' \
+        in proc.stderr

@@ -112,9 +112,12 @@ def load_log(path: str, args: argparse.Namespace | None = None):
     """A Record from a CSV log, or from a rosbag2 directory / .mcap file when readers exist."""
     p = Path(path)
     if p.is_dir() or p.suffix in ('.mcap', '.db3'):
-        from .io.bag import read_bag_record  # optional: bag readers need rosbags/mcap
+        from .io.bag import open_log, read_bag_record  # optional: bag readers need rosbags/mcap
 
-        return read_bag_record(p, **_topic_options(args))
+        record = read_bag_record(p, **_topic_options(args))
+        for note in open_log(p).notes:  # e.g. a file cut short: what was recovered
+            print(f'warning: {note}', file=sys.stderr, flush=True)
+        return record
     from .io.csv_log import read_csv_log
 
     return read_csv_log(p)
