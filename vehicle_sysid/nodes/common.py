@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import signal
 import threading
 import time
 from typing import Any, Callable
@@ -134,6 +135,9 @@ def run_node(factory: Callable[..., Node], args: list[str] | None = None) -> int
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        # a second Ctrl-C (or the launcher's SIGINT after the terminal's) must not cut the
+        # shutdown short with a KeyboardInterrupt traceback: the first one already asked for it
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
         stop.set()
         if spinner is not None:
             spinner.join(timeout=5.0)  # a C++ abort awaits a process that exits mid-spin
