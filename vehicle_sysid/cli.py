@@ -13,7 +13,6 @@ import time
 from pathlib import Path
 from typing import Any, Sequence
 
-import numpy as np
 
 from . import __version__
 from .core.coefficients import COEFFICIENT_NAMES, SEED_INITIAL, SEED_TRUE

@@ -1,6 +1,5 @@
 """Bag readers against real rosbag2 bags and round trips through bags the product writes."""
 
-import shutil
 from pathlib import Path
 
 import numpy as np

@@ -6,7 +6,6 @@ import math
 import re
 import time
 
-import numpy as np
 import pytest
 
 from vehicle_sysid.closed_loop import read_estimates

@@ -58,7 +58,7 @@ import numpy as np
 from scipy.special import chdtri  # inverse chi-square survival function (scipy.stats takes 1 s to import)
 
 from .effect_base import Effect
-from .effect_directions import BIAS_LIMIT, Absorption, absorption, periodic_frequency, residual_correlation
+from .effect_directions import Absorption, absorption, periodic_frequency, residual_correlation
 from .effects import EFFECT_LIBRARY, make_effect
 from .errors import DataError, ModelError, SimulationDiverged, SysidError
 from .estimation import FitResult, OutputErrorEstimator, paper_weights
