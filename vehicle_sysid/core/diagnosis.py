@@ -316,8 +316,11 @@ def diagnose(
         return _verdict(ctx, state)
     finally:
         if executor is not None:
-            # without waiting for refits started beside the base fit (a white residual needs none)
-            executor.shutdown(wait=False, cancel_futures=True)
+            # waited for: a pool left running is torn down at interpreter exit, which then
+            # prints an OSError traceback (its wake-up pipe already closed); what is still
+            # queued is cancelled, and the base model is always screened, so the refits
+            # started beside it are used and little is left to run
+            executor.shutdown(wait=True, cancel_futures=True)
 
 
 def _checked_records(records: Record | Sequence[Record]) -> list[Record]:
@@ -510,8 +513,10 @@ def _verdict(ctx: _Context, state: _Selection) -> Diagnosis:
         notes.append(f'the fit with {", ".join(e.name for e in state.chosen)} did not converge ({state.current.message})')
     absorbed = _absorbed(ctx, state)
     if absorbed and verdict != 'unexplained':
+        # the two that would bias most (all of them are in Diagnosis.absorbed)
+        worst = sorted(absorbed, key=lambda a: -max(a.shift))[:2]
         listed = '; '.join(f'{a.effect} -> ' + ', '.join(f'{c} {v:.0f}' for c, v in list(zip(a.coefficients, a.shift))[:3])
-                           for a in absorbed)
+                           for a in worst) + (f' (and {len(absorbed) - 2} more)' if len(absorbed) > 2 else '')
         notes.append(f'absorbed effects (a size too small to detect would move these by the standard errors given): {listed}'
                      ' - hold them at known values, or give priors, to test for it')
     return Diagnosis(verdict, state.chosen, state.base, state.current, state.before, state.summary, state.evidence,

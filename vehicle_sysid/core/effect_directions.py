@@ -162,11 +162,11 @@ def absorption(model: PitchPlaneModel, fit: FitResult, records: Sequence[Record]
 
     ``model`` is the fit's model with ``effect`` added; ``undetectable`` the likelihood-ratio
     statistic below which the effect would not be found (chi-square units)."""
-    jac, residual = _columns(model, fit, records, weights)
+    jac, _ = _columns(model, fit, records, weights)
     free = _free_columns(model, fit, len(records))
     base = jac[:, free]
-    dof = max(residual.size - len(free), 1)
-    sigma = float(np.sqrt(residual @ residual / dof))
+    # the fit's own residual variance (a servo's settled start is the fit's, not re-derived here)
+    sigma = float(np.sqrt(fit.cost / max(fit.n_cells - len(fit.free), 1)))
     std = dict(zip(fit.parameter_names, fit.std))
     names = [model.parameter_names[j] if j < len(model.parameter_names) else '' for j in free]
     worst_r2, shifts = 1.0, {}
