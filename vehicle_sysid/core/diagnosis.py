@@ -62,7 +62,7 @@ from .effect_directions import Absorption, absorption, periodic_frequency, resid
 from .effects import EFFECT_LIBRARY, make_effect
 from .errors import DataError, ModelError, SimulationDiverged, SysidError
 from .estimation import FitResult, OutputErrorEstimator, paper_weights
-from .evidence import BIC_INDISTINGUISHABLE, bic, likelihood_ratio, measurement_count, minus_two_log_likelihood
+from .evidence import BIC_INDISTINGUISHABLE, bic, likelihood_ratio, minus_two_log_likelihood
 from .model import PitchPlaneModel
 from .noise import noise_weights
 from .record import Record, split_record
@@ -757,11 +757,8 @@ def _summary(result: FitResult, records: Sequence[Record], max_lag: int, alpha: 
         p_value = {name: projected[o] for o, name in enumerate(OUTPUTS)}
     else:
         p_value = {name: residuals[name].p_value for name in OUTPUTS}
-    m2ll = minus_two_log_likelihood(result, records)
-    k = len(result.free)
-    n = measurement_count(records)
-    return Summary(result.cost, rms, dict(result.fit_percent), m2ll + 2 * k, m2ll + k * math.log(max(n, 1)), p_value,
-                   residuals, alpha)
+    aic = minus_two_log_likelihood(result, records) + 2 * len(result.free)
+    return Summary(result.cost, rms, dict(result.fit_percent), aic, bic(result, records), p_value, residuals, alpha)
 
 
 def diagnosis_summary(d: Diagnosis) -> dict:

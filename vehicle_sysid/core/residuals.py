@@ -95,7 +95,7 @@ def analyse_residual(residual: np.ndarray, inputs: np.ndarray, dt: float, max_la
             (float(e0[k:] @ u0[: n - k]) if k >= 0 else float(e0[: n + k] @ u0[-k:])) / n / np.sqrt(var_e * var_u)
             for k in cross_lags
         ])
-    q = float(n * (n + 2) * np.sum(acf[1:] ** 2 / (n - lags[1:])))
+    q = float(_q_statistic(acf[1:, None], n)[0])
     p = float(chdtrc(max_lag, q))
     freqs = np.fft.rfftfreq(n, dt)
     power = np.abs(np.fft.rfft(e0)) ** 2 / n
@@ -113,11 +113,14 @@ def ljung_box(e: np.ndarray, max_lag: int) -> np.ndarray:
     n = e0.shape[0]
     var = np.einsum('ij,ij->j', e0, e0)
     var[var == 0] = 1.0
-    q = np.zeros(e0.shape[1])
-    for k in range(1, max_lag + 1):
-        r = np.einsum('ij,ij->j', e0[: n - k], e0[k:]) / var
-        q += r * r / (n - k)
-    return n * (n + 2) * q
+    acf = np.array([np.einsum('ij,ij->j', e0[: n - k], e0[k:]) / var for k in range(1, max_lag + 1)])
+    return _q_statistic(acf, n)
+
+
+def _q_statistic(acf: np.ndarray, n: int) -> np.ndarray:
+    """Q = n (n + 2) sum_k r(k)^2 / (n - k) from autocorrelations at lags 1..L, shape (L, B) -> (B,)."""
+    k = np.arange(1, acf.shape[0] + 1)[:, None]
+    return n * (n + 2) * np.sum(acf**2 / (n - k), axis=0)
 
 
 def fitted_white_noise_p_values(jacobian: np.ndarray, row_kind: np.ndarray, observed: dict[int, float],

@@ -237,11 +237,12 @@ class IdentifierNode(Node):
                 self.windows.mark_failed(window, 'not converged' if result is not None else message.split(':')[0][:60])
         # does the window agree with the running estimate so far? (a changed vehicle does not)
         agreement = self.fitter.agreement(result)
-        if agreement is not None and agreement[0] < CHANGE_P:
+        contradicts = agreement is not None and agreement[0] < CHANGE_P
+        if contradicts:
             message = (f'{message}; contradicts the running estimate so far (Wald {agreement[1]:.3g}, p {agreement[0]:.2g}): '
                        'the vehicle may have changed')
         # the window's own estimate first: the running refit (all windows so far) takes longer
-        self.publish(window, result, message, agreement)
+        self.publish(window, result, message, agreement, contradicts)
         running, running_why = self.fitter.fit_running(window.record, result)
         msg = self.running_message(window, running, running_why)
         if msg is not None:
@@ -319,14 +320,15 @@ class IdentifierNode(Node):
         return self.estimate_message(window.start if since is None else since, window.end, samples, running,
                                      f'{message}; {weak}' if weak else message)
 
-    def publish(self, window: Window, result: Any, message: str, agreement: tuple[float, float] | None = None) -> None:
+    def publish(self, window: Window, result: Any, message: str, agreement: tuple[float, float] | None = None,
+                contradicts: bool = False) -> None:
         msg = self.estimate_message(window.start, window.end, window.samples, result, message)
         self.pub.publish(msg)
         self.published += 1
         self.last_converged = bool(msg.converged)
         self.append_to_file(msg, agreement=agreement)
         text = f'window {window.start:.2f}-{window.end:.2f} s: {"converged" if msg.converged else "not converged"} ({message}), cost {msg.cost:.3g}'
-        if msg.converged and not (agreement is not None and agreement[0] < CHANGE_P):
+        if msg.converged and not contradicts:
             self.get_logger().info(text)
         else:
             self.get_logger().warning(text)

@@ -184,19 +184,27 @@ class SimulatorNode(Node):
             self.finished = True
 
 
+def _name_numbers(text: str, label: str) -> list[tuple[str, float]]:
+    """'A:1,B:-2.5' -> [('A', 1.0), ('B', -2.5)]; ParameterError naming ``label`` for an item that is not NAME:NUMBER."""
+    pairs = []
+    for item in filter(None, text.split(',')):
+        key, _, val = item.partition(':')
+        try:
+            pairs.append((key, float(val)))
+        except ValueError:
+            raise ParameterError(f'{label}: {item!r} is not NAME:NUMBER') from None
+    return pairs
+
+
 def _parse_change(spec: str, names: tuple[str, ...]) -> dict[str, float]:
     """'M_de:-0.0015,Z_de:-0.004' -> {name: value}, every name a parameter of the truth."""
     change = {}
-    for item in filter(None, (part.strip() for part in spec.split(','))):
-        key, _, val = item.partition(':')
+    for key, value in _name_numbers(','.join(part.strip() for part in spec.split(',')), 'change'):
         if key not in names:
             raise ParameterError(f'change: {key!r} is not a parameter of the truth (it has {", ".join(names)})')
-        try:
-            change[key] = float(val)
-        except ValueError:
-            raise ParameterError(f'change: {item!r} is not NAME:NUMBER') from None
-        if not math.isfinite(change[key]):
-            raise ParameterError(f'change: {key} must be finite, got {val!r}')
+        if not math.isfinite(value):
+            raise ParameterError(f'change: {key} must be finite, got {str(value)!r}')
+        change[key] = value
     return change
 
 
@@ -208,12 +216,7 @@ def _parse_effects(specs: list[str]) -> tuple[list, dict[str, float]]:
             continue
         name, _, rest = spec.partition('=')
         options = {}
-        for item in filter(None, rest.split(',')):
-            key, _, val = item.partition(':')
-            try:
-                number = float(val)
-            except ValueError:
-                raise ParameterError(f'truth_effects: {item!r} is not NAME:NUMBER') from None
+        for key, number in _name_numbers(rest, 'truth_effects'):
             if key == 'omega':
                 options['omega'] = number
             else:

@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 from typing import Mapping
 
 import numpy as np
+from scipy.special import chdtri  # inverse chi-square survival function
 
 from ..core.coefficients import COEFFICIENT_NAMES, INERTIA_NAMES, SEED_TRUE
 from ..core.diagnosis import Diagnosis, diagnose
@@ -126,8 +127,8 @@ def judge_case(case: DiagnosisCase, alpha: float = 0.05, workers: int = 1, log: 
                            case.scenario.duration, str(err))
     elapsed = time.perf_counter() - t0
     statistic = {name: _truth_statistic(case, d, name) for name in case.effect_names}
-    threshold = _chi2_critical(alpha / len(EFFECT_LIBRARY))
-    visible = {name: statistic[name] > threshold(len(EFFECT_LIBRARY[name].parameter_names)) for name in case.effect_names}
+    level = alpha / len(EFFECT_LIBRARY)  # the diagnosis's own Bonferroni level
+    visible = {name: statistic[name] > chdtri(len(EFFECT_LIBRARY[name].parameter_names), level) for name in case.effect_names}
     named = tuple(e.name for e in d.effects)
     lag = dict(case.scenario.effects).get('actuator_lag', {}).get('tau_servo')
     outcome = _score(case.effect_names, visible, d, lag)
@@ -179,13 +180,6 @@ def _truth_statistic(case: DiagnosisCase, d: Diagnosis, name: str) -> float:
     except SysidError:
         return float('nan')
     return max(minus_two_log_likelihood(d.base, d.records) - minus_two_log_likelihood(fit, d.records), 0.0)
-
-
-def _chi2_critical(p: float):
-    """k -> the chi-square(k) value exceeded with probability ``p``."""
-    from scipy.special import chdtri
-
-    return lambda k: float(chdtri(k, p))
 
 
 def tally(outcomes: list[CaseOutcome]) -> dict[str, int]:
