@@ -118,23 +118,32 @@ def test_fit_accepts_a_bag_with_topic_options(tmp_path, table1_rounded):
     assert proc.returncode == 1 and proc.stderr.startswith('ERROR: ') and 'no topic /nope; topics are' in proc.stderr
 
 
-def test_diagnose_writes_the_documented_json_and_plot(tmp_path, model, p_true, autopilot):
-    from vehicle_sysid.core.autopilot import simulate_closed_loop
-    from vehicle_sysid.core.excitation import make_excitation
+def test_diagnose_writes_the_documented_json_and_plot(tmp_path):
+    from vehicle_sysid.testing import Scenario, make_log
 
-    rec = simulate_closed_loop(model, p_true, autopilot, 20.0, excitation=make_excitation('prbs', 0.03, 0.5, 1.0, seed=2),
-                               noise_std=(5e-4, 5e-3), seed=2).record
+    # a clean 20-s log flown on the independent truth (seed 401 of tests/core/test_diagnosis.py's range)
     log = tmp_path / 'log.csv'
-    write_csv_log(log, rec)
+    make_log(Scenario(duration=20.0, excitation='prbs', amplitude=0.03, depth_change_at=1.0, seed=401)).to_csv(log)
     out, png = tmp_path / 'd.json', tmp_path / 'd.png'
     proc = run('diagnose', str(log), '--init', 'true', '--json', str(out), '--plot', str(png))
     assert proc.returncode == 0, proc.stderr
-    assert 'verdict:' in proc.stdout and 'whiteness p pitch' in proc.stdout
+    assert proc.stdout.startswith('verdict: adequate') and 'whiteness p pitch' in proc.stdout
     doc = json.loads(out.read_text())
     assert set(doc) >= {'verdict', 'effect', 'effects', 'cost_before', 'cost_after', 'candidates', 'coefficients_base', 'coefficients'}
-    assert doc['verdict'] in ('adequate', 'explained', 'unexplained')
-    assert (doc['effect'] is None) == (doc['effects'] == [])
+    assert doc['verdict'] == 'adequate' and doc['effect'] is None and doc['effects'] == []
+    assert doc['cost_after'] == doc['cost_before']
     assert png.stat().st_size > 20_000
+
+
+def test_a_fit_stopped_by_the_iteration_cap_exits_3_and_still_writes_its_result(log_csv, tmp_path):
+    out = tmp_path / 'capped.json'
+    proc = run('fit', str(log_csv), '--weights', 'paper', '--max-iterations', '2', '--continuation', 'off', '--segments', 'off',
+              '--json', str(out), '-q')
+    assert proc.returncode == 3, proc.stderr
+    doc = json.loads(out.read_text())
+    assert doc['converged'] is False and doc['iterations'] == 2 and doc['message'] == 'maximum of 2 iterations reached'
+    assert any('intervals are centred on an unconverged point' in w for w in doc['warnings'])
+    assert 'Traceback' not in proc.stderr
 
 
 def test_diagnose_names_an_undeclared_fin_offset_with_two_workers(tmp_path, autopilot):

@@ -1,41 +1,59 @@
-"""Residual tracing on simulated logs with an effect the base model lacks.
+"""Residual tracing on logs with an effect the base model lacks.
 
-Every log is a seeded 30-s closed loop (LQR depth autopilot, PRBS on the elevator,
-a depth change at 1 s, noise 5e-4 rad and 5e-3 m).  The added-mass group is held at
-its known value (the user's strip-theory numbers, as a user would): with all ten
-coefficients free, a constant force (elevator_bias, buoyancy_offset) is absorbed by the
-inertia terms acting on the vehicle's weight and buoyancy, and the diagnosis honestly
-says 'adequate' while the coefficients come out biased (see the README).
+The logs are flown on the independent truth (:mod:`vehicle_sysid.testing`: Eq. 4 and the
+effects written afresh, RK4 at 0.005 s against the product's 0.05 s, its own LQR
+autopilot): 30 s of PRBS on the elevator, a depth change at 1 s, noise 5e-4 rad and
+5e-3 m.  Seeds 200-299 and 400-499 are used here and nowhere else (the screening
+settings were tuned on the package's own logs at seed 3 and on the randomised cases
+0-59; the held-out cases are 1000-1099).  Only the user-effect tests fly the package's
+own model, because the truth does not know a user's effect.
+
+The added-mass group is held at its known value (the user's strip-theory numbers, as a
+user would): with all ten coefficients free, a constant force (elevator_bias,
+buoyancy_offset) is absorbed by the inertia terms acting on the vehicle's weight and
+buoyancy, and the diagnosis honestly says 'adequate' while naming what it would bias.
 """
+
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
 from vehicle_sysid.core.autopilot import simulate_closed_loop
 from vehicle_sysid.core.coefficients import COEFFICIENT_NAMES, INERTIA_NAMES, SEED_TRUE
-from vehicle_sysid.core.diagnosis import Candidate, _degenerate, diagnose, diagnosis_summary
+from vehicle_sysid.core.diagnosis import Candidate, Summary, _best_significant, _degenerate, diagnose, diagnosis_summary
 from vehicle_sysid.core.effect_base import Effect
-from vehicle_sysid.core.effects import EFFECT_LIBRARY, VISIBLE_EXAMPLES, make_effect
+from vehicle_sysid.core.effects import EFFECT_LIBRARY, VISIBLE_EXAMPLES, ElevatorBias
 from vehicle_sysid.core.errors import DataError, ModelError, SimulationDiverged, SysidError
 from vehicle_sysid.core.excitation import make_excitation
 from vehicle_sysid.core.model import PitchPlaneModel
 from vehicle_sysid.core.record import split_record
+from vehicle_sysid.testing import Scenario, make_log
 
 NOISE = (5e-4, 5e-3)
 OPTIONS = {'weights': (1 / NOISE[0] ** 2, 1 / NOISE[1] ** 2), 'free': [n for n in COEFFICIENT_NAMES if n not in INERTIA_NAMES]}
 
 TRUTH = VISIBLE_EXAMPLES
+#: one seed per library effect (in library order), fixed before any was run
+EFFECT_SEEDS = {name: 200 + k for k, name in enumerate(EFFECT_LIBRARY)}
+#: a clean log (the false-alarm rate itself is judged over six seeds below)
+CLEAN_SEED = 401
 
 
-def _log(truth: PitchPlaneModel, p: np.ndarray, autopilot, seed: int = 3):
+def _truth_log(seed: int, effects=()):
+    scenario = Scenario(duration=30.0, excitation='prbs', amplitude=0.03, unit=0.5, depth_change_at=1.0,
+                        pitch_noise=NOISE[0], depth_noise=NOISE[1], effects=effects, seed=seed)
+    return make_log(scenario).record
+
+
+def _log_with(name: str):
+    return _truth_log(EFFECT_SEEDS[name], [(name, TRUTH[name])])
+
+
+def _package_log(truth: PitchPlaneModel, p: np.ndarray, autopilot, seed: int = 3):
+    """A log flown on the package's own model: only for a user's effect, which the truth lacks."""
     return simulate_closed_loop(truth, p, autopilot, 30.0, excitation=make_excitation('prbs', 0.03, 0.5, 1.0, seed=seed),
                                 noise_std=NOISE, seed=seed, depth_change_at=1.0).record
-
-
-def _log_with(name: str, autopilot):
-    effect = make_effect(name, **({'omega': 2.0} if name == 'periodic_disturbance' else {}))
-    truth = PitchPlaneModel(effects=[effect])
-    return _log(truth, truth.parameter_vector(TRUTH[name]), autopilot)
 
 
 def test_every_library_effect_has_a_tracing_test():
@@ -43,8 +61,8 @@ def test_every_library_effect_has_a_tracing_test():
 
 
 @pytest.mark.parametrize('name', sorted(TRUTH))
-def test_an_undeclared_effect_is_named_first_explains_the_residual_and_is_recovered(name, autopilot):
-    record = _log_with(name, autopilot)
+def test_an_undeclared_effect_is_named_first_explains_the_residual_and_is_recovered(name):
+    record = _log_with(name)
     d = diagnose(record, initial=dict(SEED_TRUE), estimator_options=OPTIONS)
     assert d.verdict == 'explained', [(c.name, c.statistic, c.message) for c in d.candidates]
     assert d.effect == name
@@ -82,7 +100,7 @@ class CubicFinLift(Effect):
 @pytest.fixture(scope='module')
 def cubic_lift_log(autopilot):
     truth = PitchPlaneModel(effects=[CubicFinLift()])
-    return _log(truth, truth.parameter_vector(Z_de3=-0.5, M_de3=-0.2), autopilot)
+    return _package_log(truth, truth.parameter_vector(Z_de3=-0.5, M_de3=-0.2), autopilot)
 
 
 def test_an_effect_outside_the_library_is_unexplained_not_the_least_bad_name(cubic_lift_log):
@@ -103,28 +121,30 @@ def test_a_users_own_effect_explains_what_the_library_could_not(cubic_lift_log):
         assert abs(d.final.values[k] - true_value) <= 3 * d.final.std[k]
 
 
-def test_clean_data_are_adequate_in_seeded_runs(model, p_true, autopilot):
-    verdicts = [diagnose(_log(model, p_true, autopilot, seed), initial=dict(SEED_TRUE), estimator_options=OPTIONS).verdict
-                for seed in range(6)]
+def test_clean_data_are_adequate_in_seeded_runs():
+    verdicts = [diagnose(_truth_log(seed), initial=dict(SEED_TRUE), estimator_options=OPTIONS).verdict
+                for seed in range(400, 406)]
     false_alarms = sum(v != 'adequate' for v in verdicts)
     # whiteness at 5 % on two outputs: about 5 % false alarms expected, so 0 or 1 in 6
     assert false_alarms <= 1, verdicts
 
 
-def test_adequate_adds_nothing_and_reports_before_equal_after(model, p_true, autopilot):
-    d = diagnose(_log(model, p_true, autopilot, 1), initial=dict(SEED_TRUE), estimator_options=OPTIONS)
+def test_adequate_adds_nothing_and_reports_before_equal_after():
+    d = diagnose(_truth_log(CLEAN_SEED), initial=dict(SEED_TRUE), estimator_options=OPTIONS)
     assert d.verdict == 'adequate' and d.effects == [] and d.effect is None
     assert d.after.cost == d.before.cost
     assert d.before.rms['pitch'] == pytest.approx(NOISE[0], rel=0.2)
     assert d.before.rms['depth'] == pytest.approx(NOISE[1], rel=0.2)
 
 
-def test_noise_weights_are_estimated_when_not_given(model, p_true, autopilot):
-    # (seed 3: the clean seed-2 log has its depth residual at Ljung-Box p = 0.024-0.027, on the 0.025 threshold)
-    d = diagnose(_log(model, p_true, autopilot, 3), initial=dict(SEED_TRUE), estimator_options={'free': OPTIONS['free']})
+def test_noise_weights_are_estimated_when_not_given():
+    record = _truth_log(CLEAN_SEED)
+    d = diagnose(record, initial=dict(SEED_TRUE), estimator_options={'free': OPTIONS['free']})
     assert d.verdict == 'adequate'
-    # weighted by 1 / the noise variance estimated from the data, the cost is the number of measurements
-    assert d.before.cost == pytest.approx(_log(model, p_true, autopilot, 3).n_measurements, rel=0.05)
+    # weighted by 1 / the noise variance estimated from the data, the cost is the number of
+    # measurements: chi^2 with ~1200 degrees of freedom spreads 4 %, and the weights' own
+    # error is about 4 % per output (sqrt(1.155 / 600); see test_noise.py)
+    assert d.before.cost == pytest.approx(record.n_measurements, rel=0.12)
 
 
 def test_noise_weights_need_enough_measurements(table1_exact):
@@ -133,8 +153,8 @@ def test_noise_weights_need_enough_measurements(table1_exact):
         diagnose(short, segment=None)
 
 
-def test_summary_is_plain_numbers(model, p_true, autopilot):
-    s = diagnosis_summary(diagnose(_log(model, p_true, autopilot, 1), initial=dict(SEED_TRUE), estimator_options=OPTIONS))
+def test_summary_is_plain_numbers():
+    s = diagnosis_summary(diagnose(_truth_log(CLEAN_SEED), initial=dict(SEED_TRUE), estimator_options=OPTIONS))
     assert s['verdict'] == 'adequate' and s['effect'] is None and s['effects'] == [] and s['parameters'] == {}
     assert set(s['rms_before']) == {'pitch', 'depth'} and isinstance(s['cost_before'], float)
 
@@ -189,8 +209,8 @@ class SquaredFinOffsetWithoutStarts(SquaredFinOffset):
     starting_points = ()
 
 
-def test_a_screen_that_cannot_move_is_retried_from_the_effects_starting_points(autopilot):
-    record = _log_with('elevator_bias', autopilot)  # 0.02 rad: root_offset 0.141
+def test_a_screen_that_cannot_move_is_retried_from_the_effects_starting_points():
+    record = _log_with('elevator_bias')  # 0.02 rad: root_offset 0.141
     found = diagnose(record, initial=dict(SEED_TRUE), estimator_options=OPTIONS, candidates=[SquaredFinOffset()])
     assert found.verdict == 'explained' and found.effect == 'squared_fin_offset'
     assert found.candidates[0].retried
@@ -227,8 +247,8 @@ def test_degenerate_parameter_values_make_an_effect_another_one(name, values, de
     assert _degenerate(candidate, _Ctx()) is degenerate
 
 
-def test_an_effect_the_free_added_mass_absorbs_is_named_with_the_coefficients_it_would_bias(model, p_true, autopilot):
-    record = _log(model, p_true, autopilot, 1)
+def test_an_effect_the_free_added_mass_absorbs_is_named_with_the_coefficients_it_would_bias():
+    record = _truth_log(CLEAN_SEED)
     ten = diagnose(record, initial=dict(SEED_TRUE), estimator_options={'weights': OPTIONS['weights']},
                    candidates=['buoyancy_offset'])
     assert ten.verdict == 'adequate'
@@ -240,3 +260,49 @@ def test_an_effect_the_free_added_mass_absorbs_is_named_with_the_coefficients_it
     six = diagnose(record, initial=dict(SEED_TRUE), estimator_options=OPTIONS, candidates=['buoyancy_offset'])
     assert six.verdict == 'adequate'
     assert all(not set(a.coefficients) & set(INERTIA_NAMES) for a in six.absorbed)
+
+
+# ------------------------------------------------------------------ the decision rules themselves
+def _summary(p_pitch: float, p_depth: float, alpha: float = 0.05, bic: float = 0.0) -> Summary:
+    return Summary(1.0, {}, {}, 0.0, bic, {'pitch': p_pitch, 'depth': p_depth}, {}, alpha)
+
+
+@pytest.mark.parametrize('alpha', [0.05, 0.01])
+def test_whiteness_is_judged_at_alpha_over_two_per_output(alpha):
+    # Bonferroni over the two outputs: each passes at alpha / 2, so the pair at alpha
+    assert _summary(0.6 * alpha, 0.9, alpha).white
+    assert not _summary(0.4 * alpha, 0.9, alpha).white
+    assert not _summary(0.9, 0.4 * alpha, alpha).white
+
+
+def _candidate(name: str, p_value: float, bic: float) -> Candidate:
+    return Candidate(name, ('x',), 0.0, 10.0, p_value, 1.0, bic, 1, fit=_Fit(x=0.0))
+
+
+def test_a_candidate_must_pass_alpha_over_the_number_of_candidates():
+    ctx = SimpleNamespace(alpha=0.05, duration=30.0, options={'max_step': 0.05})
+    state = SimpleNamespace(summary=_summary(0.0, 0.0, bic=100.0))
+    seven = [_candidate(f'e{k}', 0.5, 90.0) for k in range(6)]
+    # 0.01 < 0.05 but not < 0.05 / 7: chance among seven tries
+    best, significant = _best_significant(ctx, state, seven + [_candidate('lucky', 0.01, 50.0)])
+    assert best is None and significant == []
+    best, significant = _best_significant(ctx, state, seven + [_candidate('real', 0.005, 50.0)])
+    assert best.name == 'real' and [c.name for c in significant] == ['real']
+    # significant but not supported by BIC (a higher BIC than the current model's): not taken
+    best, _ = _best_significant(ctx, state, seven + [_candidate('costly', 1e-6, 120.0)])
+    assert best is None
+
+
+class FinOffsetCopy(ElevatorBias):
+    """The library's elevator bias under another name: data cannot tell the two apart."""
+
+    name = 'fin_offset_copy'
+
+
+def test_effects_the_data_cannot_tell_apart_are_each_others_alternatives():
+    record = _log_with('elevator_bias')
+    d = diagnose(record, initial=dict(SEED_TRUE), estimator_options=OPTIONS,
+                 candidates=['elevator_bias', FinOffsetCopy(), 'pitch_sensor_bias'])
+    assert d.verdict == 'explained' and d.effect in ('elevator_bias', 'fin_offset_copy')
+    twin = ({'elevator_bias', 'fin_offset_copy'} - {d.effect}).pop()
+    assert d.alternatives[d.effect] == [twin]

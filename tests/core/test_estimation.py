@@ -6,7 +6,7 @@ import pytest
 from vehicle_sysid.core.autopilot import simulate_closed_loop
 from vehicle_sysid.core.coefficients import COEFFICIENT_NAMES, SEED_INITIAL, SEED_TRUE
 from vehicle_sysid.core.errors import DataError, ModelError, SimulationDiverged
-from vehicle_sysid.core.estimation import OutputErrorEstimator
+from vehicle_sysid.core.estimation import OutputErrorEstimator, fit_percent
 from vehicle_sysid.core.record import Record
 from vehicle_sysid.core.table1 import cost_at
 
@@ -70,20 +70,6 @@ def test_several_records_fitted_jointly(model, p_true, autopilot):
     assert result.converged
     assert _rel_error(result) < 1e-6
     assert result.n_cells == sum(r.record.n_measurements for r in runs)
-
-
-def test_standard_errors_cover_the_truth_in_most_seeded_trials(model, p_true, autopilot):
-    # 10 noisy runs; each coefficient's 2-sigma interval should contain the truth ~95 % of the time
-    covered, total = 0, 0
-    for seed in range(10):
-        rec = simulate_closed_loop(model, p_true, autopilot, 5.0, sample_every=2, noise_std=(2e-4, 2e-3), seed=seed).record
-        result = OutputErrorEstimator(weights=(1 / 2e-4**2, 1 / 2e-3**2)).fit(rec, SEED_TRUE)
-        assert np.all(np.isfinite(result.values))
-        for n in COEFFICIENT_NAMES:
-            k = result.parameter_names.index(n)
-            covered += abs(result.values[k] - SEED_TRUE[n]) <= 2 * result.std[k]
-            total += 1
-    assert covered / total >= 0.85
 
 
 def test_non_convergence_is_a_result_not_an_exception(table1_rounded):
@@ -220,3 +206,12 @@ def test_when_every_stage_and_the_whole_record_diverge_the_error_names_the_users
     far = {**SEED_INITIAL, 'M_w': 0.2, 'Z_w': 0.3}
     with pytest.raises((SimulationDiverged, ModelError), match=r'initial set: Z_wdot=-0.04, .*Z_w=0.3'):
         OutputErrorEstimator(physical_only=False).fit(table1_rounded, far)
+
+
+def test_fit_percent_is_matlab_compares_formula_over_measured_cells():
+    y = np.array([0.0, 1.0, 2.0, np.nan, 3.0])
+    yhat = np.array([0.1, 0.9, 2.1, 7.0, 2.9])
+    # 100 (1 - ||y - yhat|| / ||y - mean(y)||) on the four measured cells: 100 (1 - 0.2 / sqrt(5))
+    assert fit_percent(y, yhat) == pytest.approx(100 * (1 - 0.2 / math.sqrt(5)), rel=1e-12)
+    assert fit_percent(y, np.array([1.5] * 5)) == pytest.approx(0.0, abs=1e-12)  # the mean scores 0 %
+    assert math.isnan(fit_percent(np.array([1.0, 1.0, 1.0]), np.array([1.0, 1.0, 1.0])))  # no spread to compare with

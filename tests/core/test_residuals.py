@@ -85,3 +85,17 @@ def test_projected_white_noise_still_sees_coloured_noise():
     e = ar - q_basis @ (q_basis.T @ ar)
     p = fitted_white_noise_p_values(jac, np.zeros(n, dtype=int), {0: float(ljung_box(e[:, None], lags)[0])}, {0: lags})[0]
     assert p == pytest.approx(1 / 401)  # no draw reaches it
+
+
+def test_ljung_box_is_the_textbook_statistic_and_its_chi_square_tail():
+    from scipy.stats import chi2
+
+    e = np.random.default_rng(11).normal(size=80) + 0.3 * np.sin(np.arange(80))
+    n, max_lag = e.size, 6
+    e0 = e - e.mean()
+    r = [float(e0[: n - k] @ e0[k:] / (e0 @ e0)) for k in range(1, max_lag + 1)]
+    q = n * (n + 2) * sum(rk**2 / (n - k) for k, rk in enumerate(r, 1))  # Ljung & Box (1978)
+    a = analyse_residual(e, np.zeros(n), 0.05, max_lag)
+    assert a.ljung_box == pytest.approx(q, rel=1e-12)
+    assert a.p_value == pytest.approx(chi2.sf(q, max_lag), rel=1e-10)  # max_lag degrees of freedom
+    assert a.bound == pytest.approx(2.58 / np.sqrt(n))

@@ -1,7 +1,8 @@
 import numpy as np
 import pytest
 
-from vehicle_sysid.core.effects import make_effect
+from vehicle_sysid.core.coefficients import SEED_TRUE
+from vehicle_sysid.core.effects import VISIBLE_EXAMPLES, make_effect
 from vehicle_sysid.core.errors import DataError, SimulationDiverged
 from vehicle_sysid.core.linear import trim
 from vehicle_sysid.core.model import PitchPlaneModel
@@ -40,7 +41,26 @@ def test_sensitivities_match_central_differences(parametrisation, hold):
         assert np.max(np.abs(tr.output_sensitivities[:, :, j] - fd)) <= 1e-6 * scale, model.parameter_names[j] if j < 10 else j
 
 
+@pytest.mark.parametrize('effects', [(), (('actuator_lag', {'tau_servo': 0.15}),), (('quadratic_drag', VISIBLE_EXAMPLES['quadratic_drag']),)])
+def test_the_package_integrates_what_an_independently_written_eq4_integrates(model, p_true, effects):
+    """Against vehicle_sysid.testing's Eq. (4), written from NOTES.md without the package's model."""
+    from vehicle_sysid.testing import integrate
+
+    package = PitchPlaneModel(effects=[make_effect(n) for n, _ in effects])
+    p = package.parameter_vector({**SEED_TRUE, **{k: v for _, params in effects for k, v in params.items()}})
+    x0 = trim(model, p_true).state
+    truth = integrate(model.vehicle, SEED_TRUE, x0, TIMES, ELEVATOR, effects=effects, step=0.0005)
+    # the same RK4 at the same fine step: the two transcriptions agree to rounding
+    fine = simulate(package, p, TIMES, ELEVATOR, package.initial_state(x0, ELEVATOR[0]), max_step=0.0005)
+    assert np.abs(fine.outputs - truth.outputs).max() < 1e-10
+    # at the product's 0.05 s only RK4's own error is left: below 1e-5 rad and 1e-4 m over 5 s
+    coarse = simulate(package, p, TIMES, ELEVATOR, package.initial_state(x0, ELEVATOR[0]))
+    error = np.abs(coarse.outputs - truth.outputs).max(axis=0)
+    assert error[0] < 1e-5 and error[1] < 1e-4, error
+
+
 def test_simulation_with_and_without_sensitivities_agree(model, p_true):
+    # two code paths: the unrolled scalar RK4 and the vectorised one with sensitivities
     x0 = trim(model, p_true).state
     a = simulate(model, p_true, TIMES, ELEVATOR, x0)
     b = simulate_with_sensitivities(model, p_true, TIMES, ELEVATOR, x0)

@@ -10,11 +10,10 @@ from vehicle_sysid.core.estimation import OutputErrorEstimator
 from vehicle_sysid.io.bag import iter_messages, open_log, product_typestore, read_bag_record, write_bag
 from vehicle_sysid.io.errors import ReaderError
 
-SAMPLES = Path(__file__).resolve().parents[2].parent / 'shared' / 'rosbag2-samples'
-needs_samples = pytest.mark.skipif(not SAMPLES.is_dir(), reason=f'{SAMPLES} not present')
+#: real bags written by rosbag2 itself (its test resources, Apache-2.0; see the README there)
+SAMPLES = Path(__file__).resolve().parents[1] / 'data' / 'rosbag2-samples'
 
 
-@needs_samples
 @pytest.mark.parametrize('bag', ['sqlite3-talker', 'mcap-talker'])
 def test_talker_bags_yield_every_declared_message(bag):
     # rosbags 0.11.9 alone returns 0 of these 20; the reader must notice and read them another way
@@ -25,14 +24,12 @@ def test_talker_bags_yield_every_declared_message(bag):
     assert texts[0] == 'Hello, world! 0' and len(texts) == 10
 
 
-@needs_samples
 def test_split_mcap_directory_without_metadata_is_read():
     contents = open_log(SAMPLES / 'mcap-reindex_test_bags-multiple_files')
     assert contents.kind == 'mcap' and len(contents.files) == 3
     assert len(iter_messages(contents, ['/chatter'])) > 0
 
 
-@needs_samples
 @pytest.mark.parametrize(('bag', 'message'), [
     ('empty_bag', r'no elevator topic in this bag; topics are /parameter_events'),
     ('sqlite3-talker', r'no elevator topic in this bag; topics are .*/topic \(std_msgs/msg/String\)'),
@@ -43,7 +40,6 @@ def test_bags_without_vehicle_data_say_which_topics_they_have(bag, message):
         read_bag_record(SAMPLES / bag)
 
 
-@needs_samples
 def test_unexpected_serialisation_is_named():
     with pytest.raises(ReaderError, match="serialization format 'wrong_format'; only cdr"):
         iter_messages(open_log(SAMPLES / 'mcap-wrong_rmw_test'), ['/test_topic'])

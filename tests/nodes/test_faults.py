@@ -15,23 +15,29 @@ from vehicle_sysid.closed_loop import read_estimates
 
 
 def _rss_kb(pid: int) -> int:
-    """Resident memory of a process and its children (the fitting process), kB."""
+    """Resident memory of a process and its children (the fitting process), kB.
+
+    A process that cannot be read fails the test: a sampler that skipped it would report
+    less memory and pass a growing node."""
     import os
 
-    total = 0
     pids = [pid]
     try:
         for task in os.listdir(f'/proc/{pid}/task'):
-            pids += [int(c) for c in open(f'/proc/{pid}/task/{task}/children').read().split()]
-    except OSError:
-        pass
+            with open(f'/proc/{pid}/task/{task}/children') as children:
+                pids += [int(c) for c in children.read().split()]
+    except OSError as err:
+        raise AssertionError(f'cannot list the children of process {pid}: {err}') from err
+    total = 0
     for p in pids:
         try:
-            for line in open(f'/proc/{p}/status'):
-                if line.startswith('VmRSS:'):
-                    total += int(line.split()[1])
-        except OSError:
-            pass
+            with open(f'/proc/{p}/status') as status:
+                rss = [int(line.split()[1]) for line in status if line.startswith('VmRSS:')]
+        except OSError as err:
+            raise AssertionError(f'cannot read the memory of process {p} (a child of {pid}): {err}') from err
+        if not rss:
+            raise AssertionError(f'process {p} has no VmRSS line (a zombie?)')
+        total += rss[0]
     return total
 
 

@@ -19,11 +19,13 @@ def noise_weights(records: Sequence[Record]) -> tuple[float, float]:
     """1 / noise variance per output (pitch rad^-2, depth m^-2), from third differences.
 
     The third difference of white noise of variance s^2 has variance 20 s^2, while that
-    of a trajectory sampled well inside its bandwidth is nearly zero.  On closed-loop
-    logs at 20 Hz this recovered the noise standard deviation to 0.3-2 %, with or
-    without an effect in the data.  On coarsely sampled logs the trajectory's own
-    curvature adds to it (the weights come out low, never high); the estimator's
-    standard errors use the residual variance of each output, not these weights.
+    of a trajectory sampled well inside its bandwidth is nearly zero.  The estimate is
+    unbiased for white noise; its relative standard deviation (of the noise's standard
+    deviation) is sqrt(1.155 / N) for N differences, 5.4 % for a 20-s log at 20 Hz
+    (``tests/core/test_noise.py`` checks both on logs of the independent truth).  On
+    coarsely sampled logs the trajectory's own curvature adds to it (the weights come
+    out low, never high); the estimator's standard errors use the residual variance of
+    each output, not these weights.
 
     Raises
     ------
