@@ -2,11 +2,10 @@
 
 A mutant is the package with one small change (an operator swapped, a comparison made
 strict, a constant moved, a condition negated).  Each mutant is written into a scratch
-copy of the checkout and the non-ROS tests are run against it (``pytest -x``, the
-mutated module's own test file first); a mutant is *killed* when a test fails (or the
-run exceeds its time limit: a hang is caught too), and *survives* when every test
-passes.  A survivor of the targeted run is run once more against the whole non-ROS suite
-before it is reported.
+copy of the checkout and the tests are run against it (``pytest -x``): first the
+mutated module's own test files (``FIRST_PASS``), then, if they all pass, every test
+that needs no ROS.  A mutant is *killed* when a test fails (or the run exceeds its time
+limit: a hang is caught too), and *survives* when every test passes.
 
 Two sets:
 
@@ -17,7 +16,7 @@ Two sets:
     Mutants drawn at random (seeded) from every mutation site of the core modules
     below; the killed fraction estimates the mutation score, with a 95 % Wilson interval.
 
-Run (about 1-3 min per surviving mutant, seconds per killed one; two cores):
+Run (about 3-5 min per surviving mutant, seconds to a minute per killed one):
 
     .venv/bin/python benchmarks/mutation.py named --out docs/mutation_named.json
     .venv/bin/python benchmarks/mutation.py sample --count 80 --seed 0 --out docs/mutation_sample.json
@@ -50,8 +49,20 @@ MODULES = ('model', 'simulation', 'estimation', 'step_rules', 'problem', 'uncert
            'evidence', 'diagnosis', 'identifiability')
 #: every test that needs no ROS: the suite a core mutant is judged by
 SUITE = ('tests/core', 'tests/testing', 'tests/io', 'tests/test_cli.py')
-#: the targeted first pass (the slow ROS-free CLI and reader tests only in the second)
-TARGETED = ('tests/core', 'tests/testing')
+#: the first, fast pass per module: its own tests (a survivor then meets the whole suite)
+FIRST_PASS = {
+    'model': ('tests/core/test_model.py', 'tests/testing/test_truth.py', 'tests/core/test_simulation.py'),
+    'simulation': ('tests/core/test_simulation.py', 'tests/testing/test_truth.py'),
+    'estimation': ('tests/core/test_estimation.py', 'tests/core/test_table1.py'),
+    'step_rules': ('tests/core/test_table1.py', 'tests/core/test_estimation.py'),
+    'problem': ('tests/core/test_estimation.py', 'tests/core/test_table1.py'),
+    'uncertainty': ('tests/core/test_uncertainty.py', 'tests/testing/test_coverage.py'),
+    'noise': ('tests/core/test_noise.py',),
+    'residuals': ('tests/core/test_residuals.py',),
+    'evidence': ('tests/core/test_evidence.py',),
+    'diagnosis': ('tests/core/test_diagnosis.py',),
+    'identifiability': ('tests/core/test_identifiability.py', 'tests/core/test_table1.py'),
+}
 IGNORED = shutil.ignore_patterns('.venv', '.ros_ws', '.git', 'build', 'install', 'log', '__pycache__', '*.egg-info',
                                  'docs', '.pytest_cache')
 
@@ -203,9 +214,6 @@ def _pytest(scratch: Path, targets: list[str], timeout: float) -> tuple[str, flo
     return 'killed', seconds, failed[0] if failed else done.stdout.strip().splitlines()[-1][:200]
 
 
-def _targets(module: str, suite: tuple[str, ...]) -> list[str]:
-    own = f'tests/core/test_{module}.py'
-    return ([own] if (ROOT / own).exists() else []) + list(suite)
 
 
 def run(mutants: list[Mutant], baseline_seconds: float) -> list[Outcome]:
@@ -228,9 +236,10 @@ def run(mutants: list[Mutant], baseline_seconds: float) -> list[Outcome]:
                 continue
             path.write_text(mutated)
             try:
-                status, seconds, detail = _pytest(scratch, _targets(mutant.module, TARGETED), 3 * baseline_seconds)
+                first = list(FIRST_PASS.get(mutant.module, ('tests/core',)))
+                status, seconds, detail = _pytest(scratch, first, 3 * baseline_seconds)
                 if status == 'survived':
-                    status, more, detail = _pytest(scratch, _targets(mutant.module, SUITE), 3 * baseline_seconds)
+                    status, more, detail = _pytest(scratch, list(SUITE), 3 * baseline_seconds)
                     seconds += more
             finally:
                 path.write_text(original)

@@ -1,6 +1,7 @@
 """The command line, run as a user would: a separate process, stdout/stderr and exit codes."""
 
 import json
+import os
 import subprocess
 import sys
 
@@ -76,9 +77,28 @@ def test_reproduce_table1_prints_the_table(tmp_path):
     (None, ['simulate', 'out.csv', '--decimals', '-3'], 'ERROR: --decimals must be >= 0, got -3'),
     (None, ['simulate', 'out.csv', '--pitch-noise', 'nan'], 'ERROR: --pitch-noise must be a finite standard deviation >= 0, got nan'),
     (None, ['simulate', 'out.csv', '--seed', '-1'], 'ERROR: --seed must be >= 0, got -1'),
+    ('time,elevator,pitch,depth\n0,0,0,0\n0.1,1e200,0,0\n0.2,0,0,0\n', ['fit', 'bad.csv'],
+     'ERROR: bad.csv: elevator 1e+200 rad at row 2 (t = 0.1 s) is beyond +-3.142 rad; angles must be in radians'),
+    ('time,elevator,pitch,depth\n0,0,45,0\n0.1,0,45,0\n', ['fit', 'bad.csv'],
+     'ERROR: bad.csv: pitch 45 rad at row 1 (t = 0 s) is beyond +-3.142 rad; angles must be in radians'),
+    (None, ['fit', '/dev/zero'], 'ERROR: /dev/zero: is a character device, not a log file'),
+    ('fifo', ['fit', 'bad.csv'], 'ERROR: bad.csv: is a FIFO, not a log file'),
+    (None, ['fit', 'a' * 300 + '.csv'], 'ERROR: ' + 'a' * 120 + '... (304 characters): File name too long'),
+    (None, ['fit', 'missing.csv', '--plot', 'x.xyz'], 'ERROR: --plot x.xyz: give a file name ending in one of .png, .pdf'),
+    (None, ['fit', 'missing.csv', '--plot', 'out'], 'ERROR: --plot out: give a file name ending in one of .png'),
+    (None, ['fit', 'missing.csv', '--json', 'nowhere/x.json'], 'ERROR: --json nowhere/x.json: directory nowhere does not exist'),
+    (None, ['diagnose', 'missing.csv', '--plot', 'nowhere/d.png'], 'ERROR: --plot nowhere/d.png: directory nowhere does not exist'),
+    (None, ['record', '', '--duration', '1'], 'ERROR: record: OUT must name a bag directory to create, got an empty string'),
+    (None, ['closed-loop', '--real-time-factor', '0'], 'ERROR: --real-time-factor must be a positive number, got 0'),
+    (None, ['closed-loop', '--duration', '0'], 'ERROR: --duration must be a positive number, got 0'),
+    (None, ['closed-loop', '--window', '-1'], 'ERROR: --window must be a positive number, got -1'),
+    (None, ['closed-loop', '--window', '40'], 'ERROR: --window 40 s is longer than --duration 30 s'),
+    (None, ['closed-loop', '--out', '/proc/no/such'], 'ERROR: /proc/no: No such file or directory'),
 ])
 def test_bad_input_gets_one_error_line_and_no_traceback(tmp_path, setup, args, message):
-    if setup is not None:
+    if setup == 'fifo':
+        os.mkfifo(tmp_path / 'bad.csv')  # opened without a writer it would block forever
+    elif setup is not None:
         (tmp_path / 'bad.csv').write_text(setup)
     proc = run(*args, cwd=tmp_path)
     assert proc.returncode == 1
@@ -197,3 +217,14 @@ def test_fit_of_an_mcap_cut_in_its_footer_warns_and_fits(tmp_path, table1_rounde
     assert proc.returncode == 0, proc.stderr
     assert 'warning: broken.mcap is cut short (it ends inside a record, or its summary is missing): 127 intact messages' \
         in proc.stderr
+
+
+def test_a_fit_can_start_from_the_json_of_the_last_fit(log_csv, tmp_path):
+    first, second = tmp_path / 'first.json', tmp_path / 'second.json'
+    assert run('fit', str(log_csv), '--weights', 'paper', '--json', str(first), '-q').returncode == 0
+    proc = run('fit', str(log_csv), '--weights', 'paper', '--init', str(first), '--json', str(second), '-q')
+    assert proc.returncode == 0, proc.stderr
+    a, b = json.loads(first.read_text())['coefficients'], json.loads(second.read_text())['coefficients']
+    start = {line.split()[0]: float(line.split()[1]) for line in proc.stdout.splitlines() if line.split()[:1] and line.split()[0] in a}
+    assert start == pytest.approx({n: a[n]['value'] for n in a}, rel=1e-5)  # the start column is the last result
+    assert json.loads(second.read_text())['cost'] <= json.loads(first.read_text())['cost'] * 1.001

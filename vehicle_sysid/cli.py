@@ -107,14 +107,40 @@ def _names(text: str | None, allowed: Sequence[str], what: str) -> list[str]:
     return names
 
 
+#: --plot formats (matplotlib's raster and vector writers)
+PLOT_FORMATS = ('png', 'pdf', 'svg', 'jpg', 'jpeg', 'tif', 'tiff', 'webp', 'eps', 'ps')
+
+
+def _short(name: object, limit: int = 120) -> str:
+    text = str(name)
+    return text if len(text) <= limit else f'{text[:limit]}... ({len(text)} characters)'
+
+
+def _check_outputs(args: argparse.Namespace) -> None:
+    """--json and --plot are checked before any work: a long fit must not end in 'cannot write'."""
+    for option in ('json', 'plot'):
+        value = getattr(args, option, None)
+        if value is None:
+            continue
+        path = Path(value)
+        if option == 'plot' and path.suffix.lower().lstrip('.') not in PLOT_FORMATS:
+            raise SysidError(f'--plot {_short(value)}: give a file name ending in one of .{", .".join(PLOT_FORMATS)}')
+        parent = path.parent
+        if not parent.is_dir():
+            raise SysidError(f'--{option} {_short(value)}: directory {_short(parent)} does not exist')
+        if path.is_dir():
+            raise SysidError(f'--{option} {_short(value)} is a directory')
+
+
 def load_log(path: str, args: argparse.Namespace | None = None):
     """A Record from a CSV log, or from a rosbag2 directory / .mcap file when readers exist."""
     p = Path(path)
     if p.is_dir() or p.suffix in ('.mcap', '.db3'):
-        from .io.bag import open_log, read_bag_record  # optional: bag readers need rosbags/mcap
+        from .io.bag import read_bag_record  # optional: bag readers need rosbags/mcap
 
         record = read_bag_record(p, **_topic_options(args))
-        for note in open_log(p).notes:  # e.g. a file cut short: what was recovered
+        # e.g. a file cut short (what was recovered), duplicate stamps (what was kept)
+        for note in record.notes:
             print(f'warning: {note}', file=sys.stderr, flush=True)
         return record
     from .io.csv_log import read_csv_log
@@ -207,7 +233,9 @@ def _print_fit(result: FitResult, initial: dict[str, float] | None) -> None:
         rel = relative_half_width(iv, float(v))
         span = f'[{iv.low:.4g}, {iv.high:.4g}]'
         print(f'{n:<12}{start:>13.6g}{v:>14.6g}{s:>11.2g}  {span:<27}{100 * rel:>7.3g}%  {iv.method}')
-    print(f'cost {result.cost_initial:.4g} -> {result.cost:.4g} in {result.iterations} iterations '
+    stages = len(result.stage_iterations)
+    over = f' over {stages} continuation stages, {result.stage_iterations[-1]} in the last' if stages > 1 else ''
+    print(f'cost {result.cost_initial:.4g} -> {result.cost:.4g} in {result.iterations} iterations{over} '
           f'({result.elapsed_s:.3f} s); converged: {result.converged} ({result.message})')
     print(f'how: {result.strategy}')
     print(f'fit percent: pitch {result.fit_percent["pitch"]:.3f}, depth {result.fit_percent["depth"]:.3f}')
@@ -375,6 +403,16 @@ def cmd_closed_loop(args: argparse.Namespace) -> int:
 
     given = args.truth_effect if args.truth_effect is not None else [DEFAULT_TRUTH_EFFECT]
     effects = tuple(e for e in given if e and e != 'none')
+    for option in ('duration', 'real_time_factor', 'window', 'step'):
+        value = getattr(args, option)
+        if not (math.isfinite(value) and value > 0):
+            raise SysidError(f'--{option.replace("_", "-")} must be a positive number, got {value:g}')
+    for option in ('pitch_noise', 'depth_noise'):
+        value = getattr(args, option)
+        if not (math.isfinite(value) and value >= 0):
+            raise SysidError(f'--{option.replace("_", "-")} must be a finite number >= 0, got {value:g}')
+    if args.window > args.duration:
+        raise SysidError(f'--window {args.window:g} s is longer than --duration {args.duration:g} s: no window would be fitted')
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     priors = _main_job_priors(args.priors, out)
@@ -458,9 +496,17 @@ def _diagnose_recording(bag: Path, effects: tuple[str, ...], priors: dict[str, t
 def cmd_record(args: argparse.Namespace) -> int:
     from .nodes.recorder import main as recorder_main
 
+    if not args.out.strip():
+        raise SysidError('record: OUT must name a bag directory to create, got an empty string')
+    if not (math.isfinite(args.duration) and args.duration >= 0):
+        raise SysidError(f'record: --duration must be a finite number of seconds >= 0, got {args.duration:g}')
+    bad = [t for t in args.topics if not t.strip() or any(c in t for c in ',[]') or ' ' in t]
+    if bad:
+        raise SysidError(f'record: --topics {bad[0]!r} is not a topic name')
     ros_args = ['--ros-args', '-p', f'output:={args.out}', '-p', f'duration:={float(args.duration)}',
                 '-p', 'topics:=[' + ','.join(args.topics) + ']']
-    return recorder_main(ros_args)
+    code = recorder_main(ros_args)
+    return EXIT_ERROR if code == 2 else code  # the node's 'bad parameter' is the command line's error
 
 
 def cmd_echo(args: argparse.Namespace) -> int:
@@ -580,9 +626,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
+        _check_outputs(args)
         return int(args.func(args))
     except SysidError as err:
         print(f'ERROR: {err}', file=sys.stderr)
+        return EXIT_ERROR
+    except OSError as err:  # a file the system refused: name too long, no space, no permission
+        where = f'{_short(err.filename)}: ' if err.filename else ''
+        print(f'ERROR: {where}{err.strerror or err}', file=sys.stderr)
         return EXIT_ERROR
     except KeyboardInterrupt:
         print('ERROR: interrupted', file=sys.stderr)

@@ -33,6 +33,21 @@ def _save(plt, fig, path: str | Path) -> None:
         plt.close(fig)
 
 
+def _trajectories_per_record(records: Sequence[Record], trajectories: Sequence) -> list[list]:
+    """The fit's trajectories grouped by record: a record fitted as segments has one per segment."""
+    groups, k = [], 0
+    for rec in records:
+        group, rows = [], 0
+        while rows < len(rec.time) and k < len(trajectories):
+            group.append(trajectories[k])
+            rows += len(trajectories[k].times)
+            k += 1
+        if rows != len(rec.time):
+            raise ValueError(f'{rec.name}: the fit has {rows} simulated rows for {len(rec.time)} logged')
+        groups.append(group)
+    return groups
+
+
 def plot_fit(path: str | Path, records: Sequence[Record], result: FitResult, title: str = '',
              initial: Sequence[np.ndarray] | None = None) -> None:
     """Measured vs fitted pitch and depth, residuals, and cost per iteration (seed Figs. 3, 5, 6).
@@ -42,14 +57,16 @@ def plot_fit(path: str | Path, records: Sequence[Record], result: FitResult, tit
     plt = _pyplot()
     fig, axes = plt.subplots(3, 2, figsize=(11, 9), constrained_layout=True)
     labels = (('pitch', 'deg', np.degrees), ('depth', 'm', lambda v: v))
-    for rec_k, (rec, tr) in enumerate(zip(records, result.trajectories)):
+    for rec_k, (rec, parts) in enumerate(zip(records, _trajectories_per_record(records, result.trajectories))):
         tag = f' [{rec_k}]' if len(records) > 1 else ''
+        fitted = np.concatenate([tr.outputs for tr in parts])
         for col, (name, unit, conv) in enumerate(labels):
             meas = rec.measurements[:, col]
             ok = np.isfinite(meas)
             ax = axes[0, col]
             ax.plot(rec.time[ok], conv(meas[ok]), 'k.', ms=4, label=f'measured{tag}')
-            ax.plot(rec.time, conv(tr.outputs[:, col]), '-', lw=1.5, label=f'fitted{tag}')
+            for k, tr in enumerate(parts):  # one line per segment: each starts from its own initial state
+                ax.plot(tr.times, conv(tr.outputs[:, col]), '-', lw=1.5, color='C0', label=f'fitted{tag}' if k == 0 else None)
             if initial is not None:
                 ax.plot(rec.time, conv(initial[rec_k][:, col]), ':', lw=1, label=f'initial guess{tag}')
             ax.set_ylabel(f'{name} ({unit})')
@@ -58,7 +75,7 @@ def plot_fit(path: str | Path, records: Sequence[Record], result: FitResult, tit
                 ax.invert_yaxis()  # depth positive down, drawn downwards
             ax.grid(alpha=0.3)
             ax.legend(fontsize=8)
-            res = conv(tr.outputs[ok, col]) - conv(meas[ok])
+            res = conv(fitted[ok, col]) - conv(meas[ok])
             axes[1, col].plot(rec.time[ok], res, '.-', lw=0.8, ms=3, label=f'residual{tag}')
             axes[1, col].axhline(0, color='k', lw=0.5)
             axes[1, col].set_ylabel(f'{name} residual ({unit})')

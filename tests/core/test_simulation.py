@@ -84,6 +84,13 @@ def test_divergence_is_reported_with_time_and_state(model, p_true):
     assert 0 < info.value.time < 20
 
 
+def test_a_state_that_overflows_inside_a_step_is_divergence_not_a_math_error(model, p_true):
+    times = np.arange(0, 1.0001, 0.05)
+    elevator = np.full(times.size, 1e200)  # sin(inf) inside an RK4 stage raises ValueError
+    with pytest.raises(SimulationDiverged, match=r'simulation diverged between 0 s and 1 s: a state overflowed'):
+        simulate(model, p_true, times, elevator, np.zeros(4))
+
+
 def test_bad_inputs_are_named(model, p_true):
     with pytest.raises(DataError, match='strictly increasing'):
         simulate(model, p_true, np.array([0.0, 1.0, 1.0]), np.zeros(3), np.zeros(4))

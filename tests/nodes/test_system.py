@@ -13,11 +13,15 @@ from vehicle_sysid.core.coefficients import COEFFICIENT_NAMES, SEED_TRUE
 
 
 def _within_errors(estimate: dict) -> list[str]:
-    """Coefficients further from the truth than 3 standard errors (plus a 1e-8 relative floor)."""
+    """Coefficients further from the truth than 3 standard errors (plus a 1e-8 relative floor),
+    or without a finite standard error (a converged estimate must have one)."""
     bad = []
     for name in COEFFICIENT_NAMES:
         c = estimate['coefficients'][name]
-        tol = 3 * (c['std'] if c['std'] is not None else math.inf) + 1e-8 * abs(SEED_TRUE[name])
+        if c['std'] is None or not math.isfinite(c['std']):
+            bad.append(f"{name}: no finite standard error ({c['std']})")
+            continue
+        tol = 3 * c['std'] + 1e-8 * abs(SEED_TRUE[name])
         if not abs(c['value'] - SEED_TRUE[name]) <= tol:
             bad.append(f"{name}: {c['value']} vs {SEED_TRUE[name]} (std {c['std']})")
     return bad
@@ -68,6 +72,7 @@ def test_standard_messages_imu_fluid_pressure_float64(nodes, tmp_path):
     assert rough
     for name in ('Z_w', 'M_w', 'Z_de', 'M_de'):
         c = rough[-1]['coefficients'][name]
+        assert c['std'] is not None and math.isfinite(c['std']), (name, c)
         assert abs(c['value'] - SEED_TRUE[name]) <= max(0.5 * abs(SEED_TRUE[name]), 3 * c['std']), (name, c)
 
 

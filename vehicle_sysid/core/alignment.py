@@ -32,9 +32,12 @@ def record_from_samples(
     Raises
     ------
     DataError
-        No elevator command, no measurement after the first command, or NaN times.
+        No elevator command, no measurement after the first command, NaN times, or
+        every command on one stamp.
+
+    What was merged, reordered or left out is counted in the record's ``notes``.
     """
-    arrays = {}
+    arrays, notes = {}, []
     for label, t, v in (('elevator', elevator_times, elevator), ('pitch', pitch_times, pitch), ('depth', depth_times, depth)):
         t = np.asarray(t, dtype=float)
         v = np.asarray(v, dtype=float)
@@ -44,11 +47,18 @@ def record_from_samples(
         if not np.all(np.isfinite(t)):
             msg = f'{name}: {label} has non-finite time stamps'
             raise DataError(msg)
+        backwards = int(np.count_nonzero(np.diff(t) < 0))
+        if backwards:
+            notes.append(f'{backwards} {label} stamp(s) earlier than the one before; samples put in stamp order')
         order = np.argsort(t, kind='stable')
         arrays[label] = (t[order], v[order])
     et, ev = arrays['elevator']
     if et.size == 0:
         msg = f'{name}: no elevator commands'
+        raise DataError(msg)
+    if et.size > 1 and et[-1] - et[0] <= tolerance:
+        msg = (f'{name}: all {et.size} elevator commands carry the same stamp ({et[0]:g} s): '
+               'the header stamps were not set; record with stamped messages or use the log time')
         raise DataError(msg)
     start = et[0]
     rows = np.concatenate([et, *(arrays[k][0][arrays[k][0] >= start] for k in ('pitch', 'depth'))])
@@ -58,16 +68,27 @@ def record_from_samples(
     rows = rows[keep]
     idx = np.searchsorted(et, rows + tolerance, side='right') - 1
     elevator_rows = ev[np.maximum(idx, 0)]
+    _note_shared_stamps(notes, 'elevator', et, tolerance, 'the last one holds from there')
     out = {}
     for label in ('pitch', 'depth'):
         t, v = arrays[label]
         col = np.full(rows.size, np.nan)
         sel = t >= start - tolerance
+        if not sel.all():
+            notes.append(f'{int((~sel).sum())} {label} sample(s) before the first elevator command (t = {start:g} s) not used')
         pos = np.clip(np.searchsorted(rows, t[sel] - tolerance), 0, rows.size - 1)
         col[pos] = v[sel]  # a later duplicate on the same row wins
+        _note_shared_stamps(notes, label, t[sel], tolerance, 'the later one kept')
         out[label] = col
     if not (np.isfinite(out['pitch']).any() or np.isfinite(out['depth']).any()):
         msg = f'{name}: no pitch or depth measurement at or after the first elevator command (t = {start:g} s)'
         raise DataError(msg)
     return Record(rows - rows[0], elevator_rows, out['pitch'], out['depth'], name=name,
-                  time_origin=float(rows[0]))
+                  time_origin=float(rows[0]), notes=tuple(notes))
+
+
+def _note_shared_stamps(notes: list[str], label: str, times: np.ndarray, tolerance: float, rule: str) -> None:
+    """Count samples that share a row with an earlier one of the same kind (sorted times)."""
+    shared = int(np.count_nonzero(np.diff(times) <= tolerance))
+    if shared:
+        notes.append(f'{shared} {label} sample(s) share a stamp with an earlier one ({rule})')

@@ -11,6 +11,10 @@ from .errors import DataError
 __all__ = ['Record', 'split_record']
 
 
+#: the largest |elevator| or |pitch| a record may hold (rad): a half turn
+MAX_ANGLE = np.pi
+
+
 @dataclass
 class Record:
     """One manoeuvre's log, on rows of strictly increasing time.
@@ -40,6 +44,9 @@ class Record:
     segment_index : int
         0 for a whole record or its first segment; k > 0 for the k-th later segment of a
         longer log (:func:`split_record`), whose starting state nothing gives.
+    notes : tuple of str
+        What assembling the record did to the samples it was given (duplicates, samples
+        out of order or before the first command), for the user to see.
     """
 
     time: np.ndarray
@@ -51,6 +58,7 @@ class Record:
     command_history: tuple[np.ndarray, np.ndarray] | None = None
     time_origin: float | None = None
     segment_index: int = 0
+    notes: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         self.time = np.asarray(self.time, dtype=float)
@@ -81,6 +89,14 @@ class Record:
             if np.any(np.isinf(arr)):
                 i = int(np.flatnonzero(np.isinf(arr))[0])
                 msg = f'{self.name}: {label} is infinite at row {i + 1} (t = {self.time[i]:g} s)'
+                raise DataError(msg)
+        # angles beyond a half turn are not a fin deflection or a pitch: most likely degrees
+        for label, arr in (('elevator', self.elevator), ('pitch', self.pitch)):
+            wild = np.abs(np.nan_to_num(arr)) > MAX_ANGLE
+            if np.any(wild):
+                i = int(np.flatnonzero(wild)[0])
+                msg = (f'{self.name}: {label} {arr[i]:.6g} rad at row {i + 1} (t = {self.time[i]:g} s) is beyond '
+                       f'+-{MAX_ANGLE:.4g} rad; angles must be in radians')
                 raise DataError(msg)
         if self.initial_state is not None:
             self.initial_state = np.asarray(self.initial_state, dtype=float)

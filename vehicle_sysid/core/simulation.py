@@ -451,7 +451,12 @@ def _integrate(
         u_stage = u_flat.reshape(-1, 3)
         du_stage = du_flat.reshape(-1, 3, model.n_parameters)
     keep = sensitivities or keep_stages
-    states, stage_x, stage_t, h_step = _integrate_states(dyn, times, steps, u_stage, x0, lim, names, signal, keep)
+    try:
+        states, stage_x, stage_t, h_step = _integrate_states(dyn, times, steps, u_stage, x0, lim, names, signal, keep)
+    except (ValueError, OverflowError) as err:
+        # a state overflowed inside an RK4 step (sin(inf) is a domain error): divergence too
+        msg = f'simulation diverged between {times[0]:g} s and {times[-1]:g} s: a state overflowed ({err})'
+        raise SimulationDiverged(msg, float('nan'), 'state') from err
     outputs = model.outputs(states, p)
     trajectory = Trajectory(times, states, outputs)
     if keep:

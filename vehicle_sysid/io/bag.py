@@ -14,7 +14,7 @@ from __future__ import annotations
 import math
 import os
 import sqlite3
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Iterator, Sequence
 
@@ -25,6 +25,7 @@ from ..core.errors import DataError
 from ..core.record import Record
 from . import conversions
 from .errors import ReaderError, WriterError
+from .files import check_readable_file
 
 __all__ = ['BagContents', 'open_log', 'iter_messages', 'read_bag_record', 'read_bag_samples', 'write_bag', 'product_typestore', 'message_definitions']
 
@@ -129,9 +130,7 @@ def _read_metadata(path: Path) -> dict:
 def open_log(path: str | Path) -> BagContents:
     """Inspect a rosbag2 directory, a directory of .mcap files, or a .mcap/.db3 file."""
     path = Path(path)
-    if not path.exists():
-        msg = f'{path}: no such file or directory'
-        raise ReaderError(msg)
+    check_readable_file(path, directory_ok=True)
     if path.is_dir():
         if (path / 'metadata.yaml').exists():
             info = _read_metadata(path)
@@ -381,6 +380,7 @@ class Samples:
     depth: tuple[np.ndarray, np.ndarray]
     topics: dict[str, str]
     dropped: dict[str, int]
+    notes: tuple[str, ...] = ()  # what the reader recovered or could not (a file cut short)
 
 
 def read_bag_samples(path: str | Path, elevator_topic: str | None = None, pitch_topic: str | None = None,
@@ -408,7 +408,7 @@ def read_bag_samples(path: str | Path, elevator_topic: str | None = None, pitch_
             else:
                 dropped[kind] += 1
     arrays = {k: (np.array(v[0]), np.array(v[1])) for k, v in series.items()}
-    return Samples(arrays['elevator'], arrays['pitch'], arrays['depth'], chosen, dropped)
+    return Samples(arrays['elevator'], arrays['pitch'], arrays['depth'], chosen, dropped, tuple(contents.notes))
 
 
 def read_bag_record(path: str | Path, **options: Any) -> Record:
@@ -418,9 +418,10 @@ def read_bag_record(path: str | Path, **options: Any) -> Record:
         msg = f'{path}: the elevator topic {s.topics["elevator"]} has no usable messages'
         raise ReaderError(msg)
     try:
-        return record_from_samples(*s.elevator, *s.pitch, *s.depth, name=str(path))
+        record = record_from_samples(*s.elevator, *s.pitch, *s.depth, name=str(path))
     except DataError as err:
         raise ReaderError(str(err)) from err
+    return replace(record, notes=(*s.notes, *record.notes))
 
 
 def write_bag(path: str | Path, messages: Sequence[tuple[str, str, int, Any]], storage: str = 'mcap') -> Path:

@@ -15,6 +15,7 @@ import numpy as np
 from ..core.errors import DataError
 from ..core.record import Record
 from .errors import ReaderError, WriterError
+from .files import check_readable_file
 
 __all__ = ['read_csv_log', 'write_csv_log', 'REQUIRED_COLUMNS']
 
@@ -31,11 +32,9 @@ def read_csv_log(path: str | Path) -> Record:
         a row with a missing time or elevator, no data rows.
     """
     path = Path(path)
+    check_readable_file(path)
     try:
         handle = path.open(newline='', encoding='utf-8-sig')  # -sig: Excel's "CSV UTF-8" starts with a BOM
-    except FileNotFoundError as err:
-        msg = f'{path}: no such file'
-        raise ReaderError(msg) from err
     except OSError as err:
         msg = f'{path}: cannot open ({err.strerror or err})'
         raise ReaderError(msg) from err

@@ -109,9 +109,13 @@ def read_vehicle(path: str | Path) -> Vehicle:
 
 
 def read_coefficients(path: str | Path, known: tuple[str, ...]) -> dict[str, float]:
-    """A YAML mapping NAME: value of coefficients; unknown names and non-numbers rejected."""
+    """A YAML mapping NAME: value of coefficients; unknown names and non-numbers rejected.
+
+    ``fit --json``'s output is accepted too (its ``coefficients`` mapping of
+    ``NAME: {value, std, ...}``; the rest of the file is ignored): refit from the last result.
+    """
     data = read_yaml_mapping(path)
-    if set(data) == {'coefficients'} and isinstance(data['coefficients'], dict):
+    if isinstance(data.get('coefficients'), dict):
         data = data['coefficients']
     out: dict[str, float] = {}
     for key, value in data.items():
