@@ -142,3 +142,53 @@ def test_an_mcap_torn_inside_its_only_chunk_is_refused_by_name(tmp_path, table1_
     broken.write_bytes(data[: len(data) // 2])  # the one chunk cannot be decompressed: nothing intact to recover
     with pytest.raises(ReaderError, match=r'torn.mcap: cannot read MCAP \('):
         read_bag_record(broken)
+
+
+def _mcap_with_schema(path: Path, record, pitch_schema: str, schema_encoding: str = 'ros2msg',
+                      message_encoding: str = 'cdr') -> Path:
+    """An MCAP whose PitchDepth channel carries the given embedded schema (other channels ours)."""
+    from mcap.writer import Writer
+
+    from vehicle_sysid.io.bag import message_definitions
+
+    store = product_typestore()
+    ours = message_definitions()
+    with path.open('wb') as handle:
+        writer = Writer(handle)
+        writer.start(profile='ros2')
+        ids = {}
+        for name, text, enc in (('vehicle_sysid_msgs/msg/ElevatorCommand', ours['vehicle_sysid_msgs/msg/ElevatorCommand'], 'ros2msg'),
+                                ('vehicle_sysid_msgs/msg/PitchDepth', pitch_schema, schema_encoding)):
+            schema = writer.register_schema(name=name, encoding=enc, data=text.encode())
+            ids[name] = writer.register_channel(topic='/elevator_applied' if 'Elevator' in name else '/pitch_depth',
+                                                message_encoding='cdr' if 'Elevator' in name else message_encoding,
+                                                schema_id=schema)
+        for topic, msgtype, ns, msg in _vehicle_messages(record):
+            data = store.serialize_cdr(msg, msgtype)
+            writer.add_message(channel_id=ids[msgtype], log_time=ns, publish_time=ns, data=data)
+        writer.finish()
+    return path
+
+
+@pytest.mark.parametrize(('schema', 'schema_encoding', 'message_encoding', 'message'), [
+    ('std_msgs/Header header\nfloat64 depth\nfloat64 pitch\nfloat64 pitch_rate\n', 'ros2msg', 'cdr',
+     r'the schema of vehicle_sysid_msgs/msg/PitchDepth on /pitch_depth differs from the definition this package decodes '
+     r'it with \(fields header, depth, pitch, pitch_rate; ours header, pitch, depth, pitch_rate\): refusing to decode it'),
+    ('std_msgs/Header header\nfloat64 pitch\nfloat64 depth\nfloat64 pitch_rate\n', 'ros2msg', 'protobuf',
+     r"topic /pitch_depth has serialization format 'protobuf'; only cdr can be read"),
+    ('{"type": "object"}', 'jsonschema', 'cdr', r"topic /pitch_depth has a schema encoded as 'jsonschema'; only ros2msg"),
+    ('%%% not a message definition %%%', 'ros2msg', 'cdr', r'the schema of vehicle_sysid_msgs/msg/PitchDepth on /pitch_depth cannot be parsed'),
+])
+def test_an_embedded_schema_that_is_not_ours_is_refused_not_misread(tmp_path, table1_rounded, schema, schema_encoding,
+                                                                  message_encoding, message):
+    path = _mcap_with_schema(tmp_path / 'log.mcap', table1_rounded, schema, schema_encoding, message_encoding)
+    with pytest.raises(ReaderError, match=message):
+        read_bag_record(path)
+
+
+def test_an_embedded_schema_equal_to_ours_reads(tmp_path, table1_rounded):
+    from vehicle_sysid.io.bag import message_definitions
+
+    path = _mcap_with_schema(tmp_path / 'log.mcap', table1_rounded, message_definitions()['vehicle_sysid_msgs/msg/PitchDepth'])
+    record = read_bag_record(path)
+    np.testing.assert_allclose(record.pitch[np.isfinite(record.pitch)], table1_rounded.pitch[np.isfinite(table1_rounded.pitch)])

@@ -26,6 +26,7 @@ from ..core.record import Record
 from . import conversions
 from .errors import ReaderError, WriterError
 from .files import check_readable_file
+from .yaml_file import short
 
 __all__ = ['BagContents', 'open_log', 'iter_messages', 'read_bag_record', 'read_bag_samples', 'write_bag', 'product_typestore', 'message_definitions']
 
@@ -274,21 +275,57 @@ def _iter_direct(contents: BagContents, topics: set[str]) -> Iterator[tuple[str,
 
     store = product_typestore()
     for f in contents.files:
+        checked: set[tuple] = set()
         if f in contents.streamed:
             scan = _stream_mcap(f)
             for topic, name, log_time, data, channel_id in scan.messages:
                 if topic in topics:
-                    schema = scan.schemas.get(scan.channels[channel_id][3])
-                    if schema is not None and schema[0] not in store.fielddefs and schema[1] == 'ros2msg':
-                        _register_schema(store, schema[0], schema[2].decode('utf-8'))
+                    _, _, message_encoding, schema_id = scan.channels[channel_id]
+                    schema = scan.schemas.get(schema_id)
+                    if (channel_id, schema_id) not in checked:
+                        _check_schema(store, f, topic, message_encoding, *(schema or ('', '', b'')))
+                        checked.add((channel_id, schema_id))
                     yield topic, name, log_time, data
             continue
         with f.open('rb') as handle:
             for schema, channel, message in make_reader(handle).iter_messages(topics=sorted(topics)):
                 name = schema.name if schema else ''
-                if schema is not None and name not in store.fielddefs and schema.encoding == 'ros2msg':
-                    _register_schema(store, name, schema.data.decode('utf-8'))
+                if (channel.id, channel.schema_id) not in checked:
+                    _check_schema(store, f, channel.topic, channel.message_encoding,
+                                  *((schema.name, schema.encoding, schema.data) if schema else ('', '', b'')))
+                    checked.add((channel.id, channel.schema_id))
                 yield channel.topic, name, int(message.log_time), bytes(message.data)
+
+
+def _check_schema(store: Any, path: Path, topic: str, message_encoding: str, name: str, encoding: str, data: bytes) -> None:
+    """Decode only what the file says it holds: CDR, and a ros2msg schema that matches ours.
+
+    A type this package knows is decoded with its own definition; an embedded schema of
+    the same name with other fields (reordered, renamed, retyped) would be decoded wrongly
+    without a word, so it is refused.  An unknown type is registered from its schema.
+    """
+    if message_encoding != 'cdr':
+        raise ReaderError(f'{path}: topic {topic} is encoded as {short(message_encoding)}; only cdr can be read')
+    if encoding == 'ros2idl' and name in store.fielddefs:
+        return  # the IDL form of a known type: nothing to parse it with; decoded with ours
+    if encoding != 'ros2msg':
+        raise ReaderError(f'{path}: topic {topic} has a schema encoded as {short(encoding)}; only ros2msg can be read')
+    from rosbags.typesys import get_types_from_msg
+
+    text = data.decode('utf-8', errors='replace')
+    main = text.split('\n====')[0]
+    try:
+        embedded = get_types_from_msg(main, name)[name][1]
+    except Exception as err:  # rosbags raises its own parse errors
+        raise ReaderError(f'{path}: the schema of {name[:200]} on {topic} cannot be parsed ({type(err).__name__})') from err
+    if name not in store.fielddefs:
+        _register_schema(store, name, text)
+        return
+    ours = store.fielddefs[name][1]
+    if [(f, repr(t)) for f, t in embedded] != [(f, repr(t)) for f, t in ours]:
+        msg = (f'{path}: the schema of {name} on {topic} differs from the definition this package decodes it with '
+               f'(fields {", ".join(f for f, _ in embedded)}; ours {", ".join(f for f, _ in ours)}): refusing to decode it')
+        raise ReaderError(msg)
 
 
 def iter_messages(contents: BagContents, topics: Sequence[str]) -> list[tuple[str, str, int, Any]]:
