@@ -9,6 +9,7 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 
 from vehicle_sysid.closed_loop import read_estimates
@@ -120,3 +121,23 @@ def test_ctrl_c_ends_a_node_cleanly_without_a_traceback(module, domain, tmp_path
     text = out.decode(errors='replace')
     assert proc.returncode == 0, text[-2000:]
     assert 'Traceback' not in text and 'Exception' not in text, text[-2000:]
+
+
+def test_kill_9_of_the_recorder_leaves_all_but_the_last_half_second_readable(nodes, tmp_path):
+    from vehicle_sysid.io.bag import iter_messages, open_log, read_bag_record
+
+    bag = tmp_path / 'bag'
+    recorder = nodes.start('recorder', output=str(bag), topics=['/pitch_depth', '/elevator_applied'])
+    nodes.start('autopilot', excitation='prbs')
+    nodes.start('simulator', rate_hz=50.0, wait_for_subscribers=3)
+    assert _wait_for(lambda: 'recording /pitch_depth' in nodes.log(recorder), 30), nodes.log(recorder)[-2000:]
+    time.sleep(4.0)
+    recorder.send_signal(signal.SIGKILL)
+    recorder.wait(10)
+    contents = open_log(bag)  # no metadata.yaml: the directory's .mcap, cut short
+    received = len(iter_messages(contents, ['/pitch_depth']))
+    # 50 Hz for about 4 s after the subscription; the last flush period (0.5 s) may be lost
+    assert received >= 50 * (4.0 - 1.0), received
+    assert any('cut short' in note for note in contents.notes), contents.notes
+    record = read_bag_record(bag)
+    assert np.isfinite(record.pitch).sum() == received

@@ -1,12 +1,19 @@
 """Recorder node: writes topics to a rosbag2 directory (MCAP storage) without ros2 bag.
 
 Subscribes raw (serialised CDR, no decoding) to the given topics once their type is
-known from the graph, and writes every message with its receive time, incrementally,
-so a user without ``ros2 bag`` still gets a bag that ``ros2 bag`` and this product read.
+known from the graph, and writes every message with its receive time, so a user without
+``ros2 bag`` still gets a bag that ``ros2 bag`` and this product read.
+
+Every ``flush_period`` seconds the chunk in progress is closed, written and fsync'd: if
+the recorder is killed (kill -9, power loss) the messages of all but the last period
+are on disk in a footer-less MCAP, which ``vehicle-sysid fit`` reads (with a warning
+saying how many it recovered).  On a clean stop the bag is completed with its summary
+and metadata.yaml as usual.
 """
 
 from __future__ import annotations
 
+import os
 import time
 
 from rclpy.node import Node
@@ -14,7 +21,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from ..core.errors import SysidError
 from ..io.bag import product_typestore
-from .common import ParameterError, declare, non_negative, run_node
+from .common import ParameterError, declare, non_negative, positive, run_node
 
 
 class RecorderNode(Node):
@@ -24,6 +31,7 @@ class RecorderNode(Node):
         self.output = declare(self, 'output', '', 'rosbag2 directory to create (must not exist)')
         self.duration = declare(self, 'duration', 0.0, 'stop after this many wall seconds (0: until shut down)', non_negative)
         self.idle_stop = declare(self, 'stop_after_idle', 0.0, 'stop when no message arrived for this many wall seconds after the first (0: never)', non_negative)
+        self.flush_period = declare(self, 'flush_period', 0.5, 'close, write and fsync the chunk in progress this often (s)', positive)
         if not self.output:
             raise ParameterError('parameter output is required (a rosbag2 directory to create)')
         from rosbags.rosbag2 import StoragePlugin, Writer
@@ -40,6 +48,7 @@ class RecorderNode(Node):
         self.last_message = None
         self.finished = False
         self.create_timer(0.2, self.discover)
+        self.create_timer(self.flush_period, self.flush)
 
     def discover(self) -> None:
         """Subscribe to each topic once the graph tells its type; stop on duration or idleness."""
@@ -72,6 +81,20 @@ class RecorderNode(Node):
         self.writer.write(conn, time.time_ns(), bytes(data))
         self.counts[topic] += 1
         self.last_message = time.monotonic()
+
+    def flush(self) -> None:
+        """Put what has arrived on disk: close the pending MCAP chunk, write it, fsync.
+
+        rosbags' MCAP writer keeps a chunk in memory until it holds 1 MiB (minutes at these
+        rates); its ``close_chunk`` is what it calls itself at that size.
+        """
+        storage = self.writer.storage
+        if storage is None or self.finished:
+            return
+        if storage.chunk.msgs:
+            storage.close_chunk()
+        storage.bio.flush()
+        os.fsync(storage.bio.fileno())
 
     def close(self) -> None:
         self.writer.close()
