@@ -220,6 +220,11 @@ def run(mutants: list[Mutant], baseline_seconds: float) -> list[Outcome]:
     scratch = _scratch()
     outcomes = []
     try:
+        # the unmutated suite must pass in the scratch copy, or every mutant would look killed
+        status, seconds, detail = _pytest(scratch, list(SUITE), 3 * baseline_seconds)
+        if status != 'survived':
+            raise SystemExit(f'ERROR: the unmutated suite does not pass in the scratch copy ({status}: {detail})')
+        print(f'unmutated suite passes ({seconds:.0f} s)', file=sys.stderr, flush=True)
         for k, mutant in enumerate(mutants, 1):
             path = scratch / CORE / f'{mutant.module}.py'
             original = path.read_text()

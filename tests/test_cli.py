@@ -228,3 +228,35 @@ def test_a_fit_can_start_from_the_json_of_the_last_fit(log_csv, tmp_path):
     start = {line.split()[0]: float(line.split()[1]) for line in proc.stdout.splitlines() if line.split()[:1] and line.split()[0] in a}
     assert start == pytest.approx({n: a[n]['value'] for n in a}, rel=1e-5)  # the start column is the last result
     assert json.loads(second.read_text())['cost'] <= json.loads(first.read_text())['cost'] * 1.001
+
+
+def test_a_log_with_surface_time_fits_as_its_submerged_span_alone(tmp_path):
+    """40 % of the log at the surface (other physics): --submerged fits only the dive."""
+    import numpy as np
+
+    from vehicle_sysid.testing import Scenario, make_log
+
+    dive = make_log(Scenario(duration=20.0, excitation='3-2-1-1', unit=0.5, seed=502, depth_change_at=1.0)).record
+    rng = np.random.default_rng(3)
+    surface_t = np.arange(0.0, 13.35, 0.05)
+    rows = [(t, rng.normal(0, 0.05), rng.normal(0, 0.02), 0.1 + 0.02 * rng.normal()) for t in surface_t]
+    rows += [(t + 13.35, u, p, d) for t, u, p, d in zip(dive.time, dive.elevator, dive.pitch, dive.depth)]
+    fmt = tmp_path / 'format.yaml'
+    fmt.write_text('columns: {time: t, elevator: fin, pitch: theta, depth: z}\nsubmerged: {depth: 0.5, min_duration: 5.0}\n')
+    whole = tmp_path / 'whole.csv'
+    def cell(v: float) -> str:
+        return '' if np.isnan(v) else repr(float(v))
+
+    whole.write_text('t,fin,theta,z\n' + ''.join(f'{cell(t)},{cell(u)},{cell(p)},{cell(d)}\n' for t, u, p, d in rows))
+    alone = tmp_path / 'dive.csv'
+    write_csv_log(alone, dive)
+    six = 'Z_w,Z_q,M_w,M_q,Z_de,M_de'
+    a, b = tmp_path / 'a.json', tmp_path / 'b.json'
+    proc = run('fit', str(whole), '--format', str(fmt), '--init', 'true', '--free', six, '--json', str(a), '-q')
+    assert proc.returncode == 0, proc.stderr
+    assert 'spans fitted (submerged: depth >= 0.5 m for >= 5 s): 13.35-33.35 s' in proc.stderr
+    assert run('fit', str(alone), '--init', 'true', '--free', six, '--json', str(b), '-q').returncode == 0
+    fitted, reference = json.loads(a.read_text()), json.loads(b.read_text())
+    assert fitted['spans'] == [[13.35, 33.35]] and reference['spans'] is None
+    for name in six.split(','):
+        assert fitted['coefficients'][name]['value'] == pytest.approx(reference['coefficients'][name]['value'], rel=1e-6), name

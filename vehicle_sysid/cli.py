@@ -148,6 +148,67 @@ def load_log(path: str, args: argparse.Namespace | None = None):
     return read_csv_log(p)
 
 
+def load_records(args: argparse.Namespace, model: PitchPlaneModel) -> tuple[list[Any], list[tuple[float, float]] | None]:
+    """The log of ``args.log`` (through ``--format`` if given), cut to its spans; warnings printed.
+
+    Returns the records to fit (one per span, or the whole log) and the spans (None: whole log).
+    """
+    from .io.log_format import read_formatted_log, read_log_format, speed_note, submerged_spans
+
+    fmt = read_log_format(args.format) if getattr(args, 'format', None) else None
+    if fmt is None:
+        record, speed = load_log(args.log, args), None
+    else:
+        record, speed = read_formatted_log(args.log, fmt)
+        for note in record.notes:
+            print(f'warning: {note}', file=sys.stderr, flush=True)
+    note = speed_note(speed, model.vehicle.speed)
+    if note:
+        print(f'warning: {note}', file=sys.stderr, flush=True)
+    spans, why = _spans(args, fmt, record, submerged_spans)
+    if spans is None:
+        return [record], None
+    records = [record.between(a, b) for a, b in spans]
+    print(f'spans fitted ({why}): ' + ', '.join(f'{a:g}-{b:g} s' for a, b in spans), file=sys.stderr, flush=True)
+    return records, spans
+
+
+def _spans(args: argparse.Namespace, fmt: Any, record: Any, submerged_spans: Any) -> tuple[list[tuple[float, float]] | None, str]:
+    if getattr(args, 'span', None):
+        spans = [_span(text) for text in args.span]
+        return sorted(spans), 'as given'
+    text = getattr(args, 'submerged', None)
+    if text == 'off' or (text is None and (fmt is None or fmt.submerged is None)):
+        return None, ''
+    depth, minimum = _submerged_option(text) if text is not None else fmt.submerged
+    spans = submerged_spans(record, depth, minimum)
+    if not spans:
+        raise SysidError(f'{args.log}: no span stays at depth >= {depth:g} m for {minimum:g} s or more; nothing to fit '
+                         '(--submerged off fits the whole log)')
+    return spans, f'submerged: depth >= {depth:g} m for >= {minimum:g} s'
+
+
+def _span(text: str) -> tuple[float, float]:
+    try:
+        start, end = (float(v) for v in text.split(':'))
+    except ValueError:
+        raise SysidError(f'--span must be START:END in seconds, got {text!r}') from None
+    if not (math.isfinite(start) and math.isfinite(end) and end > start):
+        raise SysidError(f'--span {text}: END must be after START (finite seconds)')
+    return start, end
+
+
+def _submerged_option(text: str) -> tuple[float, float]:
+    parts = text.split(':')
+    try:
+        depth, minimum = float(parts[0]), float(parts[1]) if len(parts) > 1 else 5.0
+    except ValueError:
+        raise SysidError(f"--submerged must be DEPTH[:SECONDS] (m, s) or 'off', got {text!r}") from None
+    if len(parts) > 2 or not (math.isfinite(depth) and depth > 0 and math.isfinite(minimum) and minimum > 0):
+        raise SysidError(f"--submerged must be DEPTH[:SECONDS] with both positive, or 'off', got {text!r}")
+    return depth, minimum
+
+
 def _topic_options(args: argparse.Namespace | None) -> dict[str, Any]:
     if args is None:
         return {}
@@ -158,7 +219,7 @@ def _topic_options(args: argparse.Namespace | None) -> dict[str, Any]:
 def cmd_fit(args: argparse.Namespace) -> int:
     vehicle = _vehicle(args.vehicle)
     model = PitchPlaneModel(vehicle)
-    record = load_log(args.log, args)
+    records, spans = load_records(args, model)
     initial = _initial(args.init, model)
     free = _names(args.free, model.parameter_names, '--free') or list(COEFFICIENT_NAMES)
     estimated = 'auto' if args.estimate_initial is None else _names(args.estimate_initial, INITIAL_STATE_NAMES, '--estimate-initial')
@@ -167,9 +228,9 @@ def cmd_fit(args: argparse.Namespace) -> int:
                                      intervals=args.intervals, horizons='auto' if args.continuation == 'auto' else None,
                                      segments=_segments(args.segments), priors=_priors(args.priors, model))
     progress = None if args.quiet else _progress
-    result = estimator.fit(record, initial, progress=progress)
+    result = estimator.fit(records, initial, progress=progress)
     _print_fit(result, initial)
-    extra: dict[str, Any] = {}
+    extra: dict[str, Any] = {'spans': [list(span) for span in spans] if spans else None}
     try:
         from .core.linear import linear_summary
 
@@ -185,7 +246,7 @@ def cmd_fit(args: argparse.Namespace) -> int:
     if args.plot:
         from .plots import plot_fit
 
-        plot_fit(args.plot, [record], result, title=f'fit of {args.log}')
+        plot_fit(args.plot, records, result, title=f'fit of {args.log}')
     return EXIT_OK if result.converged else EXIT_NOT_CONVERGED
 
 
@@ -313,7 +374,7 @@ def cmd_diagnose(args: argparse.Namespace) -> int:
         raise SysidError(f'--workers must be from 1 to {MAX_WORKERS}, got {args.workers}')
     vehicle = _vehicle(args.vehicle)
     model = PitchPlaneModel(vehicle)
-    record = load_log(args.log, args)
+    records, spans = load_records(args, model)
     initial = _initial(args.init, model)
     candidates = _names(args.candidates, tuple(_library()), '--candidates') or None
     free = _names(args.free, model.parameter_names, '--free')
@@ -323,13 +384,13 @@ def cmd_diagnose(args: argparse.Namespace) -> int:
         options['priors'] = priors
     print(f'diagnosing {args.log}: base fit, residual tests, candidate effects ...', file=sys.stderr, flush=True)
     t0 = time.perf_counter()
-    d = diagnose(record, model, initial, candidates=candidates, alpha=args.alpha, max_effects=args.max_effects,
+    d = diagnose(records, model, initial, candidates=candidates, alpha=args.alpha, max_effects=args.max_effects,
                  estimator_options=options or None, segment=args.segment if args.segment > 0 else None, workers=args.workers)
     elapsed = time.perf_counter() - t0
     print(_format_diagnosis(d))
     print(f'({elapsed:.1f} s)')
     if args.json:
-        _write_json(args.json, _diagnosis_json(d, model, elapsed))
+        _write_json(args.json, {**_diagnosis_json(d, model, elapsed), 'spans': [list(span) for span in spans] if spans else None})
     if args.plot:
         from .plots import plot_diagnosis
 
@@ -515,6 +576,14 @@ def cmd_echo(args: argparse.Namespace) -> int:
     return echo(args.topic, count=args.count, timeout=args.timeout, wait=args.wait)
 
 
+def _log_options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument('--format', help='YAML format file for a logger layout (delimiter, header, columns, units, sign, '
+                                         'missing, resolution, submerged); see config/formats/')
+    parser.add_argument('--span', action='append', help='START:END (s) of the log to fit; repeatable (each span its own record)')
+    parser.add_argument('--submerged', help="fit only where depth >= DEPTH m for >= SECONDS (default 5): DEPTH[:SECONDS], "
+                                            "or 'off' (default: the format file's submerged key, else off)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog='vehicle-sysid', description='Identify pitch-plane hydrodynamic coefficients of an underwater vehicle.')
     parser.add_argument('--version', action='version', version=f'%(prog)s {__version__}')
@@ -546,6 +615,7 @@ def build_parser() -> argparse.ArgumentParser:
     fit.add_argument('--elevator-topic')
     fit.add_argument('--pitch-topic')
     fit.add_argument('--depth-topic')
+    _log_options(fit)
     fit.add_argument('-q', '--quiet', action='store_true', help='no per-iteration progress on stderr')
     fit.set_defaults(func=cmd_fit)
 
@@ -586,6 +656,7 @@ def build_parser() -> argparse.ArgumentParser:
     diag.add_argument('--elevator-topic')
     diag.add_argument('--pitch-topic')
     diag.add_argument('--depth-topic')
+    _log_options(diag)
     diag.set_defaults(func=cmd_diagnose)
 
     loop = sub.add_parser('closed-loop', help='run simulator, autopilot, identifier and recorder as ROS 2 processes, then replay the bag')

@@ -215,3 +215,28 @@ def test_fit_percent_is_matlab_compares_formula_over_measured_cells():
     assert fit_percent(y, yhat) == pytest.approx(100 * (1 - 0.2 / math.sqrt(5)), rel=1e-12)
     assert fit_percent(y, np.array([1.5] * 5)) == pytest.approx(0.0, abs=1e-12)  # the mean scores 0 %
     assert math.isnan(fit_percent(np.array([1.0, 1.0, 1.0]), np.array([1.0, 1.0, 1.0])))  # no spread to compare with
+
+
+def test_a_logger_with_jitter_dropped_rows_and_a_rate_change_is_fitted():
+    """Rows as a real logger writes them: 20 Hz with +-10 ms jitter, then 10 Hz, 10 % of rows lost (8 s open loop)."""
+    from vehicle_sysid.core.coefficients import INERTIA_NAMES
+    from vehicle_sysid.core.vehicle import SEED_TORPEDO
+    from vehicle_sysid.testing import integrate, trim
+
+    rng = np.random.default_rng(601)
+    steps = np.concatenate([np.full(100, 0.05), np.full(30, 0.1)]) + rng.uniform(-0.01, 0.01, 130)
+    times = np.concatenate([[0.0], np.cumsum(steps)])
+    times = times[np.sort(rng.choice(times.size, int(0.9 * times.size), replace=False))]  # rows lost
+    op = trim(SEED_TORPEDO, SEED_TRUE)
+    commands = op.elevator + 0.02 * np.sign(np.sin(2.0 * times)) * (times > 1.0) * (times < 5.0)
+    truth = integrate(SEED_TORPEDO, SEED_TRUE, [op.chi, op.theta, 0.0, 10.0 / SEED_TORPEDO.length], times, commands)
+    noise = (2e-4, 2e-3)
+    pitch = truth.outputs[:, 0] + noise[0] * rng.standard_normal(times.size)
+    depth = truth.outputs[:, 1] + noise[1] * rng.standard_normal(times.size)
+    record = Record(times - times[0], commands, pitch, depth, name='logger')
+    six = [n for n in COEFFICIENT_NAMES if n not in INERTIA_NAMES]
+    result = OutputErrorEstimator(free=six, intervals='linearised').fit(record, dict(SEED_TRUE))
+    assert result.converged, result.message
+    for name in six:
+        k = result.parameter_names.index(name)
+        assert abs(result.values[k] - SEED_TRUE[name]) <= 4 * result.std[k], (name, result.values[k], result.std[k])

@@ -68,3 +68,21 @@ def test_a_constant_noiseless_output_cannot_be_weighted():
     rec = _record(np.full(n, 0.1), np.linspace(1, 2, n) + 1e-3 * np.random.default_rng(0).standard_normal(n))
     with pytest.raises(DataError, match='cannot weight pitch: its measurements have no noise or curvature'):
         noise_weights([rec])
+
+
+def test_a_quantised_sensor_gets_at_least_the_quantisation_variance():
+    # a slow dive logged to 0.1 m: the depth sits on one level for seconds, its third
+    # differences are mostly zero and alone would claim centimetre precision
+    n = 400
+    t = np.arange(n) * 0.05
+    depth = np.round((10 + 0.2 * t) / 0.1) * 0.1
+    pitch = 1e-3 * np.random.default_rng(4).standard_normal(n)
+    rec = Record(t, np.zeros(n), pitch, depth, resolution=(0.0, 0.1))
+    _, w_depth = noise_weights([rec])
+    assert 1 / w_depth == pytest.approx(0.1**2 / 12, rel=1e-9)
+    # the same grid found in the data when the resolution is not given
+    _, w_detected = noise_weights([Record(t, np.zeros(n), pitch, depth)])
+    assert w_detected == pytest.approx(w_depth, rel=1e-6)
+    # noise written with many decimals is not a grid: the third differences stand
+    w_pitch, _ = noise_weights([rec])
+    assert 1 / w_pitch == pytest.approx(1e-6, rel=0.25)

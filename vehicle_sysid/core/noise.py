@@ -25,7 +25,9 @@ def noise_weights(records: Sequence[Record]) -> tuple[float, float]:
     (``tests/core/test_noise.py`` checks both on logs of the independent truth).  On
     coarsely sampled logs the trajectory's own curvature adds to it (the weights come
     out low, never high); the estimator's standard errors use the residual variance of
-    each output, not these weights.
+    each output, not these weights.  A quantised sensor (``Record.resolution``, or values
+    that sit on a grid of few levels) gets at least the uniform quantisation variance
+    step^2 / 12: a slow signal that stays on one level has vanishing differences.
 
     Raises
     ------
@@ -44,8 +46,27 @@ def noise_weights(records: Sequence[Record]) -> tuple[float, float]:
                    f'(need {MIN_NOISE_DIFFERENCES}); pass weights')
             raise DataError(msg)
         var = float(d @ d / d.size) / 20.0
+        # a quantised sensor: a slow signal stays on one level and its differences vanish
+        step = max([rec.resolution[o] for rec in records] + [_detected_step(np.concatenate(columns))])
+        var = max(var, step**2 / 12)
         if not var > 0:
             msg = f'cannot weight {name}: its measurements have no noise or curvature (variance {var:g}); pass weights'
             raise DataError(msg)
         weights.append(1.0 / var)
     return weights[0], weights[1]
+
+
+def _detected_step(values: np.ndarray) -> float:
+    """The quantisation step of ``values`` when they all sit on one grid of a few levels, else 0.
+
+    A step counts only when the values take few distinct levels (at most a quarter of the
+    samples): noisy data written with many decimals has as many levels as samples.
+    """
+    v = values[np.isfinite(values)]
+    levels = np.unique(v)
+    if v.size < MIN_NOISE_DIFFERENCES or levels.size < 2 or levels.size > v.size / 4:
+        return 0.0
+    step = float(np.min(np.diff(levels)))
+    on_grid = np.abs((levels - levels[0]) / step - np.round((levels - levels[0]) / step)) < 1e-6
+    return step if bool(on_grid.all()) else 0.0
+

@@ -47,6 +47,9 @@ class Record:
     notes : tuple of str
         What assembling the record did to the samples it was given (duplicates, samples
         out of order or before the first command), for the user to see.
+    resolution : (float, float)
+        Quantisation step of the pitch (rad) and depth (m) sensors, 0 when not quantised
+        (or not known): the noise model never assumes less than step^2 / 12.
     """
 
     time: np.ndarray
@@ -59,6 +62,7 @@ class Record:
     time_origin: float | None = None
     segment_index: int = 0
     notes: tuple[str, ...] = ()
+    resolution: tuple[float, float] = (0.0, 0.0)
 
     def __post_init__(self) -> None:
         self.time = np.asarray(self.time, dtype=float)
@@ -126,6 +130,27 @@ class Record:
         """The same record with this known starting state."""
         return replace(self, initial_state=None if initial_state is None else np.array(initial_state, dtype=float))
 
+    def between(self, start: float, end: float) -> 'Record':
+        """The rows from ``start`` to ``end`` s (inclusive), as a record of its own.
+
+        Its starting state is unknown (estimated), and it keeps the commands before it in
+        ``command_history`` for effects that look back in time.
+
+        Raises
+        ------
+        DataError
+            Fewer than two rows in the span.
+        """
+        keep = np.flatnonzero((self.time >= start - 1e-9) & (self.time <= end + 1e-9))
+        if keep.size < 2:
+            msg = f'{self.name}: the span {start:g}-{end:g} s holds {keep.size} row(s) (the log has {self.time[0]:g}-{self.time[-1]:g} s)'
+            raise DataError(msg)
+        sl = slice(int(keep[0]), int(keep[-1]) + 1)
+        return replace(self, time=self.time[sl], elevator=self.elevator[sl], pitch=self.pitch[sl], depth=self.depth[sl],
+                       initial_state=None, name=f'{self.name} [{self.time[sl][0]:g}-{self.time[sl][-1]:g} s]',
+                       command_history=(self.time[: sl.stop], self.elevator[: sl.stop]),
+                       segment_index=self.segment_index + (1 if sl.start > 0 else 0))
+
     def head(self, span: float) -> 'Record':
         """The first ``span`` seconds of the record (all of it if it is shorter)."""
         keep = self.time <= self.time[0] + span + 1e-9
@@ -159,5 +184,5 @@ def split_record(record: Record, span: float) -> list[Record]:
         parts.append(Record(t[sl], record.elevator[sl], record.pitch[sl], record.depth[sl], initial_state=start,
                             name=f'{record.name} [{t[lo]:.1f}-{t[sl][-1]:.1f} s]',
                             command_history=(t[: sl.stop], record.elevator[: sl.stop]), time_origin=record.time_origin,
-                            segment_index=record.segment_index + k))
+                            segment_index=record.segment_index + k, resolution=record.resolution))
     return parts
