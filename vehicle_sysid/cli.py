@@ -22,48 +22,13 @@ from .core.uncertainty import relative_half_width
 from .core.model import PitchPlaneModel
 from .core.vehicle import SEED_TORPEDO, Vehicle
 from .io.json_number import json_number
+from .io.results import result_to_json
 
 __all__ = ['main']
 
 EXIT_OK, EXIT_ERROR, EXIT_NOT_CONVERGED = 0, 1, 3
 #: what the main job's simulated vehicle has and the identifier's model lacks
 DEFAULT_TRUTH_EFFECT = 'actuator_lag=tau_servo:0.15'
-
-
-def _coefficient_json(result: FitResult, k: int) -> dict[str, Any]:
-    doc: dict[str, Any] = {'value': json_number(result.values[k]), 'std': json_number(result.std[k])}
-    if result.intervals:
-        iv = result.intervals[k]
-        doc['interval'] = [json_number(iv.low), json_number(iv.high)]
-        doc['interval_method'] = iv.method
-        doc['relative_half_width'] = json_number(relative_half_width(iv, float(result.values[k])))
-    return doc
-
-
-def result_to_json(result: FitResult, model: PitchPlaneModel, extra: dict[str, Any] | None = None) -> dict[str, Any]:
-    """The ``fit --json`` document (non-finite numbers become null)."""
-    doc: dict[str, Any] = {
-        'coefficients': {n: _coefficient_json(result, k) for k, n in enumerate(result.parameter_names)},
-        'free': list(result.free),
-        'level': result.level,
-        'cost': json_number(result.cost),
-        'cost_initial': json_number(result.cost_initial),
-        'iterations': result.iterations,
-        'converged': bool(result.converged),
-        'message': result.message,
-        'gap_chi2': json_number(result.gap_chi2),
-        'determination': result.determination,
-        'strategy': result.strategy,
-        'segments': [[float(a), float(b)] for a, b in result.segments],
-        'warnings': list(result.warnings),
-        'elapsed_s': result.elapsed_s,
-        'fit_percent': {k: json_number(v) for k, v in result.fit_percent.items()},
-        'initial_states': [dict(zip(INITIAL_STATE_NAMES, map(float, x))) for x in result.initial_states],
-        'step_rule': result.step_rule,
-        'vehicle': model.vehicle.name,
-    }
-    doc.update(extra or {})
-    return doc
 
 
 def _write_json(path: str, doc: dict[str, Any]) -> None:
@@ -570,6 +535,51 @@ def cmd_record(args: argparse.Namespace) -> int:
     return EXIT_ERROR if code == 2 else code  # the node's 'bad parameter' is the command line's error
 
 
+def cmd_batch(args: argparse.Namespace) -> int:
+    from .batch.inputs import find_logs
+    from .batch.job import FitOptions
+    from .batch.runner import run_batch
+    from .batch.store import ResultStore
+    from .batch.summary import summary_rows, summary_table
+    from .plots import plot_fleet
+
+    if args.summary:
+        store = ResultStore(args.summary)
+        rows = summary_rows(store)
+        if not rows:
+            raise SysidError(f'{args.summary}: no results in {store.logs}')
+        print(summary_table(rows))
+        return EXIT_OK
+    if not args.inputs or not args.out:
+        raise SysidError('batch: give INPUT... and --out DIR (or --summary DIR)')
+    if args.workers is not None and not 1 <= args.workers <= MAX_WORKERS:
+        raise SysidError(f'--workers must be from 1 to {MAX_WORKERS}, got {args.workers}')
+    model = PitchPlaneModel(_vehicle(args.vehicle))  # checked here, read again on each worker
+    free = tuple(_names(args.free, model.parameter_names, '--free'))
+    for option in ('format', 'priors'):
+        value = getattr(args, option)
+        if value and not Path(value).is_file():
+            raise SysidError(f'--{option} {value}: no such file')
+    if args.init not in ('seed', 'true'):
+        _initial(args.init, model)
+    options = FitOptions(vehicle=args.vehicle, init=args.init, free=free, weights=_weights(args.weights), priors=args.priors,
+                         intervals=args.intervals, max_iterations=args.max_iterations, format=args.format,
+                         diagnose=args.diagnose)
+    logs = find_logs(args.inputs)
+    store = ResultStore(args.out)
+    report = run_batch(logs, options, store, workers=args.workers, scheduler=args.scheduler, force=args.force, quiet=args.quiet)
+    for log, first in report.duplicates:
+        print(f'warning: {log} has the same content as {first}: fitted once', file=sys.stderr)
+    csv_path, parquet_path = store.write_tables(report.keys)
+    rows = summary_rows(store, report.keys)
+    plot_fleet(store.directory / 'summary.png', rows, title=f'batch of {len(rows)} logs')
+    print(summary_table(rows))
+    print(f'{len(logs)} inputs, {len(report.keys)} logs ({report.skipped} already done, {len(report.duplicates)} duplicates) '
+          f'in {report.elapsed_s:.1f} s; wrote {csv_path}, {parquet_path}, {store.directory / "summary.png"}')
+    # like fit: 0 when every log converged, 3 when the batch finished with some logs not converged or in error
+    return EXIT_OK if set(report.statuses) <= {'ok'} else EXIT_NOT_CONVERGED
+
+
 def cmd_echo(args: argparse.Namespace) -> int:
     from .nodes.echo import echo
 
@@ -683,6 +693,25 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument('--topics', nargs='+', default=['/pitch_depth', '/elevator', '/elevator_applied', '/coefficient_estimate'])
     rec.add_argument('--duration', type=float, default=0.0, help='wall seconds (0: until Ctrl-C)')
     rec.set_defaults(func=cmd_record)
+
+    batch = sub.add_parser('batch', help='fit (and diagnose) many logs on Dask: results.csv/.parquet, one JSON per log, summary.png')
+    batch.add_argument('inputs', nargs='*', metavar='INPUT', help='CSV logs, bag directories, .mcap files, directories or globs')
+    batch.add_argument('--out', help='output directory (re-running skips logs already done)')
+    batch.add_argument('--workers', type=int, help='worker processes of the embedded cluster (default: the cores)')
+    batch.add_argument('--scheduler', help='address of a running Dask scheduler (tcp://host:8786) instead of an embedded cluster')
+    batch.add_argument('--diagnose', action='store_true', help='also diagnose each log (verdict and effect columns)')
+    batch.add_argument('--force', action='store_true', help='refit logs already done')
+    batch.add_argument('--summary', metavar='DIR', help='print the table of a finished batch and exit')
+    batch.add_argument('--vehicle')
+    batch.add_argument('--init', default='seed')
+    batch.add_argument('--free')
+    batch.add_argument('--weights', default='noise')
+    batch.add_argument('--priors')
+    batch.add_argument('--intervals', choices=INTERVAL_METHODS, default='auto')
+    batch.add_argument('--max-iterations', type=int, default=200)
+    batch.add_argument('--format', help='YAML format file for every log (see fit --format)')
+    batch.add_argument('-q', '--quiet', action='store_true', help='no progress bar')
+    batch.set_defaults(func=cmd_batch)
 
     echo = sub.add_parser('echo', help='print the messages on a topic, as ros2 topic echo does')
     echo.add_argument('topic')

@@ -159,3 +159,35 @@ def plot_running_estimate(path: str | Path, history: Sequence[dict], truth: dict
     fig.tight_layout()
     _save(plt, fig, path)
     plt.close(fig)
+
+
+def plot_fleet(path: str | Path, rows: Sequence[dict], title: str = 'batch') -> None:
+    """Each coefficient across logs (value +- 1.96 std, unbounded ones hollow), and the status counts.
+
+    ``rows`` are a batch's result rows in log order (``vehicle_sysid.batch.store``).
+    """
+    from .core.coefficients import COEFFICIENT_NAMES
+
+    plt = _pyplot()
+    fig, axes = plt.subplots(4, 3, figsize=(13, 11), constrained_layout=True)
+    index = np.arange(len(rows))
+    for ax, name in zip(axes.ravel(), COEFFICIENT_NAMES):
+        values = np.array([r.get(name) if r.get(name) is not None else np.nan for r in rows], dtype=float)
+        std = np.array([r.get(f'{name}_std') if r.get(f'{name}_std') is not None else np.nan for r in rows], dtype=float)
+        bounded = np.isfinite(std)
+        ax.errorbar(index[bounded], values[bounded], yerr=1.96 * std[bounded], fmt='o', ms=3, lw=0.8, capsize=2)
+        ax.plot(index[~bounded], values[~bounded], 'o', mfc='none', ms=4, color='0.5', label='not determined')
+        ax.set_title(name, fontsize=9)
+        ax.set_xlabel('log (input order)')
+        ax.grid(alpha=0.3)
+    ax = axes.ravel()[len(COEFFICIENT_NAMES)]
+    counts: dict[str, int] = {}
+    for r in rows:
+        label = r.get('verdict') or r['status']
+        counts[label] = counts.get(label, 0) + 1
+    ax.bar(list(counts), list(counts.values()), color='C1')
+    ax.set_title('status / verdict', fontsize=9)
+    ax.tick_params(axis='x', labelrotation=30, labelsize=8)
+    axes.ravel()[-1].axis('off')
+    fig.suptitle(f'{title}: {len(rows)} logs, each coefficient with its 95 % interval')
+    _save(plt, fig, path)
