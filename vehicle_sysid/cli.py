@@ -572,7 +572,9 @@ def cmd_batch(args: argparse.Namespace) -> int:
         print(f'warning: {log} has the same content as {first}: fitted once', file=sys.stderr)
     csv_path, parquet_path = store.write_tables(report.keys)
     rows = summary_rows(store, report.keys)
-    plot_fleet(store.directory / 'summary.png', rows, title=f'batch of {len(rows)} logs')
+    timed = all(r.get('start_time') is not None for r in rows)
+    plot_fleet(store.directory / 'summary.png', sorted(rows, key=lambda r: r['start_time']) if timed else rows,
+               title=f'batch of {len(rows)} logs', order='log start time' if timed else 'input order')
     print(summary_table(rows))
     print(f'{len(logs)} inputs, {len(report.keys)} logs ({report.skipped} already done, {len(report.duplicates)} duplicates) '
           f'in {report.elapsed_s:.1f} s; wrote {csv_path}, {parquet_path}, {store.directory / "summary.png"}')

@@ -161,10 +161,10 @@ def plot_running_estimate(path: str | Path, history: Sequence[dict], truth: dict
     plt.close(fig)
 
 
-def plot_fleet(path: str | Path, rows: Sequence[dict], title: str = 'batch') -> None:
+def plot_fleet(path: str | Path, rows: Sequence[dict], title: str = 'batch', order: str = 'input order') -> None:
     """Each coefficient across logs (value +- 1.96 std, unbounded ones hollow), and the status counts.
 
-    ``rows`` are a batch's result rows in log order (``vehicle_sysid.batch.store``).
+    ``rows`` are a batch's result rows (``vehicle_sysid.batch.store``) in ``order`` (the x axis label).
     """
     from .core.coefficients import COEFFICIENT_NAMES
 
@@ -178,7 +178,7 @@ def plot_fleet(path: str | Path, rows: Sequence[dict], title: str = 'batch') -> 
         ax.errorbar(index[bounded], values[bounded], yerr=1.96 * std[bounded], fmt='o', ms=3, lw=0.8, capsize=2)
         ax.plot(index[~bounded], values[~bounded], 'o', mfc='none', ms=4, color='0.5', label='not determined')
         ax.set_title(name, fontsize=9)
-        ax.set_xlabel('log (input order)')
+        ax.set_xlabel(f'log ({order})')
         ax.grid(alpha=0.3)
     ax = axes.ravel()[len(COEFFICIENT_NAMES)]
     counts: dict[str, int] = {}

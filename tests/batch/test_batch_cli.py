@@ -139,3 +139,18 @@ def test_a_killed_batch_resumes_and_loses_no_finished_log(tmp_path):
     assert f'({len(finished)} already done, 0 duplicates)' in resumed.stdout
     rows = _rows(out / 'results.csv')
     assert len(rows) == 16 and all(r['status'] == 'ok' for r in rows)
+
+
+def test_diagnose_adds_the_verdict_and_effect_of_each_log(tmp_path):
+    folder = tmp_path / 'logs'
+    folder.mkdir()
+    make_log(Scenario(duration=20.0, excitation='prbs', amplitude=0.03, seed=900, depth_change_at=1.0)).to_csv(folder / 'clean.csv')
+    make_log(Scenario(duration=20.0, excitation='prbs', amplitude=0.03, seed=901, depth_change_at=1.0,
+                      effects=[('actuator_delay', {'delay': 0.12})])).to_csv(folder / 'delay.csv')
+    out = tmp_path / 'out'
+    proc = run('batch', str(folder), '--out', str(out), '--workers', '2', '--init', 'true', '--free', SIX, '--diagnose', '-q')
+    assert proc.returncode == 0, proc.stderr
+    rows = {Path(r['log']).name: r for r in _rows(out / 'results.csv')}
+    assert rows['clean.csv']['verdict'] == 'adequate' and rows['clean.csv']['effect'] == ''
+    assert rows['delay.csv']['verdict'] == 'explained' and rows['delay.csv']['effect'] == 'actuator_delay'
+    assert 'verdicts: adequate 1, explained 1' in proc.stdout

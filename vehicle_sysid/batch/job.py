@@ -72,7 +72,8 @@ def _fit(path: Path, options: FitOptions) -> dict[str, Any]:
     estimator = OutputErrorEstimator(model, free=list(options.free) or list(COEFFICIENT_NAMES), weights=options.weights,
                                      intervals=options.intervals, max_iterations=options.max_iterations, priors=priors)
     result = estimator.fit(record, dict(initial))
-    doc = result_to_json(result, model, {'log': str(path), 'notes': list(record.notes)})
+    # the log's own clock (a bag's stamps), for ordering a fleet's logs in time; a CSV has none
+    doc = result_to_json(result, model, {'log': str(path), 'notes': list(record.notes), 'start_time': record.time_origin})
     if options.diagnose:
         from ..core.diagnosis import diagnose, diagnosis_summary
 
@@ -94,7 +95,8 @@ def _read(path: Path):
 def _row(path: str, status: str, error: str, doc: dict[str, Any], elapsed: float) -> dict[str, Any]:
     """One flat row: log, status, error, cost, converged, iterations, elapsed_s, NAME / NAME_std / NAME_low / NAME_high."""
     row: dict[str, Any] = {'log': str(path), 'status': status, 'error': error, 'cost': doc.get('cost'),
-                           'converged': doc.get('converged'), 'iterations': doc.get('iterations'), 'elapsed_s': round(elapsed, 4)}
+                           'converged': doc.get('converged'), 'iterations': doc.get('iterations'), 'elapsed_s': round(elapsed, 4),
+                           'start_time': doc.get('start_time')}
     coefficients = doc.get('coefficients', {})
     for name in COEFFICIENT_NAMES:
         entry = coefficients.get(name, {})

@@ -21,7 +21,7 @@ from .errors import BatchError
 __all__ = ['ResultStore', 'COLUMNS']
 
 #: the table's columns, in order
-COLUMNS = (['log', 'status', 'error', 'cost', 'converged', 'iterations', 'elapsed_s']
+COLUMNS = (['log', 'status', 'error', 'cost', 'converged', 'iterations', 'elapsed_s', 'start_time']
            + [f'{n}{suffix}' for n in COEFFICIENT_NAMES for suffix in ('', '_std', '_low', '_high')]
            + ['verdict', 'effect', 'key'])
 
