@@ -49,6 +49,8 @@ MODULES = ('model', 'simulation', 'estimation', 'step_rules', 'problem', 'uncert
            'evidence', 'diagnosis', 'identifiability')
 #: every test that needs no ROS: the suite a core mutant is judged by
 SUITE = ('tests/core', 'tests/testing', 'tests/io', 'tests/test_cli.py')
+#: not judges of a mutant: the time-budgeted fuzzer (its verdict depends on the machine's load)
+DESELECTED = ('tests/io/test_fuzzing.py::test_coverage_guided_fuzzing_for_30_seconds_finds_nothing',)
 #: the first, fast pass per module: its own tests (a survivor then meets the whole suite)
 FIRST_PASS = {
     'model': ('tests/core/test_model.py', 'tests/testing/test_truth.py', 'tests/core/test_simulation.py'),
@@ -201,7 +203,8 @@ def _scratch() -> Path:
 def _pytest(scratch: Path, targets: list[str], timeout: float) -> tuple[str, float, str]:
     env = dict(os.environ, PYTHONPATH=str(scratch), PYTHONDONTWRITEBYTECODE='1')
     env.pop('VEHICLE_SYSID_REQUIRE_ROS', None)
-    command = [sys.executable, '-m', 'pytest', '-x', '-q', '-p', 'no:cacheprovider', '--ignore=tests/nodes', *targets]
+    command = [sys.executable, '-m', 'pytest', '-x', '-q', '-p', 'no:cacheprovider', '--ignore=tests/nodes',
+               *(f'--deselect={d}' for d in DESELECTED), *targets]
     start = time.perf_counter()
     try:
         done = subprocess.run(command, cwd=scratch, env=env, capture_output=True, text=True, timeout=timeout)

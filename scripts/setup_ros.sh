@@ -7,6 +7,14 @@ cd "$(dirname "$0")/.."
 root=$(pwd)
 [ -x .venv/bin/python ] || python3.11 -m venv .venv
 .venv/bin/python -m pip install --quiet --disable-pip-version-check -r requirements-ros.txt
+# ros2cli, launch and launch_ros have no wheels: install them from the offline kit when it
+# is beside the checkout (or where ROS2CLI_KIT points); then ros2 run / launch / topic /
+# param work on these wheels and tests/nodes/test_ros2_cli.py runs them
+kit=${ROS2CLI_KIT:-$root/../shared/ros2cli-kit}
+if [ -f "$kit/install.sh" ] && [ ! -x .venv/bin/ros2 ]; then
+  bash "$kit/install.sh" "$root/.venv/bin/python" > .venv/ros2cli-kit.log 2>&1 \
+    || { tail -20 .venv/ros2cli-kit.log; echo "ERROR: installing $kit failed (log: .venv/ros2cli-kit.log)" >&2; exit 1; }
+fi
 stamp=.ros_ws/install/.built-from
 want=$(cat msg_defs/vehicle_sysid_msgs/CMakeLists.txt msg_defs/vehicle_sysid_msgs/package.xml msg_defs/vehicle_sysid_msgs/msg/*.msg | sha256sum | cut -d' ' -f1)
 if [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want" ]; then

@@ -9,4 +9,7 @@ python3.11 -m venv .venv
 bash scripts/setup_ros.sh
 . scripts/ros_env.sh
 export VEHICLE_SYSID_REQUIRE_ROS=1  # the node tests fail, not skip, if ROS is missing here
+# with the ros2cli kit installed (setup_ros.sh does when it is beside the checkout), the
+# ros2 run / launch / topic / param tests must run too
+[ -x .venv/bin/ros2 ] && export VEHICLE_SYSID_REQUIRE_ROS2CLI=1
 .venv/bin/python -m pytest -q tests "$@"

@@ -45,3 +45,30 @@ def test_likelihood_ratio_is_the_drop_and_its_chi_square_tail(fits):
     assert test.p_value == pytest.approx(math.exp(-drop / 2) * (1 + drop / 2), rel=1e-9)  # chi^2(4) tail
     assert likelihood_ratio(better, worse, [record], dof=4).statistic == 0.0  # a worse fit counts as no gain
     assert likelihood_ratio(better, worse, [record], dof=4).p_value == 1.0
+
+
+class _Estimate:
+    """What the Wald test reads of a fit: free names, values, covariance."""
+
+    def __init__(self, values: dict, std: float):
+        self.free = tuple(values)
+        self._values = values
+        self.covariance = np.diag([std**2] * len(values))
+
+    def value(self, name):
+        return self._values[name]
+
+
+def test_noise_free_fits_of_one_vehicle_do_not_contradict_each_other():
+    from vehicle_sysid.core.evidence import wald_difference
+
+    # two exact fits (cost 1e-29, standard errors 1e-16) that differ in the 9th digit
+    a = _Estimate({'M_q': -0.006, 'M_de': -0.002}, 1e-16)
+    b = _Estimate({'M_q': -0.006 * (1 + 1e-9), 'M_de': -0.002 * (1 - 2e-9)}, 1e-16)
+    assert wald_difference(a, b, ['M_q', 'M_de']).p_value > 0.5
+    # a 30 % weaker fin is a change however exact the fits are
+    c = _Estimate({'M_q': -0.006, 'M_de': -0.0014}, 1e-16)
+    assert wald_difference(a, c, ['M_q', 'M_de']).p_value < 1e-12
+    # and with noisy data the test is the textbook one: a 2-sigma difference in one of two
+    d, e = _Estimate({'M_q': -0.006, 'M_de': -0.002}, 1e-4), _Estimate({'M_q': -0.006, 'M_de': -0.002 + 2 * 2**0.5 * 1e-4}, 1e-4)
+    assert wald_difference(d, e, ['M_q', 'M_de']).statistic == pytest.approx(4.0, rel=1e-3)

@@ -99,6 +99,8 @@ class WaldDifference:
 #: Directions of the (correlation-scaled) summed covariance below this fraction of the
 #: largest eigenvalue are left out of the Wald statistic (numerically singular).
 WALD_RCOND = 1e-8
+#: relative precision of a converged fit's values (its stopping rule), added to the Wald test's variances
+VALUE_PRECISION = 1e-6
 
 
 def wald_difference(a: FitResult, b: FitResult, names: Sequence[str]) -> WaldDifference:
@@ -111,7 +113,10 @@ def wald_difference(a: FitResult, b: FitResult, names: Sequence[str]) -> WaldDif
         return WaldDifference(0.0, 0, 1.0)
     ia, ib = [a.free.index(n) for n in shared], [b.free.index(n) for n in shared]
     diff = np.array([a.value(n) - b.value(n) for n in shared])
-    summed = a.covariance[np.ix_(ia, ia)] + b.covariance[np.ix_(ib, ib)]
+    # a converged fit's values are only as exact as its stopping rule: on noise-free data
+    # (cost ~1e-29) the covariances vanish and that numerical difference would be "significant"
+    numerical = (VALUE_PRECISION * np.maximum(np.abs([a.value(n) for n in shared]), np.abs([b.value(n) for n in shared]))) ** 2
+    summed = a.covariance[np.ix_(ia, ia)] + b.covariance[np.ix_(ib, ib)] + np.diag(numerical)
     scale = np.sqrt(np.maximum(np.diag(summed), 1e-300))
     u, s, _ = np.linalg.svd(summed / np.outer(scale, scale))
     keep = s > WALD_RCOND * s[0] if s.size and s[0] > 0 else np.zeros(s.size, dtype=bool)

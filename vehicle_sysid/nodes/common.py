@@ -141,13 +141,21 @@ def run_node(factory: Callable[..., Node], args: list[str] | None = None) -> int
         stop.set()
         if spinner is not None:
             spinner.join(timeout=5.0)  # a C++ abort awaits a process that exits mid-spin
+        # after Ctrl-C the context is gone, and a node's logger would still try /rosout
+        # ("Failed to publish log message to rosout"): destroy the node first, then let it
+        # log its closing account to the console only
+        destroyed = node is not None and not rclpy.ok()
+        if destroyed:
+            executor.shutdown(timeout_sec=1.0)
+            node.destroy_node()
         if node is not None:
             close = getattr(node, 'close', None)
             if close is not None:
                 close()
-        executor.shutdown(timeout_sec=1.0)
-        if node is not None:
-            node.destroy_node()
+        if not destroyed:
+            executor.shutdown(timeout_sec=1.0)
+            if node is not None:
+                node.destroy_node()
         if rclpy.ok():
             rclpy.shutdown()
     return getattr(node, 'exit_code', code) if code == 0 else code

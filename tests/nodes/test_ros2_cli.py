@@ -1,0 +1,121 @@
+"""The ROS 2 command line on this package, as a user runs it after a colcon build.
+
+``ros2 pkg executables``, ``ros2 run`` of the three nodes, ``ros2 topic echo --once`` of
+an estimate, ``ros2 param get/set`` of a running node and ``ros2 launch`` (its arguments
+and a short closed loop), each ended with Ctrl-C: no traceback, no error at shutdown.
+Needs ros2cli and launch, which have no wheels: scripts/setup_ros.sh installs them from
+the offline kit (../shared/ros2cli-kit) when it is there; under scripts/test.sh with the
+kit installed these tests must run.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+ROS2 = Path(os.environ.get('VIRTUAL_ENV', ROOT / '.venv')) / 'bin' / 'ros2'
+SHUTDOWN_NOISE = ('Traceback', 'Failed to publish log message to rosout', 'terminate called', 'Exception')
+
+
+@pytest.fixture(scope='module')
+def workspace(tmp_path_factory):
+    """This package built with colcon, and the environment sourcing its install would give."""
+    ros2 = ROS2 if ROS2.exists() else shutil.which('ros2')
+    if ros2 is None:
+        why = 'ros2cli is not installed (scripts/setup_ros.sh installs ../shared/ros2cli-kit when present)'
+        if os.environ.get('VEHICLE_SYSID_REQUIRE_ROS2CLI') == '1':
+            pytest.fail(why)
+        pytest.skip(why)
+    ws = tmp_path_factory.mktemp('ws')
+    (ws / 'src').mkdir()
+    (ws / 'src' / 'vehicle_sysid').symlink_to(ROOT)
+    build = subprocess.run(['colcon', '--log-base', 'log', 'build', '--base-paths', 'src/vehicle_sysid', '--packages-select',
+                            'vehicle_sysid', '--merge-install'], cwd=ws, capture_output=True, text=True, timeout=300)
+    assert build.returncode == 0, build.stdout[-2000:] + build.stderr[-2000:]
+    install = ws / 'install'
+    env = dict(os.environ, AMENT_PREFIX_PATH=f"{install}:{os.environ.get('AMENT_PREFIX_PATH', '')}",
+               PYTHONPATH=f"{install / 'lib' / 'python3.11' / 'site-packages'}:{os.environ.get('PYTHONPATH', '')}")
+    return str(ros2), env
+
+
+@pytest.fixture
+def ros2(workspace, domain):
+    """Run ``ros2 ...`` in this test's domain; the daemon of the domain is stopped afterwards."""
+    exe, env = workspace
+    env = dict(env, ROS_DOMAIN_ID=os.environ['ROS_DOMAIN_ID'], ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    started: list[subprocess.Popen] = []
+
+    def call(*args: str, timeout: float = 60) -> subprocess.CompletedProcess:
+        return subprocess.run([exe, *args], capture_output=True, text=True, timeout=timeout, env=env)
+
+    def start(*args: str) -> subprocess.Popen:
+        proc = subprocess.Popen([exe, *args], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env,
+                                start_new_session=True)
+        started.append(proc)
+        return proc
+
+    call.start = start
+    yield call
+    for proc in started:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(10)
+    call('daemon', 'stop', timeout=30)
+
+
+def _ctrl_c(proc: subprocess.Popen, timeout: float = 30) -> str:
+    os.killpg(proc.pid, signal.SIGINT)  # what a terminal's Ctrl-C sends to the whole group
+    out, _ = proc.communicate(timeout=timeout)
+    return out
+
+
+def test_ros2_pkg_lists_the_executables(ros2):
+    proc = ros2('pkg', 'executables', 'vehicle_sysid')
+    assert proc.returncode == 0, proc.stderr
+    listed = {line.split()[1] for line in proc.stdout.splitlines() if line.startswith('vehicle_sysid ')}
+    assert listed >= {'simulator', 'autopilot', 'identifier', 'recorder', 'vehicle-sysid'}
+
+
+def test_ros2_run_the_closed_loop_echo_an_estimate_and_read_a_parameter(ros2):
+    nodes = [ros2.start('run', 'vehicle_sysid', 'simulator', '--ros-args', '-p', 'publish_clock:=true', '-p', 'real_time_factor:=2.0'),
+             ros2.start('run', 'vehicle_sysid', 'autopilot', '--ros-args', '-p', 'use_sim_time:=true', '-p', 'excitation:=prbs'),
+             ros2.start('run', 'vehicle_sysid', 'identifier', '--ros-args', '-p', 'use_sim_time:=true')]
+    echo = ros2('topic', 'echo', '/coefficient_estimate', 'vehicle_sysid_msgs/msg/CoefficientEstimate', '--once', timeout=120)
+    assert echo.returncode == 0, echo.stderr
+    assert 'names:\n- Z_wdot' in echo.stdout and 'model: pitch_plane/coefficients' in echo.stdout
+    for _ in range(20):  # the daemon discovers the node within a few seconds
+        got = ros2('param', 'get', '/identifier', 'window')
+        if got.stdout.strip() == 'Double value is: 5.0':
+            break
+        time.sleep(1.0)
+    assert got.stdout.strip() == 'Double value is: 5.0', got.stdout + got.stderr
+    refused = ros2('param', 'set', '/identifier', 'window', '10.0')
+    # (ros2 param prints the refusal on stderr)
+    assert (refused.stdout + refused.stderr).strip() == \
+        'Setting parameter failed: window is read at start-up; restart the node to change it'
+    for proc in reversed(nodes):
+        out = _ctrl_c(proc)
+        assert proc.returncode == 0, out[-2000:]
+        assert not any(noise in out for noise in SHUTDOWN_NOISE), out[-2000:]
+
+
+def test_ros2_launch_shows_its_arguments_and_runs_the_closed_loop(ros2):
+    shown = ros2('launch', 'vehicle_sysid', 'closed_loop.launch.py', '--show-args')
+    assert shown.returncode == 0, shown.stderr
+    for name in ('excitation', 'pitch_noise', 'depth_noise', 'duration', 'seed', 'window', 'priors_file'):
+        assert f"'{name}':" in shown.stdout, shown.stdout
+    launch = ros2.start('launch', 'vehicle_sysid', 'closed_loop.launch.py', 'excitation:=prbs', 'pitch_noise:=0.0005',
+                        'depth_noise:=0.005')
+    echo = ros2('topic', 'echo', '/coefficient_estimate', 'vehicle_sysid_msgs/msg/CoefficientEstimate', '--once', timeout=120)
+    assert echo.returncode == 0, echo.stderr
+    out = _ctrl_c(launch, timeout=60)
+    assert launch.returncode == 0, out[-3000:]
+    assert not any(noise in out for noise in SHUTDOWN_NOISE), out[-3000:]
+    assert 'process has finished cleanly' in out
