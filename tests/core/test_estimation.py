@@ -240,3 +240,17 @@ def test_a_logger_with_jitter_dropped_rows_and_a_rate_change_is_fitted():
     for name in six:
         k = result.parameter_names.index(name)
         assert abs(result.values[k] - SEED_TRUE[name]) <= 4 * result.std[k], (name, result.values[k], result.std[k])
+
+
+def test_a_log_too_long_to_fit_at_once_is_refused_before_memory_is_taken():
+    import resource
+
+    n = 1_000_000  # 50 000 s at 20 Hz
+    t = np.arange(n) * 0.05
+    rng = np.random.default_rng(0)
+    record = Record(t, 0.03 + 0.01 * np.sign(np.sin(t)), 1e-3 * rng.standard_normal(n), 10 + 0.01 * rng.standard_normal(n))
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    with pytest.raises(DataError, match=r'this log is too long to fit at once \(\d+ measurements, \d+ free parameters .* GB '
+                                        r'Jacobian, limit 0.4 GB\); fit spans of it \(--span START:END\)'):
+        OutputErrorEstimator().fit(record, SEED_INITIAL)
+    assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before < 500_000  # kB: no Jacobian was built

@@ -65,6 +65,26 @@ PROFILE_ITERATIONS = 15
 SHOOTING_EFOLDS = 3.0
 
 
+#: largest dense Jacobian a fit may build (bytes); with its copies the fit stays under 2 GB
+MAX_JACOBIAN_BYTES = 400e6
+
+
+def _check_size(recs: Sequence[Record], n_free: int) -> None:
+    """Refuse, before anything is allocated, a fit whose Jacobian (cells x free) would not fit in memory.
+
+    A long log cut into segments gets four initial states per segment, so the Jacobian
+    grows with the square of the log's length (a 50 000-s log: 10^4 segments, 4 10^4
+    columns, 2 10^6 rows).
+    """
+    cells = sum(rec.n_measurements for rec in recs)
+    need = 8.0 * cells * n_free
+    if need > MAX_JACOBIAN_BYTES:
+        msg = (f'this log is too long to fit at once ({cells} measurements, {n_free} free parameters with the '
+               f'segments\' initial states: a {need / 1e9:.1f} GB Jacobian, limit {MAX_JACOBIAN_BYTES / 1e9:.1f} GB); '
+               'fit spans of it (--span START:END) or pieces of it (vehicle-sysid batch)')
+        raise DataError(msg)
+
+
 def paper_weights(model: PitchPlaneModel) -> tuple[float, float]:
     """The seed's a22 = 25 (per rad^2 of pitch) and a44 = 1 (per unit xi^2) on [pitch, depth (m)]."""
     return (25.0, 1.0 / model.vehicle.length**2)
@@ -573,6 +593,7 @@ class OutputErrorEstimator:
         if start_states is not None:
             starts = [x.copy() for x in start_states]
         layout = ParameterLayout.build(self.model, self.free, p_start, starts, estimated)
+        _check_size(recs, len(layout.names))
         return OutputErrorProblem(self.model, recs, layout, weights, self.max_step, self.hold, self.physical_only,
                                   self._prior, self._simulations)
 
