@@ -1,7 +1,9 @@
 """Coverage-guided fuzz target (atheris) for every reader of the product.
 
 The first byte picks the reader: CSV log, vehicle YAML, coefficient YAML, rosbag2
-metadata.yaml, bare MCAP, rosbag2 sqlite3 file.  Any exception other than the product's
+metadata.yaml, bare MCAP, rosbag2 sqlite3 file, log format file (YAML), a log read
+through a whitespace format.  The corpus holds YAML alias bombs and oversized files
+for the YAML paths.  Any exception other than the product's
 own ReaderError/SysidError is a finding.
 
     python fuzz/fuzz_readers.py -max_total_time=60 fuzz/corpus    # run
@@ -21,6 +23,7 @@ with atheris.instrument_imports():
     from vehicle_sysid.core.errors import SysidError
     from vehicle_sysid.io.bag import open_log, read_bag_record
     from vehicle_sysid.io.csv_log import read_csv_log
+    from vehicle_sysid.io.log_format import read_formatted_log, read_log_format
     from vehicle_sysid.io.yaml_file import read_coefficients, read_vehicle
 
 WORK = Path(tempfile.mkdtemp(prefix='vsid-fuzz-'))
@@ -48,17 +51,28 @@ def read_with(kind: int, payload: bytes) -> None:
         path = WORK / 'file.mcap'
         path.write_bytes(payload)
         read_bag_record(path)
-    else:
+    elif kind == 5:
         path = WORK / 'file.db3'
         path.write_bytes(payload)
         read_bag_record(path)
+    elif kind == 6:
+        path = WORK / 'format.yaml'
+        path.write_bytes(payload)
+        read_log_format(path)
+    else:
+        fmt = WORK / 'whitespace.yaml'
+        fmt.write_text('delimiter: whitespace\nheader: false\ncolumns: {time: 1, elevator: [2, 3], pitch: 4, depth: 5}\n'
+                       'units: {pitch: deg}\nmissing: [999]\n')
+        path = WORK / 'logger.txt'
+        path.write_bytes(payload)
+        read_formatted_log(path, read_log_format(fmt))
 
 
 def test_one_input(data: bytes) -> None:
     if not data:
         return
     try:
-        read_with(data[0] % 6, data[1:])
+        read_with(data[0] % 8, data[1:])
     except SysidError:
         pass  # a clear, named error is the expected outcome for malformed input
 

@@ -62,10 +62,19 @@ def test_a_key_given_twice_is_refused_not_silently_overwritten(tmp_path):
 def test_huge_values_are_quoted_short_and_huge_integers_are_not_numbers(tmp_path):
     path = tmp_path / 'vehicle.yaml'
     path.write_text('m: 0.01489\nIy: 0.00104\nxg: -0.02\nzg: 0.002\nW: 0.04\nB: 0.04\nGamma: 4.1\nlength: ' + '9' * 400 + '\n')
-    with pytest.raises(ReaderError, match=r"vehicle key 'length' must be a finite number, got 9+\.\.\.9+$") as info:
+    with pytest.raises(ReaderError, match=r'vehicle.yaml: not valid YAML at line 8: integer of 400 digits is out of range$') as info:
         read_vehicle(path)
     assert len(str(info.value)) < 200
     path.write_text('Z_w: "' + 'x' * 100_000 + '"\n')
     with pytest.raises(ReaderError, match='must be a number') as info:
         read_coefficients(path, ('Z_w',))
     assert len(str(info.value)) < 200
+
+
+def test_an_integer_beyond_float_range_is_named_not_an_overflow(tmp_path):
+    from vehicle_sysid.io.yaml_file import read_coefficients
+
+    path = tmp_path / 'init.yaml'
+    path.write_text('Z_w: ' + '9' * 400 + '\n')
+    with pytest.raises(ReaderError, match=r'init.yaml: not valid YAML at line 1: integer of 400 digits is out of range$'):
+        read_coefficients(path, ('Z_w',))

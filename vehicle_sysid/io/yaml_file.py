@@ -25,6 +25,8 @@ __all__ = ['load_yaml_text', 'read_yaml_mapping', 'read_vehicle', 'read_coeffici
 
 #: Largest YAML file read (bytes): parameter files are a few hundred.
 MAX_YAML_BYTES = 1_000_000
+#: Largest integer accepted (about the largest float)
+MAX_INTEGER = 10**308
 _SHORT = reprlib.Repr()
 _SHORT.maxstring, _SHORT.maxother, _SHORT.maxlist, _SHORT.maxdict, _SHORT.maxlevel = 60, 60, 6, 6, 2
 
@@ -55,6 +57,17 @@ class _BoundedSafeLoader(yaml.SafeLoader):
             seen.add(key)
         return super().construct_mapping(node, deep=deep)
 
+    def construct_yaml_int(self, node):  # noqa: ANN001
+        # every number in our files is a float in the end: an integer beyond float range
+        # (a 400-digit literal) would raise OverflowError wherever it is converted
+        value = super().construct_yaml_int(node)
+        if abs(value) > MAX_INTEGER:
+            raise yaml.constructor.ConstructorError(None, None, f'integer of {len(str(abs(value)))} digits is out of range',
+                                                    node.start_mark)
+        return value
+
+
+_BoundedSafeLoader.add_constructor('tag:yaml.org,2002:int', _BoundedSafeLoader.construct_yaml_int)
 
 _BoundedSafeLoader.add_implicit_resolver(
     'tag:yaml.org,2002:float',
@@ -72,7 +85,7 @@ def load_yaml_text(text: str, source: str) -> Any:
         where = getattr(err, 'problem_mark', None)
         line = f' at line {where.line + 1}' if where is not None else ''
         problem = getattr(err, 'problem', None)
-        why = f': {problem}' if problem and ('alias' in problem or 'twice' in problem) else ''
+        why = f': {problem}' if problem and ('alias' in problem or 'twice' in problem or 'out of range' in problem) else ''
         raise ReaderError(f'{source}: not valid YAML{line}{why}') from err
     except RecursionError as err:
         raise ReaderError(f'{source}: YAML nested too deeply') from err
