@@ -260,3 +260,16 @@ def test_a_log_with_surface_time_fits_as_its_submerged_span_alone(tmp_path):
     assert fitted['spans'] == [[13.35, 33.35]] and reference['spans'] is None
     for name in six.split(','):
         assert fitted['coefficients'][name]['value'] == pytest.approx(reference['coefficients'][name]['value'], rel=1e-6), name
+
+
+def test_record_errors_are_one_line_on_stderr_with_exit_1(tmp_path):
+    import importlib.util
+
+    if importlib.util.find_spec('rclpy') is None and os.environ.get('VEHICLE_SYSID_REQUIRE_ROS') != '1':
+        pytest.skip('record needs rclpy (scripts/test.sh sets it up)')
+    (tmp_path / 'a_file').write_text('not a directory')
+    proc = run('record', str(tmp_path / 'a_file' / 'bag'), '--duration', '1')
+    assert proc.returncode == 1
+    assert proc.stdout == ''
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f'ERROR: cannot create bag {tmp_path}/a_file/bag'), proc.stderr

@@ -520,8 +520,6 @@ def _diagnose_recording(bag: Path, effects: tuple[str, ...], priors: dict[str, t
 
 
 def cmd_record(args: argparse.Namespace) -> int:
-    from .nodes.recorder import main as recorder_main
-
     if not args.out.strip():
         raise SysidError('record: OUT must name a bag directory to create, got an empty string')
     if not (math.isfinite(args.duration) and args.duration >= 0):
@@ -529,6 +527,10 @@ def cmd_record(args: argparse.Namespace) -> int:
     bad = [t for t in args.topics if not t.strip() or any(c in t for c in ',[]') or ' ' in t]
     if bad:
         raise SysidError(f'record: --topics {bad[0]!r} is not a topic name')
+    try:
+        from .nodes.recorder import main as recorder_main
+    except ImportError as err:
+        raise SysidError(f'record needs the ROS 2 Python packages (rclpy): {err}; see the README, "Setting up"') from err
     ros_args = ['--ros-args', '-p', f'output:={args.out}', '-p', f'duration:={float(args.duration)}',
                 '-p', 'topics:=[' + ','.join(args.topics) + ']']
     code = recorder_main(ros_args)

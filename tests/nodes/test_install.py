@@ -29,4 +29,4 @@ def test_colcon_build_installs_runnable_executables_under_lib(tmp_path):
     env = dict(os.environ, PYTHONPATH=f"{tmp_path / 'install' / 'lib' / 'python3.11' / 'site-packages'}:{os.environ.get('PYTHONPATH', '')}")
     run = subprocess.run([str(lib / 'identifier'), '--ros-args', '-p', 'window:=-1.0'], capture_output=True, text=True, env=env, timeout=60)
     assert run.returncode == 2
-    assert 'ERROR: parameter window = -1.0 must be a positive number' in run.stdout
+    assert run.stderr.strip() == 'ERROR: parameter window = -1.0 must be a positive number'  # one line, on stderr

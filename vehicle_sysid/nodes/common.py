@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import signal
+import sys
 import threading
 import time
 from typing import Any, Callable
@@ -130,7 +131,7 @@ def run_node(factory: Callable[..., Node], args: list[str] | None = None) -> int
         while rclpy.ok() and spinner.is_alive() and not getattr(node, 'finished', False):
             time.sleep(0.05)
     except SysidError as err:
-        print(f'ERROR: {err}', flush=True)
+        print(f'ERROR: {err}', file=sys.stderr, flush=True)
         code = 2
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
