@@ -15,11 +15,15 @@ Two sets:
 ``sample``
     Mutants drawn at random (seeded) from every mutation site of the core modules
     below; the killed fraction estimates the mutation score, with a 95 % Wilson interval.
+``rerun``
+    The survivors of an earlier run, against the tree as it is now (after tests were
+    added for them).
 
 Run (about 3-5 min per surviving mutant, seconds to a minute per killed one):
 
     .venv/bin/python benchmarks/mutation.py named --out docs/mutation_named.json
-    .venv/bin/python benchmarks/mutation.py sample --count 80 --seed 0 --out docs/mutation_sample.json
+    .venv/bin/python benchmarks/mutation.py sample --count 60 --seed 0 --out docs/mutation_sample.json
+    .venv/bin/python benchmarks/mutation.py rerun docs/mutation_sample.json --out docs/mutation_rerun.json
 
 Equivalent survivors (a change that cannot alter behaviour) are listed with the reason
 in docs/mutation.md; that file is written by hand from these JSON files.
@@ -232,10 +236,11 @@ def run(mutants: list[Mutant], baseline_seconds: float) -> list[Outcome]:
             path = scratch / CORE / f'{mutant.module}.py'
             original = path.read_text()
             lines = original.splitlines(keepends=True)
-            if mutant.original not in lines[mutant.line - 1]:
+            index = _line_of(lines, mutant)
+            if index is None:
                 outcomes.append(Outcome(mutant, 'invalid', 0.0, f'line {mutant.line} does not hold the original'))
                 continue
-            lines[mutant.line - 1] = lines[mutant.line - 1].replace(mutant.original, mutant.mutated, 1)
+            lines[index] = lines[index].replace(mutant.original, mutant.mutated, 1)
             mutated = ''.join(lines)
             try:
                 compile(mutated, str(path), 'exec')
@@ -259,6 +264,19 @@ def run(mutants: list[Mutant], baseline_seconds: float) -> list[Outcome]:
     return outcomes
 
 
+def _line_of(lines: list[str], mutant: Mutant) -> int | None:
+    """Index of the mutant's line: its recorded number, or (the code moved since) the one line holding its text."""
+    if mutant.line - 1 < len(lines) and mutant.original in lines[mutant.line - 1]:
+        return mutant.line - 1
+    hits = [k for k, line in enumerate(lines) if mutant.original in line]
+    return hits[0] if len(hits) == 1 else None
+
+
+def survivors_of(path: Path) -> list[Mutant]:
+    """The surviving mutants recorded in an earlier run's JSON (to check that new tests kill them)."""
+    return [Mutant(**m) for m in json.loads(path.read_text())['survivors']]
+
+
 def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
     """95 % Wilson score interval of a proportion k / n."""
     if n == 0:
@@ -271,7 +289,8 @@ def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument('which', choices=('named', 'sample'))
+    parser.add_argument('which', choices=('named', 'sample', 'rerun'))
+    parser.add_argument('previous', nargs='?', type=Path, help='rerun: the JSON of an earlier run, whose survivors are run again')
     parser.add_argument('--count', type=int, default=80, help='sampled mutants (sample)')
     parser.add_argument('--seed', type=int, default=0)
     parser.add_argument('--modules', default=','.join(MODULES))
@@ -280,6 +299,10 @@ def main() -> None:
     args = parser.parse_args()
     if args.which == 'named':
         mutants = named_mutants()
+    elif args.which == 'rerun':
+        if args.previous is None:
+            raise SystemExit('ERROR: rerun needs the JSON of an earlier run')
+        mutants = survivors_of(args.previous)
     else:
         sites = [m for module in args.modules.split(',') for m in site_mutants(module)]
         mutants = random.Random(args.seed).sample(sites, min(args.count, len(sites)))

@@ -254,3 +254,11 @@ def test_a_log_too_long_to_fit_at_once_is_refused_before_memory_is_taken():
                                         r'Jacobian, limit 0.4 GB\); fit spans of it \(--span START:END\)'):
         OutputErrorEstimator().fit(record, SEED_INITIAL)
     assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before < 500_000  # kB: no Jacobian was built
+
+
+def test_free_parameters_without_initial_states_are_something_to_estimate(table1_exact):
+    # a known starting state and one free coefficient: a fit, not "nothing to estimate"
+    result = OutputErrorEstimator(free=['M_q'], estimate_initial_state=[], intervals='none').fit(table1_exact, dict(SEED_TRUE))
+    assert result.converged and result.free == ('M_q',)
+    with pytest.raises(ModelError, match=r'free: nothing to estimate \(no free parameters and no initial states\)'):
+        OutputErrorEstimator(free=[], estimate_initial_state=[])

@@ -1,3 +1,5 @@
+import pytest
+
 from vehicle_sysid.core.coefficients import COEFFICIENT_NAMES, SEED_INITIAL, SEED_PAPER_OPTIMUM, SEED_TRUE
 from vehicle_sysid.core.estimation import OutputErrorEstimator
 from vehicle_sysid.core.identifiability import analyse_identifiability, fit_eq17
@@ -54,3 +56,18 @@ def test_the_weak_direction_is_named_in_one_line_without_initial_states(table1_r
     assert 'chi0' not in text and 'theta0' not in text
     assert any(n in text for n in ('Z_wdot', 'M_qdot', 'Z_qdot', 'M_wdot'))  # the added mass, as the paper found
     assert weak_direction_text(fit, ('not_a_parameter',)) == ''
+
+
+def test_a_direction_is_weak_when_the_residual_sigma_exceeds_half_its_singular_value():
+    """sigma^2 = cost / (cells - free): 2 / (4 - 2) = 1; singular values 10 and 1.9 (scaled by |values| = 1)."""
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    fake = SimpleNamespace(residual_jacobian=np.array([[10.0, 0.0], [0.0, 1.9], [0.0, 0.0], [0.0, 0.0]]), free=('M_q', 'M_de'),
+                           parameter_names=('M_q', 'M_de'), values=np.array([1.0, -1.0]), std=np.array([0.1, 0.6]), cost=2.0, n_cells=4)
+    report = analyse_identifiability(fake)
+    # 1 > 0.5 x 1.9: the second direction is weak; with sigma^2 = 2 / (4 + 2) it would not be
+    assert [[name for name, _ in d] for d in report.weak_directions] == [['M_de']]
+    assert report.poorly_determined == ['M_de']  # relative std 0.6 > 0.5
+    assert report.condition_number == pytest.approx(10 / 1.9)
