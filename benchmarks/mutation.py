@@ -223,7 +223,8 @@ def _pytest(scratch: Path, targets: list[str], timeout: float) -> tuple[str, flo
 
 
 
-def run(mutants: list[Mutant], baseline_seconds: float) -> list[Outcome]:
+def run(mutants: list[Mutant], baseline_seconds: float, on_outcome=None) -> list[Outcome]:
+    """Every mutant's outcome; ``on_outcome(outcomes)`` after each (to keep partial results on disk)."""
     scratch = _scratch()
     outcomes = []
     try:
@@ -257,6 +258,8 @@ def run(mutants: list[Mutant], baseline_seconds: float) -> list[Outcome]:
             finally:
                 path.write_text(original)
             outcomes.append(Outcome(mutant, status, seconds, detail))
+            if on_outcome is not None:
+                on_outcome(outcomes)
             print(f'[{k}/{len(mutants)}] {status:8s} {seconds:6.1f} s  {mutant.module}:{mutant.line}  '
                   f'{mutant.label}  {detail}', file=sys.stderr, flush=True)
     finally:
@@ -307,21 +310,28 @@ def main() -> None:
         sites = [m for module in args.modules.split(',') for m in site_mutants(module)]
         mutants = random.Random(args.seed).sample(sites, min(args.count, len(sites)))
         print(f'{len(sites)} mutation sites; running {len(mutants)} (seed {args.seed})', file=sys.stderr)
-    outcomes = run(mutants, args.baseline)
+    outcomes = run(mutants, args.baseline, on_outcome=lambda done: _write(args, done, len(mutants)))
+    summary = _write(args, outcomes, len(mutants))
+    print(f'killed {summary["killed"]} of {summary["mutants"]} ({100 * summary["score"]:.1f} %, 95 % interval '
+          f'{100 * summary["score_interval_95"][0]:.0f}-{100 * summary["score_interval_95"][1]:.0f} %)')
+    for o in outcomes:
+        if o.status == 'survived':
+            print(f'  survived  {o.mutant.module}:{o.mutant.line}  {o.mutant.label}')
+
+
+def _write(args: argparse.Namespace, outcomes: list[Outcome], planned: int) -> dict:
+    """The summary of the outcomes so far, written to ``args.out`` (after every mutant: a stopped run keeps them)."""
     valid = [o for o in outcomes if o.status != 'invalid']
     killed = sum(o.status in ('killed', 'timeout') for o in valid)
     lo, hi = wilson(killed, len(valid))
-    summary = {'which': args.which, 'seed': args.seed, 'mutants': len(valid), 'killed': killed,
+    summary = {'which': args.which, 'seed': args.seed, 'planned': planned, 'mutants': len(valid), 'killed': killed,
                'score': killed / len(valid) if valid else math.nan, 'score_interval_95': [lo, hi],
                'survivors': [asdict(o.mutant) for o in valid if o.status == 'survived'],
                'outcomes': [{**asdict(o.mutant), 'status': o.status, 'seconds': round(o.seconds, 1), 'detail': o.detail}
                             for o in outcomes]}
-    print(f'killed {killed} of {len(valid)} ({100 * summary["score"]:.1f} %, 95 % interval {100 * lo:.0f}-{100 * hi:.0f} %)')
-    for o in valid:
-        if o.status == 'survived':
-            print(f'  survived  {o.mutant.module}:{o.mutant.line}  {o.mutant.label}')
     if args.out:
         args.out.write_text(json.dumps(summary, indent=1) + '\n')
+    return summary
 
 
 if __name__ == '__main__':

@@ -306,3 +306,23 @@ def test_effects_the_data_cannot_tell_apart_are_each_others_alternatives():
     assert d.verdict == 'explained' and d.effect in ('elevator_bias', 'fin_offset_copy')
     twin = ({'elevator_bias', 'fin_offset_copy'} - {d.effect}).pop()
     assert d.alternatives[d.effect] == [twin]
+
+
+def test_the_refit_without_an_effect_starts_from_the_candidates_coefficients():
+    """_rebase's question: would the current model, started where the candidate ended, do as well?"""
+    from vehicle_sysid.core.diagnosis import _refit_without
+    from vehicle_sysid.core.effects import make_effect
+    from vehicle_sysid.core.estimation import OutputErrorEstimator
+    from vehicle_sysid.core.record import split_record
+
+    records = split_record(_truth_log(CLEAN_SEED), 5.0)
+    base_model = PitchPlaneModel()
+    options = {'weights': OPTIONS['weights'], 'free': OPTIONS['free'], 'intervals': 'none', 'segments': None}
+    current = OutputErrorEstimator(base_model, **options).fit(records, dict(SEED_TRUE))
+    with_bias = PitchPlaneModel(effects=[make_effect('elevator_bias')])
+    fit = OutputErrorEstimator(with_bias, **{**options, 'free': [*OPTIONS['free'], 'elevator_bias']}).fit(records, dict(SEED_TRUE))
+    candidate = Candidate('elevator_bias', ('elevator_bias',), 0.0, 1.0, 0.5, fit.cost, 0.0, 1, fit=fit, effect=with_bias.effects[0])
+    refit = _refit_without(candidate, current, base_model, records, options, 5, 100)
+    assert refit is not None and refit.parameter_names == base_model.parameter_names
+    # clean data: without the (useless) bias the base model gets back to its own minimum
+    assert refit.cost == pytest.approx(current.cost, rel=0.01)

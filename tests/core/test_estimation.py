@@ -262,3 +262,32 @@ def test_free_parameters_without_initial_states_are_something_to_estimate(table1
     assert result.converged and result.free == ('M_q',)
     with pytest.raises(ModelError, match=r'free: nothing to estimate \(no free parameters and no initial states\)'):
         OutputErrorEstimator(free=[], estimate_initial_state=[])
+
+
+def test_a_logged_speed_removes_most_of_the_bias_a_varying_speed_causes_and_is_warned_about():
+    """The independent truth flies U(t) = U (1 + 0.2 sin(2 pi t / 40 s)); the model holds each segment at its mean."""
+    import dataclasses
+
+    from vehicle_sysid.core.coefficients import INERTIA_NAMES
+    from vehicle_sysid.testing import Scenario, make_log
+
+    six = [n for n in COEFFICIENT_NAMES if n not in INERTIA_NAMES]
+    log = make_log(Scenario(duration=40.0, excitation='prbs', seed=1103, depth_change_at=1.0, speed_variation=0.2))
+    estimator = OutputErrorEstimator(free=six, intervals='linearised', weights=(1 / 5e-4**2, 1 / 5e-3**2))
+    blind = estimator.fit(log.record, dict(SEED_TRUE))
+    seeing = estimator.fit(dataclasses.replace(log.record, speed=log.speed), dict(SEED_TRUE))
+    worst_blind, worst_seeing = _rel_error(blind, six), _rel_error(seeing, six)
+    assert worst_blind > 0.5  # the constant-speed model is off by more than 50 % (measured: 60-250 %)
+    assert worst_seeing < worst_blind / 3  # measured: the control terms within 6 %, Z_q (weakest) to 35 %
+    for name in ('Z_de', 'M_de', 'M_w'):
+        assert abs(seeing.value(name) / SEED_TRUE[name] - 1) < 0.1, name
+    # the cost falls fourfold but stays far above the noise floor (1602 cells; measured 25 500 against 100 500):
+    # the speed changing within a segment is model error the warning names
+    assert seeing.cost < blind.cost / 3 and seeing.cost > 3 * seeing.n_cells
+    assert any('the logged speed varies by up to' in w for w in seeing.warnings), seeing.warnings
+    assert not any('logged speed' in w for w in blind.warnings)
+
+
+def test_a_speed_that_is_not_positive_is_named():
+    with pytest.raises(DataError, match=r'log: speed -1 m/s at row 2 \(t = 0.1 s\) is not a positive forward speed'):
+        Record(np.array([0.0, 0.1]), np.zeros(2), np.zeros(2), np.zeros(2), name='log', speed=np.array([1.0, -1.0]))

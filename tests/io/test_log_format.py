@@ -11,6 +11,7 @@ from vehicle_sysid.core.estimation import OutputErrorEstimator
 from vehicle_sysid.io.csv_log import read_csv_log
 from vehicle_sysid.io.errors import ReaderError
 from vehicle_sysid.io.log_format import read_formatted_log, read_log_format, speed_note, submerged_spans
+from vehicle_sysid.core.vehicle import SEED_TORPEDO
 from vehicle_sysid.testing import Scenario, make_log
 
 FORMATS = Path(__file__).resolve().parents[2] / 'config' / 'formats'
@@ -28,7 +29,7 @@ def _logger_text(log, rng: np.random.Generator, missing_every: int | None = 13) 
         dropped = missing_every is not None and k % missing_every == 5
         cols[3] = '999' if not np.isfinite(d) or dropped else repr(float(d))
         cols[5] = '999' if not np.isfinite(p) else repr(math.degrees(p))
-        cols[10] = '1.5'
+        cols[10] = repr(SEED_TORPEDO.speed)  # the speed it flew at
         cols[15], cols[16] = repr(math.degrees(u) + offset), repr(math.degrees(u) - offset)
         lines.append('  '.join(cols))
     return '\n'.join(lines) + '\n'
@@ -60,7 +61,7 @@ def test_a_logger_layout_reads_as_the_same_record_as_the_csv(tmp_path, truth_log
     dropped = np.arange(len(rec.time)) % 13 == 5
     assert np.all(np.isnan(record.depth[dropped]))  # 999: not measured
     np.testing.assert_allclose(record.depth[~dropped], rec.depth[~dropped], atol=1e-12)
-    assert np.all(speed == 1.5)
+    assert np.all(speed == SEED_TORPEDO.speed) and np.all(record.speed == SEED_TORPEDO.speed)
 
 
 def test_the_six_damping_and_control_terms_from_a_logger_log_equal_the_csvs(tmp_path, truth_log):
@@ -92,7 +93,7 @@ def test_submerged_spans_leave_out_the_surface_time():
 def test_a_speed_unlike_the_models_is_named():
     assert speed_note(np.full(100, 14.6), 14.64) is None
     note = speed_note(np.linspace(0.1, 1.6, 100), 14.64)
-    assert note.startswith("the model holds the forward speed at U = 14.6 m/s (the vehicle file); this log's speed is 0.175-1.5")
+    assert note.startswith("the logged forward speed is 0.175-1.5") and note.endswith('each segment is simulated at its mean logged speed')
 
 
 @pytest.mark.parametrize(('text', 'message'), [

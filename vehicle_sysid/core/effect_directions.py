@@ -81,7 +81,8 @@ def _columns(model: PitchPlaneModel, fit: FitResult, records: Sequence[Record],
     n_p, blocks, residual = len(model.parameter_names), [], []
     for k, (rec, x0) in enumerate(zip(records, fit.initial_states)):
         history = None if rec.command_history is None else InputSignal(*rec.command_history)
-        tr = simulate_with_sensitivities(model, p, rec.time, rec.elevator, model.initial_state(x0, rec.elevator[0]),
+        at = model if rec.mean_speed is None else model.at_speed(rec.mean_speed)  # as the fit simulated it
+        tr = simulate_with_sensitivities(at, p, rec.time, rec.elevator, at.initial_state(x0, rec.elevator[0]),
                                          initial_state_columns=True, command_history=history)
         mask = np.isfinite(rec.measurements)
         sens = tr.output_sensitivities * sqrt_w[None, :, None]

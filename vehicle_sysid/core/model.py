@@ -145,6 +145,19 @@ class PitchPlaneModel:
     def as_dict(self, p: np.ndarray) -> dict[str, float]:
         return {n: float(v) for n, v in zip(self.parameter_names, p)}
 
+    def at_speed(self, speed: float) -> 'PitchPlaneModel':
+        """This model of the vehicle at forward speed ``speed`` (m/s), with the same parameters.
+
+        Only the coefficient form has speed-independent parameters; Eq. (17)'s C' and D'
+        carry Gamma and Gamma^2.
+        """
+        if self.parametrisation != 'coefficients':
+            msg = f'a measured speed needs the coefficient parametrisation (Eq. 17\'s C\' and D\' depend on the speed), got {self.parametrisation!r}'
+            raise ModelError(msg)
+        if speed == self.vehicle.speed:
+            return self
+        return PitchPlaneModel(self.vehicle.with_speed(speed), self.effects, self.parametrisation)
+
     def with_effects(self, effects: Iterable[Effect]) -> 'PitchPlaneModel':
         """A copy of this model with ``effects`` appended."""
         return PitchPlaneModel(self.vehicle, (*self.effects, *effects), self.parametrisation)

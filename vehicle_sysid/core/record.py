@@ -50,6 +50,9 @@ class Record:
     resolution : (float, float)
         Quantisation step of the pitch (rad) and depth (m) sensors, 0 when not quantised
         (or not known): the noise model never assumes less than step^2 / 12.
+    speed : ndarray (N,) or None
+        Measured forward speed (m/s) on each row, or None: the vehicle file's constant U.
+        A fit simulates each record (each segment of a long log) at its mean speed.
     """
 
     time: np.ndarray
@@ -63,6 +66,7 @@ class Record:
     segment_index: int = 0
     notes: tuple[str, ...] = ()
     resolution: tuple[float, float] = (0.0, 0.0)
+    speed: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self.time = np.asarray(self.time, dtype=float)
@@ -94,6 +98,15 @@ class Record:
                 i = int(np.flatnonzero(np.isinf(arr))[0])
                 msg = f'{self.name}: {label} is infinite at row {i + 1} (t = {self.time[i]:g} s)'
                 raise DataError(msg)
+        if self.speed is not None:
+            self.speed = np.asarray(self.speed, dtype=float)
+            if self.speed.shape != n:
+                raise DataError(f'{self.name}: speed has {self.speed.size} values for {self.time.size} times')
+            bad = ~(np.isfinite(self.speed) & (self.speed > 0))
+            if bad.any():
+                i = int(np.flatnonzero(bad)[0])
+                raise DataError(f'{self.name}: speed {self.speed[i]:g} m/s at row {i + 1} (t = {self.time[i]:g} s) is not a '
+                                'positive forward speed (the model needs the speed on every row)')
         # angles beyond a half turn are not a fin deflection or a pitch: most likely degrees
         for label, arr in (('elevator', self.elevator), ('pitch', self.pitch)):
             wild = np.abs(np.nan_to_num(arr)) > MAX_ANGLE
@@ -146,15 +159,25 @@ class Record:
             msg = f'{self.name}: the span {start:g}-{end:g} s holds {keep.size} row(s) (the log has {self.time[0]:g}-{self.time[-1]:g} s)'
             raise DataError(msg)
         sl = slice(int(keep[0]), int(keep[-1]) + 1)
-        return replace(self, time=self.time[sl], elevator=self.elevator[sl], pitch=self.pitch[sl], depth=self.depth[sl],
-                       initial_state=None, name=f'{self.name} [{self.time[sl][0]:g}-{self.time[sl][-1]:g} s]',
+        return replace(self, **self._rows(sl), initial_state=None, name=f'{self.name} [{self.time[sl][0]:g}-{self.time[sl][-1]:g} s]',
                        command_history=(self.time[: sl.stop], self.elevator[: sl.stop]),
                        segment_index=self.segment_index + (1 if sl.start > 0 else 0))
 
     def head(self, span: float) -> 'Record':
         """The first ``span`` seconds of the record (all of it if it is shorter)."""
-        keep = self.time <= self.time[0] + span + 1e-9
-        return replace(self, time=self.time[keep], elevator=self.elevator[keep], pitch=self.pitch[keep], depth=self.depth[keep])
+        return replace(self, **self._rows(self.time <= self.time[0] + span + 1e-9))
+
+    @property
+    def mean_speed(self) -> float | None:
+        """Mean measured forward speed (m/s) over the rows, None without a speed."""
+        return None if self.speed is None else float(np.mean(self.speed))
+
+    def _rows(self, keep: np.ndarray | slice) -> dict:
+        """The row-wise fields restricted to ``keep`` (for ``replace``)."""
+        rows = {'time': self.time[keep], 'elevator': self.elevator[keep], 'pitch': self.pitch[keep], 'depth': self.depth[keep]}
+        if self.speed is not None:
+            rows['speed'] = self.speed[keep]
+        return rows
 
 
 def split_record(record: Record, span: float) -> list[Record]:
@@ -184,5 +207,6 @@ def split_record(record: Record, span: float) -> list[Record]:
         parts.append(Record(t[sl], record.elevator[sl], record.pitch[sl], record.depth[sl], initial_state=start,
                             name=f'{record.name} [{t[lo]:.1f}-{t[sl][-1]:.1f} s]',
                             command_history=(t[: sl.stop], record.elevator[: sl.stop]), time_origin=record.time_origin,
-                            segment_index=record.segment_index + k, resolution=record.resolution))
+                            segment_index=record.segment_index + k, resolution=record.resolution,
+                            speed=None if record.speed is None else record.speed[sl]))
     return parts

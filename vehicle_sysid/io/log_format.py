@@ -10,7 +10,7 @@ A format file is YAML (read with the bounded safe loader of :mod:`.yaml_file`)::
       elevator: [16, 17]       # a list is averaged (port and starboard fins)
       pitch: 6
       depth: 4
-      speed: 11                # optional: forward speed
+      speed: 11                # optional: forward speed (each segment simulated at its mean)
     units: {time: s, elevator: deg, pitch: deg, depth: m, speed: m/s}
                                # time s|ms; angles rad|deg; depth m|ft; speed m/s|knots
     sign: {pitch: -1}          # +1 or -1 per column, to meet nose-up + and depth down +
@@ -21,7 +21,7 @@ A format file is YAML (read with the bounded safe loader of :mod:`.yaml_file`)::
                                # fit only where the depth stays >= 0.5 m for >= 5 s
 
 A row without a time or an elevator is left out and counted (``Record.notes``); a
-missing pitch or depth is "not measured at this time".  Every problem with the file or
+missing pitch or depth is "not measured at this time"; a speed must be on every row.  Every problem with the file or
 the log is one :class:`ReaderError` naming the key, or the line and column.
 """
 
@@ -227,7 +227,8 @@ def read_formatted_log(path: str | Path, fmt: LogFormat) -> tuple[Record, np.nda
     values, notes = _table(rows, index, fmt, path)
     try:
         record = Record(values['time'], values['elevator'], values['pitch'], values['depth'], name=str(path),
-                        notes=tuple(notes), resolution=(fmt.resolution.get('pitch', 0.0), fmt.resolution.get('depth', 0.0)))
+                        notes=tuple(notes), resolution=(fmt.resolution.get('pitch', 0.0), fmt.resolution.get('depth', 0.0)),
+                        speed=values.get('speed'))
     except DataError as err:
         raise ReaderError(str(err)) from err
     return record, values.get('speed')
@@ -296,7 +297,23 @@ def _table(rows: list[tuple[int, list[str]]], index: dict[str, tuple[int, ...]],
     for q, vals in out.items():
         arr = np.array(vals) * fmt.factors.get(q, 1.0) * fmt.signs.get(q, 1.0)
         arrays[q] = arr
+    if 'speed' in arrays:
+        arrays['speed'] = _filled_speed(arrays['speed'], notes)
     return arrays, notes
+
+
+def _filled_speed(speed: np.ndarray, notes: list[str]) -> np.ndarray | None:
+    """A speed on every row: a missing one takes the last logged before it (the first logged before any)."""
+    known = np.isfinite(speed)
+    if not known.any():
+        notes.append('the speed column holds no value: the vehicle file\'s speed is used')
+        return None
+    if not known.all():
+        notes.append(f'{int((~known).sum())} row(s) without a speed take the last one logged')
+        index = np.maximum.accumulate(np.where(known, np.arange(speed.size), 0))
+        index[: int(np.argmax(known))] = int(np.argmax(known))
+        speed = speed[index]
+    return speed
 
 
 def _cell(text: str, line_no: int, column: int, quantity: str, fmt: LogFormat, path: Path) -> float:
@@ -339,15 +356,11 @@ def submerged_spans(record: Record, depth: float, min_duration: float) -> list[t
 
 
 def speed_note(speed: np.ndarray | None, model_speed: float) -> str | None:
-    """A warning when the logged forward speed is not the model's constant U (more than 10 % off or varying)."""
+    """What the fit does with a logged forward speed unlike the vehicle file's U (None: nothing to say)."""
     if speed is None:
         return None
-    s = speed[np.isfinite(speed)]
-    if s.size == 0:
-        return None
-    lo, med, hi = np.percentile(s, [5, 50, 95])
+    lo, med, hi = np.percentile(speed, [5, 50, 95])
     if max(abs(lo - model_speed), abs(hi - model_speed)) <= 0.1 * model_speed:
         return None
-    return (f'the model holds the forward speed at U = {model_speed:.3g} m/s (the vehicle file); this log\'s speed is '
-            f'{lo:.3g}-{hi:.3g} m/s (5-95 %, median {med:.3g}): the coefficients absorb the difference; give a vehicle '
-            f'file with this speed, or fit spans of steady speed (--span)')
+    return (f'the logged forward speed is {lo:.3g}-{hi:.3g} m/s (5-95 %, median {med:.3g}; the vehicle file says '
+            f'{model_speed:.3g}): each segment is simulated at its mean logged speed')

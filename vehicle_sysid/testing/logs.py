@@ -194,6 +194,9 @@ class Scenario:
         |elevator| limit (rad).
     name : str
         The record's name.
+    speed_variation, speed_period : float
+        The forward speed U(t) = U (1 + speed_variation sin(2 pi t / speed_period)) (m/s;
+        0: constant); the log's ``speed`` holds it at the rows.
     """
 
     vehicle: Vehicle = SEED_TORPEDO
@@ -216,6 +219,8 @@ class Scenario:
     seed: int = 0
     elevator_limit: float = math.radians(20.0)
     name: str = 'generated'
+    speed_variation: float = 0.0
+    speed_period: float = 40.0
 
     def __post_init__(self) -> None:
         self.coefficients = checked_coefficients(self.coefficients)
@@ -225,6 +230,10 @@ class Scenario:
             value = getattr(self, label)
             if not (isinstance(value, (int, float)) and 0 < value < math.inf):
                 raise DataError(f'scenario: {label} must be a positive number, got {value!r}')
+        if not (isinstance(self.speed_variation, (int, float)) and 0 <= self.speed_variation < 0.9):
+            raise DataError(f'scenario: speed_variation must be from 0 to 0.9 (a fraction of U), got {self.speed_variation!r}')
+        if not (isinstance(self.speed_period, (int, float)) and 0 < self.speed_period < math.inf):
+            raise DataError(f'scenario: speed_period must be a positive number of seconds, got {self.speed_period!r}')
         for label in ('pitch_noise', 'depth_noise'):
             if not getattr(self, label) >= 0:
                 raise DataError(f'scenario: {label} must be >= 0, got {getattr(self, label)!r}')
@@ -248,6 +257,10 @@ class Scenario:
 
     def truth_effects(self) -> TruthEffects:
         return TruthEffects.from_list(self.effects)
+
+    def speed(self, t: float) -> float:
+        """Forward speed (m/s) at time ``t`` (s)."""
+        return self.vehicle.speed * (1.0 + self.speed_variation * math.sin(2 * math.pi * t / self.speed_period))
 
 
 @dataclass
@@ -274,6 +287,9 @@ class GeneratedLog:
         Noise-free measured pitch (rad, sensor bias included) and depth (m) at every row.
     operating_point : TruthTrim
         The truth's trim the log starts in.
+    speed : ndarray (N,)
+        True forward speed (m/s) at the rows (the record does not carry it: give it with
+        ``dataclasses.replace(log.record, speed=log.speed)`` to fit with the speed).
     """
 
     scenario: Scenario
@@ -285,6 +301,7 @@ class GeneratedLog:
     fin: np.ndarray = field(repr=False)
     true_outputs: np.ndarray = field(repr=False)
     operating_point: TruthTrim | None = None
+    speed: np.ndarray | None = field(default=None, repr=False)
 
     def to_csv(self, path: str | Path, decimals: int | None = None) -> None:
         """Write the record as the package's CSV log (time, elevator, pitch, depth; empty = not measured)."""
@@ -304,7 +321,7 @@ def make_log(scenario: Scenario) -> GeneratedLog:
     """
     s = scenario
     effects = s.truth_effects()
-    truth = TruthModel(s.vehicle, s.coefficients, effects, s.truth_step)
+    truth = TruthModel(s.vehicle, s.coefficients, effects, s.truth_step, speed=s.speed if s.speed_variation else None)
     start = truth.trim()
     controller = DepthController.design(s.vehicle, s.coefficients, s.control_period, start, s.elevator_limit)
     excite = excitation_signal(s.excitation, s.amplitude, s.unit, start=s.excitation_start, repeat=s.excitation_repeat,
@@ -317,7 +334,7 @@ def make_log(scenario: Scenario) -> GeneratedLog:
     measured[np.arange(times.size) % s.sample_every != 0] = np.nan
     record = Record(times, elevator, measured[:, 0], measured[:, 1], initial_state=None, name=s.name)
     return GeneratedLog(s, record, states[0, :4].copy(), dict(s.coefficients), effects.parameters(),
-                        states[:, :4], fin, true_outputs, start)
+                        states[:, :4], fin, true_outputs, start, np.array([s.speed(t) for t in times]))
 
 
 def _fly(truth: TruthModel, controller: DepthController, excite: Callable[[float], float], times: np.ndarray,

@@ -43,7 +43,7 @@ from __future__ import annotations
 import bisect
 import math
 from dataclasses import dataclass, field, fields
-from typing import Mapping, Sequence
+from typing import Callable, Mapping, Sequence
 
 import numpy as np
 from scipy import linalg, optimize
@@ -227,17 +227,19 @@ class _Body:
                  -vehicle.W * vehicle.zg, -vehicle.W * vehicle.xg)
         return cls(inv, heave, pitch, g)
 
-    def accelerations(self, chi: float, theta: float, q: float, delta: float, fz: float, fm: float) -> tuple[float, float]:
-        """(chidot, qdot) from Eq. (4a-b)."""
+    def accelerations(self, chi: float, theta: float, q: float, delta: float, fz: float, fm: float,
+                      ratio: float = 1.0) -> tuple[float, float]:
+        """(chidot, qdot) from Eq. (4a-b); ``ratio`` = U(t) / U: damping terms scale with it, control with its square."""
         h, p, n = self.heave, self.pitch, self.inv
         st, ct = math.sin(theta), math.cos(theta)
-        r1 = h[0] * chi + h[1] * q + h[2] * q * q + h[3] * delta + h[4] * ct + fz
-        r2 = p[0] * chi + p[1] * q + p[2] * chi * q + p[3] * delta + p[4] * st + p[5] * ct + fm
+        r2_ = ratio * ratio
+        r1 = ratio * (h[0] * chi + h[1] * q) + h[2] * q * q + r2_ * h[3] * delta + h[4] * ct + fz
+        r2 = ratio * (p[0] * chi + p[1] * q) + p[2] * chi * q + r2_ * p[3] * delta + p[4] * st + p[5] * ct + fm
         return n[0] * r1 + n[1] * r2, n[2] * r1 + n[3] * r2
 
-    def depth_rate(self, chi: float, theta: float) -> float:
+    def depth_rate(self, chi: float, theta: float, ratio: float = 1.0) -> float:
         """xidot (1/s)."""
-        return -self.gamma * math.sin(theta) + chi * math.cos(theta)
+        return -ratio * self.gamma * math.sin(theta) + chi * math.cos(theta)
 
 
 def checked_coefficients(coefficients: Mapping[str, float]) -> dict[str, float]:
@@ -341,10 +343,13 @@ class TruthModel:
     effects : TruthEffects, optional
     step : float
         Longest RK4 step (s).
+    speed : callable t -> U(t) (m/s), optional
+        A forward speed that varies in time (Gamma = U(t) / l at every RK4 stage); default
+        the vehicle's constant U.
     """
 
     def __init__(self, vehicle: Vehicle, coefficients: Mapping[str, float], effects: TruthEffects | None = None,
-                 step: float = DEFAULT_STEP) -> None:
+                 step: float = DEFAULT_STEP, speed: Callable[[float], float] | None = None) -> None:
         if not (isinstance(step, (int, float)) and 0 < step < math.inf):
             raise DataError(f'step must be a positive number of seconds, got {step!r}')
         self.vehicle = vehicle
@@ -354,6 +359,7 @@ class TruthModel:
             raise ModelError(f'effects must be TruthEffects, got {type(self.effects).__name__}')
         self.step = float(step)
         self._body = _Body.build(vehicle, self.coefficients)
+        self.speed = speed
 
     def derivative(self, t: float, x: Sequence[float], command: float) -> tuple[float, float, float, float, float]:
         """d(chi, theta, q, xi, fin)/dt at time ``t`` (s) with the (delayed) fin command (rad)."""
@@ -366,8 +372,9 @@ class TruthModel:
             fin_dot = 0.0
             delta = command + e.elevator_bias
         fz, fm = e.forces(t, chi, theta, q)
-        chidot, qdot = self._body.accelerations(chi, theta, q, delta, fz, fm)
-        return chidot, q, qdot, self._body.depth_rate(chi, theta), fin_dot
+        ratio = 1.0 if self.speed is None else self.speed(t) / self.vehicle.speed
+        chidot, qdot = self._body.accelerations(chi, theta, q, delta, fz, fm, ratio)
+        return chidot, q, qdot, self._body.depth_rate(chi, theta, ratio), fin_dot
 
     def fin_angle(self, x: Sequence[float], command: float) -> float:
         """Fin deflection (rad) at state ``x`` when the fins receive ``command`` (rad)."""
