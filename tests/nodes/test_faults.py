@@ -141,3 +141,35 @@ def test_kill_9_of_the_recorder_leaves_all_but_the_last_half_second_readable(nod
     assert any('cut short' in note for note in contents.notes), contents.notes
     record = read_bag_record(bag)
     assert np.isfinite(record.pitch).sum() == received
+
+
+def test_the_fitting_process_ends_when_the_identifier_is_killed(nodes):
+    ident = nodes.start('identifier')
+    children = []
+    deadline = time.monotonic() + 30
+    while not children and time.monotonic() < deadline:  # the pool's process starts with the node
+        children = _children(ident.pid)
+        time.sleep(0.2)
+    assert children, nodes.log(ident)[-2000:]
+    ident.send_signal(signal.SIGKILL)
+    ident.wait(10)
+    deadline = time.monotonic() + 5
+    while any(_alive(pid) for pid in children) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not any(_alive(pid) for pid in children), f'left running after kill -9 of the node: {children}'
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for task in os.listdir(f'/proc/{pid}/task'):
+        with open(f'/proc/{pid}/task/{task}/children') as handle:
+            out += [int(c) for c in handle.read().split()]
+    return [c for c in out if 'spawn_main' in open(f'/proc/{c}/cmdline').read()]
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f'/proc/{pid}/stat') as handle:
+            return handle.read().split()[2] != 'Z'
+    except OSError:
+        return False

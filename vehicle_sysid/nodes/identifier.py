@@ -23,8 +23,8 @@ import json
 import math
 import multiprocessing
 import os
-import signal
 import queue
+import signal
 import threading
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -110,7 +110,8 @@ class IdentifierNode(Node):
             model, p0 = load_model(vehicle_file, init)
             free_names = [n for n in free if n] or list(COEFFICIENT_NAMES)
             # a separate process fits, so this process's callbacks never wait for the GIL
-            self.pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context('spawn'), initializer=_lower_priority)
+            self.pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context('spawn'), initializer=_lower_priority,
+                                            initargs=(os.getpid(),))
             priors = {}
             if priors_file:
                 from ..io.yaml_file import read_priors
@@ -430,14 +431,29 @@ def _warm_up() -> bool:
     return True
 
 
-def _lower_priority() -> None:
+def _lower_priority(node_pid: int) -> None:
     """Fits yield the CPU to the vehicle's control loop; Ctrl-C is the node's to handle
-    (the terminal sends it to the whole process group), not the fitting process's."""
+    (the terminal sends it to the whole process group), not the fitting process's; and the
+    fitting process ends when the node is gone, however it went (kill -9 included)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         os.nice(10)
     except OSError:
         pass
+    # the node's pid comes from the node: read here, a node killed while this process
+    # starts would already be replaced by init
+    threading.Thread(target=_exit_with_parent, args=(node_pid,), daemon=True, name='exit-with-parent').start()
+
+
+def _exit_with_parent(parent: int, period: float = 0.5) -> None:
+    """Poll the parent: an orphan is re-parented (its parent id changes), then exit at once.
+
+    (prctl's PR_SET_PDEATHSIG would fire when the *thread* that spawned the process
+    ends, which in a process pool is not the node's lifetime.)
+    """
+    while os.getppid() == parent:
+        time.sleep(period)
+    os._exit(0)  # nothing to save: the node that wanted the fit is gone
 
 
 def main(args: list[str] | None = None) -> int:
