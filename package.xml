@@ -26,9 +26,20 @@
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
-  <!-- rosbags and mcap (bag replay and the recorder) have no rosdep keys: setup.py installs them from PyPI -->
+  <!-- rosbags and mcap (bag replay and the recorder) have no rosdep keys: requirements.txt installs them from PyPI -->
+  <exec_depend>python3-dask</exec_depend>
+  <exec_depend>python3-distributed</exec_depend>
+  <exec_depend>python3-pyarrow</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
+  <test_depend>python3-hypothesis</test_depend>
+  <!-- also from PyPI, no rosdep keys: pytest-rerunfailures, atheris (requirements-test.txt); the
+       ros2cli tests need ros2cli, ros2run, ros2topic, ros2param and ros2pkg -->
+  <test_depend>ros2cli</test_depend>
+  <test_depend>ros2run</test_depend>
+  <test_depend>ros2topic</test_depend>
+  <test_depend>ros2param</test_depend>
+  <test_depend>ros2pkg</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

@@ -2,6 +2,7 @@
 
     ros2 launch vehicle_sysid closed_loop.launch.py
     ros2 launch vehicle_sysid closed_loop.launch.py excitation:=prbs pitch_noise:=0.0005 depth_noise:=0.005 duration:=60.0
+    ros2 launch vehicle_sysid closed_loop.launch.py truth_effects:='[actuator_lag=tau_servo:0.15]' diagnose:=true record:=run1
     ros2 launch vehicle_sysid closed_loop.launch.py --show-args
     ros2 topic echo /coefficient_estimate
 
@@ -10,11 +11,13 @@ the launch arguments override the ones most often changed.
 """
 
 import os
+from typing import List
 
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument
-from launch.substitutions import LaunchConfiguration
+from launch.conditions import IfCondition
+from launch.substitutions import LaunchConfiguration, PythonExpression
 from launch_ros.actions import Node
 from launch_ros.parameter_descriptions import ParameterValue
 
@@ -27,7 +30,13 @@ ARGUMENTS = (
     ('seed', '0', 'noise seed of the simulator', 'simulator', int),
     ('window', '5.0', 'identifier window length (s)', 'identifier', float),
     ('priors_file', '', 'identifier priors YAML (NAME: {value, std}); empty: none', 'identifier', str),
+    ('truth_effects', "['']", "effects the simulated vehicle has and the identifier's model lacks, a YAML list, e.g. "
+                              "'[actuator_lag=tau_servo:0.15]'; default none", 'simulator', List[str]),
+    ('diagnose', 'false', 'the identifier also diagnoses every window (publishes /diagnosis)', 'identifier', bool),
 )
+#: the recorder runs when this launch argument names a bag directory to create
+RECORD = ('record', '', 'rosbag2/MCAP directory to record pitch_depth, elevator, elevator_applied and the estimates to; '
+                        'empty: no recorder')
 
 
 def generate_launch_description():
@@ -40,4 +49,10 @@ def generate_launch_description():
 
     nodes = [Node(package='vehicle_sysid', executable=name, name=name, parameters=[params, overrides(name)], output='screen')
              for name in ('simulator', 'autopilot', 'identifier')]
-    return LaunchDescription([*declared, *nodes])
+    record = LaunchConfiguration(RECORD[0])
+    recorder = Node(package='vehicle_sysid', executable='recorder', name='recorder', output='screen',
+                    parameters=[{'output': record, 'topics': ['/pitch_depth', '/elevator', '/elevator_applied', '/coefficient_estimate',
+                                                              '/running_estimate']}],
+                    condition=IfCondition(PythonExpression(["'", record, "' != ''"])))
+    return LaunchDescription([*declared, DeclareLaunchArgument(RECORD[0], default_value=RECORD[1], description=RECORD[2]),
+                              *nodes, recorder])

@@ -106,16 +106,22 @@ def test_ros2_run_the_closed_loop_echo_an_estimate_and_read_a_parameter(ros2):
         assert not any(noise in out for noise in SHUTDOWN_NOISE), out[-2000:]
 
 
-def test_ros2_launch_shows_its_arguments_and_runs_the_closed_loop(ros2):
+def test_ros2_launch_shows_its_arguments_and_runs_the_closed_loop(ros2, tmp_path):
     shown = ros2('launch', 'vehicle_sysid', 'closed_loop.launch.py', '--show-args')
     assert shown.returncode == 0, shown.stderr
-    for name in ('excitation', 'pitch_noise', 'depth_noise', 'duration', 'seed', 'window', 'priors_file'):
+    for name in ('excitation', 'pitch_noise', 'depth_noise', 'duration', 'seed', 'window', 'priors_file', 'truth_effects',
+                 'diagnose', 'record'):
         assert f"'{name}':" in shown.stdout, shown.stdout
+    bag = tmp_path / 'run'
     launch = ros2.start('launch', 'vehicle_sysid', 'closed_loop.launch.py', 'excitation:=prbs', 'pitch_noise:=0.0005',
-                        'depth_noise:=0.005')
+                        'depth_noise:=0.005', 'truth_effects:=[actuator_lag=tau_servo:0.15]', f'record:={bag}')
     echo = ros2('topic', 'echo', '/coefficient_estimate', 'vehicle_sysid_msgs/msg/CoefficientEstimate', '--once', timeout=120)
     assert echo.returncode == 0, echo.stderr
     out = _ctrl_c(launch, timeout=60)
     assert launch.returncode == 0, out[-3000:]
     assert not any(noise in out for noise in SHUTDOWN_NOISE), out[-3000:]
-    assert 'process has finished cleanly' in out
+    assert out.count('process has finished cleanly') == 4, out[-3000:]  # simulator, autopilot, identifier, recorder
+    assert 'actuator_lag' in out  # the simulator says what its vehicle has
+    from vehicle_sysid.io.bag import iter_messages, open_log
+
+    assert len(iter_messages(open_log(bag), ['/pitch_depth'])) > 20
