@@ -26,10 +26,8 @@
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
-  <!-- rosbags and mcap (bag replay and the recorder) have no rosdep keys: requirements.txt installs them from PyPI -->
-  <exec_depend>python3-dask</exec_depend>
-  <exec_depend>python3-distributed</exec_depend>
-  <exec_depend>python3-pyarrow</exec_depend>
+  <!-- rosbags and mcap (bag replay and the recorder), dask, distributed and pyarrow (vehicle-sysid batch)
+       have no rosdep keys we could rely on: requirements.txt installs them from PyPI -->
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>
