@@ -36,7 +36,7 @@ class AutopilotNode(Node):
         meas_topic = declare(self, 'measurement_topic', 'pitch_depth', 'PitchDepth input')
         elevator_topic = declare(self, 'elevator_topic', 'elevator', 'ElevatorCommand output')
         setpoint_topic = declare(self, 'setpoint_topic', 'depth_setpoint', 'absolute depth setpoint input (Float64, m)')
-        reject_runtime_changes(self, {}, {n for n in self._parameters if n != 'use_sim_time'})
+        reject_runtime_changes(self)
         model, p = load_model(vehicle_file, coefficients)
         self.model = model
         self.autopilot = DepthAutopilot(model, p, elevator_limit=limit)

@@ -57,8 +57,16 @@ def declare(node: Node, name: str, default: Any, description: str, check: Check 
     return value
 
 
-def reject_runtime_changes(node: Node, checks: dict[str, Check], frozen: set[str]) -> None:
-    """Validate parameter changes made while running; parameters read at start-up are frozen."""
+def reject_runtime_changes(node: Node, checks: dict[str, Check] | None = None, frozen: set[str] | None = None) -> None:
+    """Validate parameter changes made while running; parameters read at start-up are frozen.
+
+    ``frozen`` defaults to every parameter declared so far except ``use_sim_time`` (call
+    this at the end of the node's constructor).
+    """
+    checks = checks or {}
+    if frozen is None:
+        frozen = set(node.get_parameters_by_prefix('')) - {'use_sim_time'}
+
     def on_set(params: list) -> SetParametersResult:
         for p in params:
             if p.name in frozen:
@@ -104,7 +112,13 @@ def load_model(vehicle_file: str, coefficients: str, effects: list | tuple = ())
 
 
 def run_node(factory: Callable[..., Node], args: list[str] | None = None) -> int:
-    """rclpy init, build the node, spin until shutdown; configuration errors are one log line."""
+    """rclpy init, build the node, spin until shutdown; configuration errors are one log line.
+
+    The node may offer three optional members, and nothing else is asked of it:
+    ``finished`` (bool: stop spinning, e.g. a replay or a recording that has ended),
+    ``close()`` (called once at the end: flush, log the account) and ``exit_code`` (int,
+    the process's exit code; default 0, or 2 for a configuration error).
+    """
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 

@@ -104,7 +104,7 @@ class IdentifierNode(Node):
         candidates = d('diagnosis_candidates', [''], 'library effects to try (empty: all)',
                        lambda v: next((f'unknown effect {n!r}; the library has {", ".join(EFFECT_LIBRARY)}' for n in v if n and n not in EFFECT_LIBRARY), None))
         self.candidates = [n for n in candidates if n] or None
-        reject_runtime_changes(self, {}, {n for n in self._parameters if n != 'use_sim_time'})
+        reject_runtime_changes(self)
         try:
             self.windows = SampleWindows(window, step, min_samples, max_gap)
             model, p0 = load_model(vehicle_file, init)

@@ -58,7 +58,7 @@ class SimulatorNode(Node):
         topics = {k: declare(self, f'{k}_topic', d, f'{k} topic') for k, d in
                   (('elevator', 'elevator'), ('measurement', 'pitch_depth'), ('applied', 'elevator_applied'),
                    ('imu', ''), ('pressure', ''), ('applied_float64', ''))}
-        reject_runtime_changes(self, {}, {n for n in self._parameters if n != 'use_sim_time'})
+        reject_runtime_changes(self)
         truth_effects, values = _parse_effects(effects)
         self.model, self.p = load_model(vehicle_file, coefficients, truth_effects)
         for name, value in values.items():
