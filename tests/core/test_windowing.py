@@ -111,3 +111,13 @@ def test_a_real_jump_forward_is_followed_without_a_window_per_empty_step():
     w.flush()
     account = w.accounting()
     assert account['balanced'] and 'stamp far ahead of the stream' not in account['dropped']
+
+
+def test_a_refused_sample_is_received_and_dropped_with_its_reason():
+    from vehicle_sysid.core.windowing import SampleWindows
+
+    windows = SampleWindows(5.0, 1.0)
+    windows.refuse('elevator', 'no clock yet for a header-less message')
+    account = windows.accounting()
+    assert account['received'] == 1 and account['dropped'] == {'no clock yet for a header-less message': 1}
+    assert account['balanced']

@@ -129,6 +129,11 @@ class SampleWindows:
             self._next_end = stamp + self.length
         return None
 
+    def refuse(self, kind: str, reason: str) -> str:
+        """Count a sample that arrived but cannot enter any window (e.g. no clock to stamp it)."""
+        self.received[kind] += 1
+        return self._drop_now(reason)
+
     def _drop_now(self, reason: str) -> str:
         self.dropped[reason] += 1
         return reason

@@ -164,8 +164,7 @@ class IdentifierNode(Node):
             if stamp == 0.0:  # simulated time not received yet: such a stamp would be wrong
                 with self.lock:
                     for kind in kinds:
-                        self.windows.received[kind] += 1
-                        self.windows.dropped['no clock yet for a header-less message'] += 1
+                        self.windows.refuse(kind, 'no clock yet for a header-less message')
                 return
         self.last_receipt = time.monotonic()
         with self.lock:
