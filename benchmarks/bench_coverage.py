@@ -13,6 +13,10 @@ seed (``run_fit(CASES[name], seed)`` replays it).
 
 from __future__ import annotations
 
+import vehicle_sysid  # noqa: F401  (keeps BLAS single-threaded)
+
+# isort: split
+
 import argparse
 import json
 import math
@@ -24,7 +28,6 @@ from pathlib import Path
 
 import numpy as np
 
-import vehicle_sysid  # noqa: F401  (keeps BLAS single-threaded)
 from vehicle_sysid.testing.coverage import CASES, run_fit
 
 

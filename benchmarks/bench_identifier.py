@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import vehicle_sysid  # noqa: F401  (first: it keeps BLAS single-threaded; see its __init__)
 
+# isort: split
+
 import argparse
 import os
 import signal
@@ -52,7 +54,8 @@ def main() -> None:
     os.environ.update(env)
     node_cmd = lambda m, *p: [sys.executable, '-m', f'vehicle_sysid.nodes.{m}', '--ros-args', *sum((['-p', x] for x in p), [])]  # noqa: E731
     ident = subprocess.Popen(node_cmd('identifier', 'window:=5.0', 'step:=1.0'), env=env, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
-    ap = subprocess.Popen(node_cmd('autopilot', 'excitation:=prbs', 'excitation_amplitude:=0.03'), env=env, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
+    ap = subprocess.Popen(node_cmd('autopilot', 'excitation:=prbs', 'excitation_amplitude:=0.03'), env=env,
+                          stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
     rclpy.init()
     node = rclpy.create_node('bench')
     latencies, converged, reasons = [], 0, {}

@@ -22,6 +22,8 @@ from __future__ import annotations
 
 import vehicle_sysid  # noqa: F401  (first: it keeps BLAS single-threaded; see its __init__)
 
+# isort: split
+
 import argparse
 import json
 import math

@@ -11,5 +11,7 @@ bash scripts/setup_ros.sh
 export VEHICLE_SYSID_REQUIRE_ROS=1  # the node tests fail, not skip, if ROS is missing here
 # with the ros2cli kit installed (setup_ros.sh does when it is beside the checkout), the
 # ros2 run / launch / topic / param tests must run too
-[ -x .venv/bin/ros2 ] && export VEHICLE_SYSID_REQUIRE_ROS2CLI=1
+if [ -x .venv/bin/ros2 ]; then export VEHICLE_SYSID_REQUIRE_ROS2CLI=1; fi
+# the linter first (ruff.toml: pyflakes, pycodestyle, import order): a finding fails the run
+.venv/bin/ruff check vehicle_sysid tests benchmarks fuzz launch
 .venv/bin/python -m pytest -q tests "$@"

@@ -224,7 +224,7 @@ def test_a_fit_can_start_from_the_json_of_the_last_fit(log_csv, tmp_path):
     assert run('fit', str(log_csv), '--weights', 'paper', '--json', str(first), '-q').returncode == 0
     proc = run('fit', str(log_csv), '--weights', 'paper', '--init', str(first), '--json', str(second), '-q')
     assert proc.returncode == 0, proc.stderr
-    a, b = json.loads(first.read_text())['coefficients'], json.loads(second.read_text())['coefficients']
+    a = json.loads(first.read_text())['coefficients']
     start = {line.split()[0]: float(line.split()[1]) for line in proc.stdout.splitlines() if line.split()[:1] and line.split()[0] in a}
     assert start == pytest.approx({n: a[n]['value'] for n in a}, rel=1e-5)  # the start column is the last result
     assert json.loads(second.read_text())['cost'] <= json.loads(first.read_text())['cost'] * 1.001

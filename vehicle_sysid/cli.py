@@ -13,13 +13,12 @@ import time
 from pathlib import Path
 from typing import Any, Sequence
 
-
 from . import __version__
 from .core.coefficients import COEFFICIENT_NAMES, SEED_INITIAL, SEED_TRUE
 from .core.errors import SysidError
 from .core.estimation import INITIAL_STATE_NAMES, INTERVAL_METHODS, STEP_RULES, FitResult, OutputErrorEstimator
-from .core.uncertainty import relative_half_width
 from .core.model import PitchPlaneModel
+from .core.uncertainty import relative_half_width
 from .core.vehicle import SEED_TORPEDO, Vehicle
 from .io.json_number import json_number
 from .io.results import result_to_json
@@ -387,7 +386,8 @@ def _format_diagnosis(d) -> str:
     if d.candidates:
         lines.append('candidates (round, effect, residual correlation, LR statistic, p-value, cost):')
         for c in sorted(d.candidates, key=lambda c: (c.round, c.p_value)):
-            lines.append(f'  {c.round}  {c.name:<22}{c.residual_correlation:>8.3f}{c.statistic:>12.4g}{c.p_value:>11.3g}{c.cost:>13.5g}  {c.message[:50]}')
+            lines.append(f'  {c.round}  {c.name:<22}{c.residual_correlation:>8.3f}{c.statistic:>12.4g}{c.p_value:>11.3g}'
+                         f'{c.cost:>13.5g}  {c.message[:50]}')
     for effect in d.effects:
         for n in effect.parameter_names:
             k = d.final.parameter_names.index(n)

@@ -143,16 +143,20 @@ def run_closed_loop(options: ClosedLoopOptions) -> tuple[list[dict], list[dict]]
     sim_time = {'use_sim_time': True}
     identify = {'window': options.window, 'step': options.step, **({'priors_file': options.priors_file} if options.priors_file else {})}
     procs = [
-        start_node('recorder', {'output': str(bag), 'topics': '[/pitch_depth,/elevator,/elevator_applied,/coefficient_estimate]'}, out / 'recorder.log', env),
+        start_node('recorder', {'output': str(bag), 'topics': '[/pitch_depth,/elevator,/elevator_applied,/coefficient_estimate]'},
+                   out / 'recorder.log', env),
         start_node('identifier', {**sim_time, **identify, 'estimates_file': str(live_file), 'diagnose': options.diagnose},
                    out / 'identifier.log', env),
         start_node('autopilot', {**sim_time, 'excitation': options.excitation}, out / 'autopilot.log', env),
     ]
     try:
         sim = start_node('simulator', {'publish_clock': True, 'real_time_factor': options.real_time_factor, 'duration': options.duration,
-                                  'wait_for_subscribers': 7,  # pitch_depth: autopilot, identifier, recorder; elevator_applied: identifier, recorder; /clock: autopilot, identifier
+                                  # pitch_depth: autopilot, identifier, recorder; elevator_applied: identifier,
+                                  # recorder; /clock: autopilot, identifier
+                                  'wait_for_subscribers': 7,
                                   'pitch_noise': options.pitch_noise, 'depth_noise': options.depth_noise, 'seed': options.seed,
-                                  **({'truth_effects': '[' + ','.join(f"'{e}'" for e in options.truth_effects) + ']'} if options.truth_effects else {})},
+                                  **({'truth_effects': '[' + ','.join(f"'{e}'" for e in options.truth_effects) + ']'}
+                                     if options.truth_effects else {})},
                     out / 'simulator.log', env)
         budget = 60.0 + options.duration / options.real_time_factor * 3
         try:

@@ -44,9 +44,9 @@ def test_eq17_recovers_damping_and_control(table1_rounded):
 
 
 def test_the_weak_direction_is_named_in_one_line_without_initial_states(table1_rounded):
+    from vehicle_sysid.core.coefficients import COEFFICIENT_NAMES, SEED_TRUE
     from vehicle_sysid.core.estimation import OutputErrorEstimator
     from vehicle_sysid.core.identifiability import weak_direction_text
-    from vehicle_sysid.core.coefficients import COEFFICIENT_NAMES, SEED_TRUE
     from vehicle_sysid.core.model import PitchPlaneModel
 
     fit = OutputErrorEstimator(PitchPlaneModel(), estimate_initial_state=('chi0', 'theta0', 'q0', 'xi0'),

@@ -75,10 +75,10 @@ def test_unknown_parametrisation_is_named():
 
 def test_dimensional_and_nondimensional_vehicles_agree():
     v = SEED_TORPEDO
-    rho, l = 1025.0, v.length
+    rho, length = 1025.0, v.length
     dimensional = {
-        'length': l, 'speed': v.speed, 'rho': rho, 'mass': v.m * rho * l**3, 'inertia_yy': v.Iy * rho * l**5,
-        'xg': v.xg * l, 'zg': v.zg * l, 'weight': v.W * rho * l**4, 'buoyancy': v.B * rho * l**4,
+        'length': length, 'speed': v.speed, 'rho': rho, 'mass': v.m * rho * length**3, 'inertia_yy': v.Iy * rho * length**5,
+        'xg': v.xg * length, 'zg': v.zg * length, 'weight': v.W * rho * length**4, 'buoyancy': v.B * rho * length**4,
     }
     got = vehicle_from_mapping(dimensional)
     for key in ('m', 'Iy', 'xg', 'zg', 'W', 'B', 'Gamma', 'length'):

@@ -6,7 +6,8 @@ from vehicle_sysid.core.residuals import analyse_residual, fitted_white_noise_p_
 
 
 def test_white_noise_passes_the_whiteness_test_in_most_seeded_runs():
-    passes = sum(analyse_residual(np.random.default_rng(s).normal(size=300), np.random.default_rng(100 + s).normal(size=300), 0.05).is_white() for s in range(40))
+    passes = sum(analyse_residual(np.random.default_rng(s).normal(size=300), np.random.default_rng(100 + s).normal(size=300), 0.05).is_white()
+                 for s in range(40))
     assert passes >= 34  # 5 % level: about 38 of 40 expected
 
 

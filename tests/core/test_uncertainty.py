@@ -7,8 +7,15 @@ import pytest
 
 from vehicle_sysid.core.problem import Evaluation
 from vehicle_sysid.core.step_rules import LMSettings
-from vehicle_sysid.core.uncertainty import (check_linearity, covariance, determination_verdict, profile_interval,
-                                            relative_half_width, z_value, Interval)
+from vehicle_sysid.core.uncertainty import (
+    Interval,
+    check_linearity,
+    covariance,
+    determination_verdict,
+    profile_interval,
+    relative_half_width,
+    z_value,
+)
 
 RNG = np.random.default_rng(7)
 X = np.linspace(0.5, 2.0, 40)

@@ -56,9 +56,11 @@ def _vehicle_messages(record):
         sec = int(np.floor(t))
         stamp = Time(sec=sec, nanosec=int(round((t - sec) * 1e9)))
         ns = int(round(t * 1e9))
-        out.append(('/elevator_applied', 'vehicle_sysid_msgs/msg/ElevatorCommand', ns, Elevator(header=Header(stamp=stamp, frame_id=''), angle=float(u))))
+        out.append(('/elevator_applied', 'vehicle_sysid_msgs/msg/ElevatorCommand', ns,
+                    Elevator(header=Header(stamp=stamp, frame_id=''), angle=float(u))))
         if np.isfinite(p):
-            out.append(('/pitch_depth', 'vehicle_sysid_msgs/msg/PitchDepth', ns, PitchDepth(header=Header(stamp=stamp, frame_id=''), pitch=float(p), depth=float(d), pitch_rate=float('nan'))))
+            out.append(('/pitch_depth', 'vehicle_sysid_msgs/msg/PitchDepth', ns,
+                        PitchDepth(header=Header(stamp=stamp, frame_id=''), pitch=float(p), depth=float(d), pitch_rate=float('nan'))))
     return out
 
 

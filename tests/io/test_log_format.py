@@ -8,10 +8,10 @@ import pytest
 
 from vehicle_sysid.core.coefficients import COEFFICIENT_NAMES, INERTIA_NAMES, SEED_TRUE
 from vehicle_sysid.core.estimation import OutputErrorEstimator
+from vehicle_sysid.core.vehicle import SEED_TORPEDO
 from vehicle_sysid.io.csv_log import read_csv_log
 from vehicle_sysid.io.errors import ReaderError
 from vehicle_sysid.io.log_format import read_formatted_log, read_log_format, speed_note, submerged_spans
-from vehicle_sysid.core.vehicle import SEED_TORPEDO
 from vehicle_sysid.testing import Scenario, make_log
 
 FORMATS = Path(__file__).resolve().parents[2] / 'config' / 'formats'

@@ -31,7 +31,8 @@ def _bag_with_an_undeclared_delay(path):
         ns = int(round(t * 1e9))
         h = header(stamp=stamp(sec=ns // 10**9, nanosec=ns % 10**9), frame_id='')
         messages.append(('/elevator_applied', 'vehicle_sysid_msgs/msg/ElevatorCommand', ns, elevator(header=h, angle=float(u))))
-        messages.append(('/pitch_depth', 'vehicle_sysid_msgs/msg/PitchDepth', ns, pitch_depth(header=h, pitch=float(p), depth=float(d), pitch_rate=float('nan'))))
+        messages.append(('/pitch_depth', 'vehicle_sysid_msgs/msg/PitchDepth', ns,
+                         pitch_depth(header=h, pitch=float(p), depth=float(d), pitch_rate=float('nan'))))
     return write_bag(path, messages)
 
 

@@ -100,7 +100,8 @@ def test_echo_prints_messages_like_ros2_topic_echo(nodes):
     blocks = [b for b in proc.stdout.split('---\n') if b.strip()]
     assert len(blocks) == 2
     assert 'header:\n  stamp:\n    sec:' in blocks[0] and '\npitch: ' in blocks[0] and '\ndepth: ' in blocks[0]
-    proc = subprocess.run([sys.executable, '-m', 'vehicle_sysid.cli', 'echo', '/nothing_here', '--wait', '1'], capture_output=True, text=True, timeout=60)
+    proc = subprocess.run([sys.executable, '-m', 'vehicle_sysid.cli', 'echo', '/nothing_here', '--wait', '1'],
+                          capture_output=True, text=True, timeout=60)
     assert proc.returncode == 1 and proc.stderr.strip() == 'ERROR: topic /nothing_here did not appear within 1 s'
 
 

@@ -19,8 +19,17 @@ from vehicle_sysid.core.model import PitchPlaneModel
 from vehicle_sysid.core.vehicle import SEED_TORPEDO
 from vehicle_sysid.io.csv_log import read_csv_log
 from vehicle_sysid.testing import (
-    EXCITATION_KINDS, NPS_AUV_II, NPS_AUV_II_COEFFICIENTS, Scenario, TruthEffects, TruthModel, integrate, make_log,
-    random_scenario, rhs, trim,
+    EXCITATION_KINDS,
+    NPS_AUV_II,
+    NPS_AUV_II_COEFFICIENTS,
+    Scenario,
+    TruthEffects,
+    TruthModel,
+    integrate,
+    make_log,
+    random_scenario,
+    rhs,
+    trim,
 )
 
 VEHICLES = {

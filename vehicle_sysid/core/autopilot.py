@@ -15,7 +15,8 @@ from dataclasses import dataclass
 from typing import Callable, Sequence
 
 import numpy as np
-from scipy import linalg, signal as sps
+from scipy import linalg
+from scipy import signal as sps
 
 from .errors import ModelError
 from .linear import Trim, linearise, trim

@@ -39,8 +39,17 @@ from .problem import INITIAL_STATE_NAMES, OutputErrorProblem, ParameterLayout, U
 from .record import Record, split_record
 from .simulation import HOLDS, Trajectory
 from .step_rules import LMSettings, StepOutcome, levenberg_marquardt, paper_rule
-from .uncertainty import (LINEARITY_BAND, Interval, check_linearity, covariance, determination_verdict, linearised_interval,
-                          profile_interval, relative_half_width, z_value)
+from .uncertainty import (
+    LINEARITY_BAND,
+    Interval,
+    check_linearity,
+    covariance,
+    determination_verdict,
+    linearised_interval,
+    profile_interval,
+    relative_half_width,
+    z_value,
+)
 
 __all__ = ['OutputErrorEstimator', 'FitResult', 'STEP_RULES', 'INITIAL_STATE_NAMES', 'INTERVAL_METHODS', 'fit_percent',
            'paper_weights']

@@ -72,7 +72,8 @@ class Table1:
                 f'{paper.value(name):>13.6g}{paper.std[paper.parameter_names.index(name)]:>11.2g}'
                 f'{SEED_TRUE[name]:>12.6g}{SEED_PAPER_OPTIMUM[name]:>12.6g}'
             )
-        rows.append(f'{"cost eps":<12}{lm.cost_initial:>11.3g}{lm.cost:>13.3g}{"":>11}{paper.cost:>13.3g}{"":>11}{self.cost_true:>12.3g}{5.4e-10:>12.3g}')
+        rows.append(f'{"cost eps":<12}{lm.cost_initial:>11.3g}{lm.cost:>13.3g}{"":>11}{paper.cost:>13.3g}{"":>11}'
+                    f'{self.cost_true:>12.3g}{5.4e-10:>12.3g}')
         rows.append(f'{"iterations":<12}{"":>11}{lm.iterations:>13d}{"":>11}{paper.iterations:>13d}{"":>11}{"":>12}{84:>12d}')
         reach_lm = self.iterations_to_reach('lm', self.cost_true)
         reach_paper = self.iterations_to_reach('paper', self.cost_true)

@@ -17,7 +17,8 @@ A stamp more than ``max_jump`` ahead of the newest is held back, not believed at
 (with the other samples of its stamp): if the next later sample follows it within
 ``max_jump``, the stream really jumped (a pause in a recording) and they are taken; if
 the next sample is elsewhere (back near the old newest), it was one bad stamp (a clock
-glitch, a hostile publisher) and they are dropped as ``stamp far ahead of the stream``.  Windows that would hold no sample at all (across a real jump) are skipped,
+glitch, a hostile publisher) and they are dropped as ``stamp far ahead of the stream``.  Windows that would hold no
+sample at all (across a real jump) are skipped,
 not cut: a jump of a day must not make tens of thousands of empty windows.
 """
 

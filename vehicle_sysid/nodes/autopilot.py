@@ -14,7 +14,6 @@ import math
 
 from rclpy.node import Node
 from std_msgs.msg import Float64
-
 from vehicle_sysid_msgs.msg import ElevatorCommand, PitchDepth
 
 from ..core.autopilot import SEED_DEPTH_CHANGE_M, DepthAutopilot

@@ -39,7 +39,6 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import FluidPressure, Imu
 from std_msgs.msg import Float64
-
 from vehicle_sysid_msgs.msg import CoefficientEstimate, Diagnosis, ElevatorCommand, PitchDepth
 
 from ..core.coefficients import COEFFICIENT_NAMES
@@ -80,14 +79,14 @@ class IdentifierNode(Node):
         }
         window = d('window', 5.0, 'window length (s)', positive)
         step = d('step', 1.0, 'time between window ends (s)', positive)
-        min_samples = d('min_samples', 20, 'fewest pitch+depth measurements in a window', lambda v: None if isinstance(v, int) and v >= 1 else 'must be an integer >= 1')
+        min_samples = d('min_samples', 20, 'fewest pitch+depth measurements in a window', _positive_integer)
         max_gap = d('max_gap', 0.5, 'longest allowed silence inside a window (s)', positive)
         self.surface = d('surface_pressure', conversions.STANDARD_ATMOSPHERE_PA, 'pressure at the surface (Pa)', positive)
         self.density = d('water_density', conversions.STANDARD_SEA_WATER_DENSITY, 'water density (kg/m^3)', positive)
         init = d('init', 'seed', "starting coefficients: 'seed', 'true' or a YAML file")
         vehicle_file = d('vehicle_file', '', 'vehicle YAML ("" = seed torpedo)')
         free = d('free', [''], 'parameters to estimate (empty: all 10 coefficients)')
-        max_iterations = d('max_iterations', 100, 'iterations per window', lambda v: None if isinstance(v, int) and v >= 1 else 'must be an integer >= 1')
+        max_iterations = d('max_iterations', 100, 'iterations per window', _positive_integer)
         self.estimate_topic = d('estimate_topic', 'coefficient_estimate', 'CoefficientEstimate output topic (each window alone)')
         self.running_topic = d('running_estimate_topic', 'running_estimate',
                                'CoefficientEstimate of all windows so far (transient local, depth 1)')
@@ -102,7 +101,8 @@ class IdentifierNode(Node):
                           lambda v: None if isinstance(v, bool) else 'must be true or false')
         self.diagnosis_topic = d('diagnosis_topic', 'diagnosis', 'Diagnosis output topic')
         candidates = d('diagnosis_candidates', [''], 'library effects to try (empty: all)',
-                       lambda v: next((f'unknown effect {n!r}; the library has {", ".join(EFFECT_LIBRARY)}' for n in v if n and n not in EFFECT_LIBRARY), None))
+                       lambda v: next((f'unknown effect {n!r}; the library has {", ".join(EFFECT_LIBRARY)}'
+                                       for n in v if n and n not in EFFECT_LIBRARY), None))
         self.candidates = [n for n in candidates if n] or None
         reject_runtime_changes(self)
         try:
@@ -428,6 +428,10 @@ def _warm_up() -> bool:
     import vehicle_sysid.core.estimation  # noqa: F401
 
     return True
+
+
+def _positive_integer(value: object) -> str | None:
+    return None if isinstance(value, int) and value >= 1 else 'must be an integer >= 1'
 
 
 def _lower_priority(node_pid: int) -> None:

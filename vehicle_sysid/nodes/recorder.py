@@ -30,7 +30,8 @@ class RecorderNode(Node):
         self.topics = [t for t in declare(self, 'topics', ['/pitch_depth', '/elevator', '/elevator_applied'], 'topics to record') if t]
         self.output = declare(self, 'output', '', 'rosbag2 directory to create (must not exist)')
         self.duration = declare(self, 'duration', 0.0, 'stop after this many wall seconds (0: until shut down)', non_negative)
-        self.idle_stop = declare(self, 'stop_after_idle', 0.0, 'stop when no message arrived for this many wall seconds after the first (0: never)', non_negative)
+        self.idle_stop = declare(self, 'stop_after_idle', 0.0,
+                                 'stop when no message arrived for this many wall seconds after the first (0: never)', non_negative)
         self.flush_period = declare(self, 'flush_period', 0.5, 'close, write and fsync the chunk in progress this often (s)', positive)
         if not self.output:
             raise ParameterError('parameter output is required (a rosbag2 directory to create)')

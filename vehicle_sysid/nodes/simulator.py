@@ -23,7 +23,6 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import FluidPressure, Imu
 from std_msgs.msg import Float64
-
 from vehicle_sysid_msgs.msg import ElevatorCommand, PitchDepth
 
 from ..core.effects import make_effect
@@ -52,8 +51,10 @@ class SimulatorNode(Node):
         self.change_at = declare(self, 'change_at', 0.0, 'simulated seconds after the start at which `change` is applied (0: never)',
                                  non_negative)
         change = declare(self, 'change', '', "coefficients changed at change_at, 'NAME:VALUE,...' (e.g. a damaged fin: 'M_de:-0.0015')")
-        self.lockstep = declare(self, 'lockstep', False, 'wait for the command answering each measurement before integrating (deterministic closed loop)')
-        self.wait_subscribers = declare(self, 'wait_for_subscribers', 0, 'hold simulated time at 0 until the outputs (and /clock) have this many subscriptions in all (max 30 s)', non_negative)
+        self.lockstep = declare(self, 'lockstep', False,
+                                'wait for the command answering each measurement before integrating (deterministic closed loop)')
+        self.wait_subscribers = declare(self, 'wait_for_subscribers', 0, 'hold simulated time at 0 until the outputs (and /clock) '
+                                        'have this many subscriptions in all (max 30 s)', non_negative)
         self.lockstep_timeout = declare(self, 'lockstep_timeout', 1.0, 'longest wall wait for that command (s)', positive)
         topics = {k: declare(self, f'{k}_topic', d, f'{k} topic') for k, d in
                   (('elevator', 'elevator'), ('measurement', 'pitch_depth'), ('applied', 'elevator_applied'),

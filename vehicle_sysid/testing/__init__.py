@@ -8,8 +8,20 @@ vehicle (NPS AUV II).  Nothing here imports ``core.model``, ``core.simulation`` 
 """
 
 from .logs import EXCITATION_KINDS, DepthController, GeneratedLog, Scenario, excitation_signal, make_log, random_effect, random_scenario
-from .truth import (DEFAULT_STEP, EFFECT_PARAMETERS, TruthEffects, TruthModel, TruthTrajectory, TruthTrim, ZohCommand,
-                    discrete_lqr, integrate, linearise, rhs, trim)
+from .truth import (
+    DEFAULT_STEP,
+    EFFECT_PARAMETERS,
+    TruthEffects,
+    TruthModel,
+    TruthTrajectory,
+    TruthTrim,
+    ZohCommand,
+    discrete_lqr,
+    integrate,
+    linearise,
+    rhs,
+    trim,
+)
 from .vehicles import NPS_AUV_II, NPS_AUV_II_COEFFICIENTS, NPS_AUV_II_DIMENSIONAL
 
 __all__ = [

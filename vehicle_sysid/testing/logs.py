@@ -24,8 +24,7 @@ from ..core.errors import DataError, ModelError
 from ..core.record import Record
 from ..core.vehicle import SEED_TORPEDO, Vehicle
 from ..io.csv_log import write_csv_log
-from .truth import (DEFAULT_STEP, EFFECT_PARAMETERS, TruthEffects, TruthModel, TruthTrim, ZohCommand, checked_coefficients,
-                    discrete_lqr, linearise)
+from .truth import DEFAULT_STEP, EFFECT_PARAMETERS, TruthEffects, TruthModel, TruthTrim, ZohCommand, checked_coefficients, discrete_lqr, linearise
 from .truth import trim as truth_trim
 
 __all__ = [
