@@ -326,3 +326,22 @@ def test_the_refit_without_an_effect_starts_from_the_candidates_coefficients():
     assert refit is not None and refit.parameter_names == base_model.parameter_names
     # clean data: without the (useless) bias the base model gets back to its own minimum
     assert refit.cost == pytest.approx(current.cost, rel=0.01)
+
+
+def test_one_worker_runs_in_this_process_and_two_start_a_pool(monkeypatch, table1_exact):
+    import vehicle_sysid.core.diagnosis as diagnosis_module
+
+    started = []
+
+    class Refused:
+        def __init__(self, workers, **kwargs):
+            started.append(workers)
+            raise RuntimeError('a pool was started')
+
+    monkeypatch.setattr(diagnosis_module, 'ProcessPoolExecutor', Refused)
+    with pytest.raises(SimulationDiverged):  # (a divergent start: the quickest full path through diagnose)
+        diagnose(table1_exact, initial={**SEED_TRUE, 'M_w': 0.2}, estimator_options={'weights': (25.0, 1.0)}, workers=1)
+    assert started == []
+    with pytest.raises(RuntimeError, match='a pool was started'):
+        diagnose(table1_exact, initial={**SEED_TRUE, 'M_w': 0.2}, estimator_options={'weights': (25.0, 1.0)}, workers=2)
+    assert started == [2]
