@@ -96,10 +96,13 @@ def test_ros2_run_the_closed_loop_echo_an_estimate_and_read_a_parameter(ros2):
             break
         time.sleep(1.0)
     assert got.stdout.strip() == 'Double value is: 5.0', got.stdout + got.stderr
-    refused = ros2('param', 'set', '/identifier', 'window', '10.0')
+    refused = ros2('param', 'set', '/identifier', 'max_gap', '2.0')
     # (ros2 param prints the refusal on stderr)
     assert (refused.stdout + refused.stderr).strip() == \
-        'Setting parameter failed: window is read at start-up; restart the node to change it'
+        'Setting parameter failed: max_gap is read at start-up; restart the node to change it'
+    changed = ros2('param', 'set', '/identifier', 'window', '3.0')
+    assert changed.stdout.strip() == 'Set parameter successful', changed.stdout + changed.stderr
+    assert ros2('param', 'get', '/identifier', 'window').stdout.strip() == 'Double value is: 3.0'
     for proc in reversed(nodes):
         out = _ctrl_c(proc)
         assert proc.returncode == 0, out[-2000:]

@@ -130,6 +130,26 @@ class SampleWindows:
             self._next_end = stamp + self.length
         return None
 
+    def resize(self, length: float, step: float) -> None:
+        """New window length and step (s) from the next sample on: what is buffered is flushed
+        (counted as 'flushed: window resized'), and the windows start again with the next sample.
+
+        Raises
+        ------
+        ModelError
+            A length or step that is not a positive number, or a step longer than the window.
+        """
+        for name, value in (('length', length), ('step', step)):
+            if not (isinstance(value, (int, float)) and value > 0 and math.isfinite(value)):
+                raise ModelError(f'window {name} must be a positive number of seconds, got {value!r}')
+        if step > length:
+            raise ModelError(f'window step ({step} s) longer than the window ({length} s) would skip data')
+        follows = self.max_jump == self.length  # the default: a jump is "far" beyond one window
+        self._new_epoch('window resized')
+        self.length, self.step = float(length), float(step)
+        if follows:
+            self.max_jump = self.length
+
     def refuse(self, kind: str, reason: str) -> str:
         """Count a sample that arrived but cannot enter any window (e.g. no clock to stamp it)."""
         self.received[kind] += 1

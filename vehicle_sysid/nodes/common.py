@@ -57,15 +57,18 @@ def declare(node: Node, name: str, default: Any, description: str, check: Check 
     return value
 
 
-def reject_runtime_changes(node: Node, checks: dict[str, Check] | None = None, frozen: set[str] | None = None) -> None:
+def reject_runtime_changes(node: Node, checks: dict[str, Check] | None = None, frozen: set[str] | None = None,
+                           live: dict[str, Callable[[Any], None]] | None = None) -> None:
     """Validate parameter changes made while running; parameters read at start-up are frozen.
 
-    ``frozen`` defaults to every parameter declared so far except ``use_sim_time`` (call
-    this at the end of the node's constructor).
+    ``live`` parameters may change while running: each is validated by its ``checks`` entry
+    and then applied by its setter (only when every parameter of the request passed).
+    ``frozen`` defaults to every other parameter declared so far except ``use_sim_time``
+    (call this at the end of the node's constructor).
     """
-    checks = checks or {}
+    checks, live = checks or {}, live or {}
     if frozen is None:
-        frozen = set(node.get_parameters_by_prefix('')) - {'use_sim_time'}
+        frozen = set(node.get_parameters_by_prefix('')) - {'use_sim_time'} - set(live)
 
     def on_set(params: list) -> SetParametersResult:
         for p in params:
@@ -75,6 +78,9 @@ def reject_runtime_changes(node: Node, checks: dict[str, Check] | None = None, f
             why = check(p.value) if check else None
             if why:
                 return SetParametersResult(successful=False, reason=f'{p.name} = {p.value!r} {why}')
+        for p in params:
+            if p.name in live:
+                live[p.name](p.value)
         return SetParametersResult(successful=True)
 
     node.add_on_set_parameters_callback(on_set)

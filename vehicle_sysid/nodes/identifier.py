@@ -104,7 +104,6 @@ class IdentifierNode(Node):
                        lambda v: next((f'unknown effect {n!r}; the library has {", ".join(EFFECT_LIBRARY)}'
                                        for n in v if n and n not in EFFECT_LIBRARY), None))
         self.candidates = [n for n in candidates if n] or None
-        reject_runtime_changes(self)
         try:
             self.windows = SampleWindows(window, step, min_samples, max_gap)
             model, p0 = load_model(vehicle_file, init)
@@ -138,6 +137,11 @@ class IdentifierNode(Node):
         self.finished = False
         self.estimates_handle = _open_journal(estimates_file) if estimates_file else None
         self.journal_failures = 0  # estimates published but not written (full disk, I/O error)
+        # window and step may change while running (the buffer is flushed); the rest is read once
+        reject_runtime_changes(self, {'window': lambda v: _window_why(v, self.windows.step, 'window'),
+                                      'step': lambda v: _window_why(self.windows.length, v, 'step')},
+                               live={'window': lambda v: self._resize(float(v), self.windows.step),
+                                     'step': lambda v: self._resize(self.windows.length, float(v))})
         if self.bag:
             self.worker = threading.Thread(target=self.replay, daemon=True)
             self.worker.start()
@@ -154,6 +158,11 @@ class IdentifierNode(Node):
         self.create_timer(0.5, self.watchdog, callback_group=group, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.create_timer(1.0, self.publish_diagnostics, callback_group=group, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(f'identifying from {", ".join(f"{k}: {t} ({m})" for k, (t, m) in self.topics.items())}')
+
+    def _resize(self, length: float, step: float) -> None:
+        with self.lock:
+            self.windows.resize(length, step)
+        self.get_logger().info(f'window now {length:g} s, step {step:g} s: buffered samples flushed, windows restart')
 
     # ------------------------------------------------------------------ live input
     def on_message(self, msg: Any, msgtype: str, kinds: list[str]) -> None:
@@ -428,6 +437,16 @@ def _warm_up() -> bool:
     import vehicle_sysid.core.estimation  # noqa: F401
 
     return True
+
+
+def _window_why(length: object, step: object, which: str) -> str | None:
+    """Why a window length / step pair cannot be used (None: it can); ``which`` is the one being set."""
+    value = length if which == 'window' else step
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value) and value > 0):
+        return 'must be a positive number of seconds'
+    if step > length:
+        return f'would make the step ({step:g} s) longer than the window ({length:g} s)'
+    return None
 
 
 def _positive_integer(value: object) -> str | None:
