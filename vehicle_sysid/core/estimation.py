@@ -386,7 +386,6 @@ class OutputErrorEstimator:
         records: Record | Sequence[Record],
         initial: Mapping[str, float] | np.ndarray | None = None,
         progress: ProgressCallback | None = None,
-        prior: GaussianPrior | None = None,
     ) -> FitResult:
         """Estimate the free parameters from one or several records jointly.
 
@@ -398,9 +397,6 @@ class OutputErrorEstimator:
             effects absent), an array gives every parameter.
         progress : callable(iteration, cost, lambda), optional
             Called after every iteration (iterations counted across stages).
-        prior : GaussianPrior, optional
-            Prior knowledge for this fit instead of the estimator's ``priors`` (possibly
-            correlated: a full information matrix); its coefficients are estimated.
 
         Raises
         ------
@@ -409,8 +405,6 @@ class OutputErrorEstimator:
         SimulationDiverged
             The simulation at the initial values diverges on every strategy tried.
         """
-        if prior is not None:
-            return self._with_prior(prior).fit(records, initial, progress)
         t_start = _time.perf_counter()
         recs = [records] if isinstance(records, Record) else list(records)
         if not recs or not all(isinstance(r, Record) for r in recs):
@@ -433,16 +427,6 @@ class OutputErrorEstimator:
         result.n_simulations = self._simulations[0]  # the passes' and the intervals' too
         result.elapsed_s = _time.perf_counter() - t_start
         return result
-
-    def _with_prior(self, prior: GaussianPrior) -> 'OutputErrorEstimator':
-        if isinstance(self.weights, tuple) and self.weights == paper_weights(self.model):
-            raise ModelError(PRIORS_NEED_NOISE_WEIGHTS)
-        for name in prior.names:
-            self.model.index(name)
-        other = copy.copy(self)
-        other._prior = prior
-        other.free = self.free + tuple(n for n in prior.names if n not in self.free)
-        return other
 
     def _check_input_sampling(self, recs: list[Record], result: FitResult, start: np.ndarray) -> FitResult:
         """Withhold the intervals when the elevator is logged too coarsely for the vehicle.
