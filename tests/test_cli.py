@@ -94,6 +94,10 @@ def test_reproduce_table1_prints_the_table(tmp_path):
     (None, ['closed-loop', '--window', '-1'], 'ERROR: --window must be a positive number, got -1'),
     (None, ['closed-loop', '--window', '40'], 'ERROR: --window 40 s is longer than --duration 30 s'),
     (None, ['closed-loop', '--out', '/proc/no/such'], 'ERROR: /proc/no: No such file or directory'),
+    ('time,elevator,pitch,depth\n0,0,0,0\n0.1,0,0,0\n', ['fit', 'bad.csv', '--estimate-initial', 'chi0,q0,chi0'],
+     'ERROR: --estimate-initial: chi0 given twice'),
+    ('time,elevator,pitch,depth\n0,0,0,0\n0.1,0,0,0\n', ['diagnose', 'bad.csv', '--candidates', 'elevator_bias,elevator_bias'],
+     'ERROR: --candidates: elevator_bias given twice'),
 ])
 def test_bad_input_gets_one_error_line_and_no_traceback(tmp_path, setup, args, message):
     if setup == 'fifo':
@@ -273,3 +277,28 @@ def test_record_errors_are_one_line_on_stderr_with_exit_1(tmp_path):
     assert proc.stdout == ''
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith(f'ERROR: cannot create bag {tmp_path}/a_file/bag'), proc.stderr
+
+
+def _corpus_cases():
+    from pathlib import Path
+
+    import yaml
+
+    folder = Path(__file__).resolve().parent / 'data' / 'hostile'
+    return folder, yaml.safe_load((folder / 'expected.yaml').read_text())
+
+
+@pytest.mark.parametrize('case', _corpus_cases()[1], ids=lambda c: ' '.join(c['args'][1:]))
+def test_the_hostile_input_corpus(case):
+    import time as _time
+
+    folder, _ = _corpus_cases()
+    start = _time.monotonic()
+    proc = subprocess.run([sys.executable, '-m', 'vehicle_sysid.cli', *case['args'], '-q'], capture_output=True, text=True,
+                          cwd=folder, timeout=60)
+    assert _time.monotonic() - start < 30
+    assert proc.returncode == case['exit'], proc.stderr[-2000:]
+    assert 'Traceback' not in proc.stderr
+    if 'error' in case:
+        lines = proc.stderr.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith(case['error']), proc.stderr

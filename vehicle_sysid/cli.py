@@ -68,6 +68,9 @@ def _names(text: str | None, allowed: Sequence[str], what: str) -> list[str]:
     if bad:
         msg = f'{what}: unknown name(s) {", ".join(bad)}; choose from {", ".join(allowed)}'
         raise SysidError(msg)
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise SysidError(f'{what}: {", ".join(twice)} given twice')
     return names
 
 

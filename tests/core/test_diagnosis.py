@@ -345,3 +345,14 @@ def test_one_worker_runs_in_this_process_and_two_start_a_pool(monkeypatch, table
     with pytest.raises(RuntimeError, match='a pool was started'):
         diagnose(table1_exact, initial={**SEED_TRUE, 'M_w': 0.2}, estimator_options={'weights': (25.0, 1.0)}, workers=2)
     assert started == [2]
+
+
+def test_segments_across_a_gap_hold_each_row_once_and_skip_the_empty_spans():
+    t = np.concatenate([np.arange(0, 10, 0.05), 1e4 + np.arange(0, 10, 0.05)])  # 10 s, a gap of ~3 h, 10 s
+    from vehicle_sysid.core.record import Record
+
+    record = Record(t, np.zeros(t.size), np.zeros(t.size), np.zeros(t.size))
+    parts = split_record(record, 5.0)
+    np.testing.assert_array_equal(np.concatenate([p.time for p in parts]), t)  # every row once, in order
+    assert all(len(p) >= 2 for p in parts) and len(parts) <= 6  # no segment per empty 5 s of the gap
+    assert not any(p.time[0] < 10 < 1e4 <= p.time[-1] for p in parts)  # none straddles the gap

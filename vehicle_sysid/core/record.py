@@ -180,6 +180,26 @@ class Record:
         return rows
 
 
+def _segment_rows(t: np.ndarray, edges: np.ndarray) -> list[tuple[int, int]]:
+    """Row ranges [lo, hi) of the segments between ``edges``: an interval holding no row
+    (inside a gap) gives no segment, and a one-row segment joins its neighbour, so each
+    row is in exactly one segment of at least two rows."""
+    cuts = np.searchsorted(t, edges[1:-1] - 1e-9)
+    bounds = [0, *cuts.tolist(), t.size]
+    ranges: list[tuple[int, int]] = []
+    for lo, hi in zip(bounds[:-1], bounds[1:]):
+        if hi <= lo:
+            continue
+        if ranges and (hi - lo < 2 or ranges[-1][1] - ranges[-1][0] < 2):
+            ranges[-1] = (ranges[-1][0], hi)
+        else:
+            ranges.append((lo, hi))
+    if len(ranges) > 1 and ranges[-1][1] - ranges[-1][0] < 2:
+        last = ranges.pop()
+        ranges[-1] = (ranges[-1][0], last[1])
+    return ranges
+
+
 def split_record(record: Record, span: float) -> list[Record]:
     """Cut a record into consecutive segments of about ``span`` seconds (multiple shooting).
 
@@ -198,10 +218,8 @@ def split_record(record: Record, span: float) -> list[Record]:
     count = max(1, int(round(total / span)))
     edges = t[0] + np.linspace(0.0, total, count + 1)
     parts = []
-    for k in range(count):
-        lo = int(np.searchsorted(t, edges[k] - 1e-9))
-        hi = int(np.searchsorted(t, edges[k + 1] - 1e-9)) if k + 1 < count else t.size
-        sl = slice(lo, max(hi, lo + 2))
+    for k, (lo, hi) in enumerate(_segment_rows(t, edges)):
+        sl = slice(lo, hi)
         start = record.initial_state if k == 0 else None
         # effects that look back in time (a transport delay) need the commands before the segment
         parts.append(Record(t[sl], record.elevator[sl], record.pitch[sl], record.depth[sl], initial_state=start,

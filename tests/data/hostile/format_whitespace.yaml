@@ -1,0 +1,3 @@
+delimiter: whitespace
+header: false
+columns: {time: 1, elevator: 2, pitch: 3, depth: 4}
