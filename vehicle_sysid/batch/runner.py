@@ -64,9 +64,14 @@ def _client(workers: int, scheduler: str | None):
             return Client(scheduler, timeout=CONNECT_TIMEOUT), None
         except (OSError, TimeoutError) as err:
             raise BatchError(f'scheduler {scheduler} does not answer within {CONNECT_TIMEOUT:g} s ({type(err).__name__})') from err
-    # worker processes of one thread each; BLAS stays single-threaded in them (vehicle_sysid/__init__)
-    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
-                           silence_logs=40)
+    import dask
+
+    # worker processes of one thread each; BLAS stays single-threaded in them (vehicle_sysid/__init__).
+    # Dask's statistical profiler samples the task thread's stack every 10 ms: measured, it made
+    # each fit ~10 % slower (a 30-s log: median 136 ms in a worker, 123 ms without, 93 ms in this process)
+    with dask.config.set({'distributed.worker.profile.enabled': False}):
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
+                               silence_logs=40)
     return Client(cluster), cluster
 
 
