@@ -13,7 +13,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Sequence
 
 from .errors import BatchError
 from .inputs import content_key
@@ -76,9 +76,13 @@ def _client(workers: int, scheduler: str | None):
 
 
 def run_batch(logs: Sequence[Path], options: FitOptions, store: ResultStore, *, workers: int | None = None,
-              scheduler: str | None = None, force: bool = False, quiet: bool = False,
-              map_function: Callable = process_log) -> BatchReport:
-    """Fit every log not already in ``store`` (all with ``force``); results stored as they arrive."""
+              scheduler: str | None = None, force: bool = False, quiet: bool = False) -> BatchReport:
+    """Fit every log not already in ``store`` (all with ``force``); results stored as they arrive.
+
+    ``workers`` sizes the embedded cluster (default: the cores); with ``scheduler`` (an
+    address) the batch runs on that cluster instead.  Unreadable inputs are error rows,
+    a log whose content equals an earlier input's is fitted once (``duplicates``).
+    """
     start = time.monotonic()
     report = BatchReport()
     todo: list[tuple[str, str]] = []
@@ -101,7 +105,7 @@ def run_batch(logs: Sequence[Path], options: FitOptions, store: ResultStore, *, 
         else:
             todo.append((key, str(path)))
     if todo:
-        _run(todo, options, store, workers or os.cpu_count() or 1, scheduler, quiet, map_function)
+        _run(todo, options, store, workers or os.cpu_count() or 1, scheduler, quiet)
     for row in store.rows(report.keys):
         report.statuses[row['status']] = report.statuses.get(row['status'], 0) + 1
     report.elapsed_s = time.monotonic() - start
@@ -109,7 +113,7 @@ def run_batch(logs: Sequence[Path], options: FitOptions, store: ResultStore, *, 
 
 
 def _run(todo: list[tuple[str, str]], options: FitOptions, store: ResultStore, workers: int, scheduler: str | None,
-         quiet: bool, map_function: Callable) -> None:
+         quiet: bool) -> None:
     from distributed import as_completed
 
     client, cluster = _client(workers, scheduler)
@@ -125,7 +129,7 @@ def _run(todo: list[tuple[str, str]], options: FitOptions, store: ResultStore, w
             if item is None:
                 return None
             key, path = item
-            future = client.submit(map_function, path, options, key=f'vehicle-sysid-{key}', pure=False)
+            future = client.submit(process_log, path, options, key=f'vehicle-sysid-{key}', pure=False)
             in_flight[future] = key
             return future
 
