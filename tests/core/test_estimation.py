@@ -264,8 +264,8 @@ def test_free_parameters_without_initial_states_are_something_to_estimate(table1
         OutputErrorEstimator(free=[], estimate_initial_state=[])
 
 
-def test_a_logged_speed_removes_most_of_the_bias_a_varying_speed_causes_and_is_warned_about():
-    """The independent truth flies U(t) = U (1 + 0.2 sin(2 pi t / 40 s)); the model holds each segment at its mean."""
+def test_a_logged_speed_enters_the_model_and_removes_the_bias_a_varying_speed_causes():
+    """The independent truth flies U(t) = U (1 + 0.2 sin(2 pi t / 40 s)); the fit integrates Gamma(t) = U(t) / l."""
     import dataclasses
 
     from vehicle_sysid.core.coefficients import INERTIA_NAMES
@@ -276,16 +276,12 @@ def test_a_logged_speed_removes_most_of_the_bias_a_varying_speed_causes_and_is_w
     estimator = OutputErrorEstimator(free=six, intervals='linearised', weights=(1 / 5e-4**2, 1 / 5e-3**2))
     blind = estimator.fit(log.record, dict(SEED_TRUE))
     seeing = estimator.fit(dataclasses.replace(log.record, speed=log.speed), dict(SEED_TRUE))
-    worst_blind, worst_seeing = _rel_error(blind, six), _rel_error(seeing, six)
-    assert worst_blind > 0.5  # the constant-speed model is off by more than 50 % (measured: 60-250 %)
-    assert worst_seeing < worst_blind / 3  # measured: the control terms within 6 %, Z_q (weakest) to 35 %
-    for name in ('Z_de', 'M_de', 'M_w'):
-        assert abs(seeing.value(name) / SEED_TRUE[name] - 1) < 0.1, name
-    # the cost falls fourfold but stays far above the noise floor (1602 cells; measured 25 500 against 100 500):
-    # the speed changing within a segment is model error the warning names
-    assert seeing.cost < blind.cost / 3 and seeing.cost > 3 * seeing.n_cells
-    assert any('the logged speed varies by up to' in w for w in seeing.warnings), seeing.warnings
-    assert not any('logged speed' in w for w in blind.warnings)
+    assert _rel_error(blind, six) > 0.5  # the constant-speed model: off by 60-250 % on such logs
+    assert _rel_error(seeing, six) < 0.05  # issue #13's target: all six within 5 % (measured: within 2.2 % on 3 seeds)
+    for name in six:
+        k = seeing.parameter_names.index(name)
+        assert abs(seeing.values[k] - SEED_TRUE[name]) <= 3 * seeing.std[k], name
+    assert seeing.cost < 1.2 * seeing.n_cells  # at the noise floor (weights are 1 / noise variance)
 
 
 def test_a_speed_that_is_not_positive_is_named():

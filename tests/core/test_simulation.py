@@ -139,3 +139,46 @@ def test_a_huge_gap_between_rows_is_refused_before_any_memory_is_taken(model, p_
     with pytest.raises(DataError, match=r'would take 2e\+07 RK4 steps of 0.05 s, more than 1e\+07; the longest gap between '
                                         r'rows is 999995 s \(rows 100-101 of 200\): cut the log there'):
         simulate(model, p_true, times, np.zeros(times.size), model.initial_state([0.0, 0.0, 0.0, 0.0], 0.0))
+
+
+SPEED_RATIO = 1.0 + 0.03 * np.sin(2 * np.pi * TIMES / 4.0)  # open loop: a larger change would tumble the vehicle in 5 s
+
+
+def test_a_measured_speed_is_integrated_as_the_independent_truth_flies_it(model, p_true):
+    """Gamma(t) = U(t) / l in the package and in the truth (written separately), at the same fine step."""
+    from vehicle_sysid.testing import TruthModel, ZohCommand
+
+    x0 = trim(model, p_true).state
+    u0 = model.vehicle.speed
+    fine = simulate(model, p_true, TIMES, ELEVATOR, x0, max_step=0.0005, speed_ratio=SPEED_RATIO)
+    truth = TruthModel(model.vehicle, SEED_TRUE, step=0.0005, speed=lambda t: u0 * float(np.interp(t, TIMES, SPEED_RATIO)))
+    command = ZohCommand(TIMES, ELEVATOR)
+    x = (*x0, float(ELEVATOR[0]))
+    outputs = [truth.measure(x)]
+    for a, b in zip(TIMES[:-1], TIMES[1:]):
+        x = truth.advance(x, float(a), float(b), command)
+        outputs.append(truth.measure(x))
+    np.testing.assert_allclose(fine.outputs, np.array(outputs), atol=1e-9)
+    still = simulate(model, p_true, TIMES, ELEVATOR, x0, max_step=0.0005)
+    assert np.abs(still.outputs - fine.outputs).max() > 1e-3  # and the speed matters
+
+
+@pytest.mark.parametrize('hold', ['zoh', 'linear'])
+def test_sensitivities_with_a_measured_speed_match_central_differences(model, p_true, hold):
+    x0 = trim(model, p_true).state
+    tr = simulate_with_sensitivities(model, p_true, TIMES, ELEVATOR, x0, hold=hold, initial_state_columns=True,
+                                     speed_ratio=SPEED_RATIO)
+    for j in range(model.n_parameters):
+        step = 1e-6 * max(abs(p_true[j]), 1e-3)
+        up, down = p_true.copy(), p_true.copy()
+        up[j] += step
+        down[j] -= step
+        fd = (simulate(model, up, TIMES, ELEVATOR, x0, hold=hold, speed_ratio=SPEED_RATIO).outputs
+              - simulate(model, down, TIMES, ELEVATOR, x0, hold=hold, speed_ratio=SPEED_RATIO).outputs) / (2 * step)
+        assert np.max(np.abs(tr.output_sensitivities[:, :, j] - fd)) <= 1e-6 * np.max(np.abs(fd)), model.parameter_names[j]
+
+
+def test_a_speed_ratio_needs_the_coefficient_form_and_positive_values(model, p_true):
+    x0 = trim(model, p_true).state
+    with pytest.raises(DataError, match='speed_ratio must be positive and finite on every row'):
+        simulate(model, p_true, TIMES, ELEVATOR, x0, speed_ratio=-SPEED_RATIO)

@@ -93,7 +93,7 @@ def test_submerged_spans_leave_out_the_surface_time():
 def test_a_speed_unlike_the_models_is_named():
     assert speed_note(np.full(100, 14.6), 14.64) is None
     note = speed_note(np.linspace(0.1, 1.6, 100), 14.64)
-    assert note.startswith("the logged forward speed is 0.175-1.5") and note.endswith('each segment is simulated at its mean logged speed')
+    assert note.startswith("the logged forward speed is 0.175-1.5") and note.endswith('the fit integrates Gamma(t) = U(t) / l')
 
 
 @pytest.mark.parametrize(('text', 'message'), [

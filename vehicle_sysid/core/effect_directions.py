@@ -81,9 +81,9 @@ def _columns(model: PitchPlaneModel, fit: FitResult, records: Sequence[Record],
     n_p, blocks, residual = len(model.parameter_names), [], []
     for k, (rec, x0) in enumerate(zip(records, fit.initial_states)):
         history = None if rec.command_history is None else InputSignal(*rec.command_history)
-        at = model if rec.mean_speed is None else model.at_speed(rec.mean_speed)  # as the fit simulated it
-        tr = simulate_with_sensitivities(at, p, rec.time, rec.elevator, at.initial_state(x0, rec.elevator[0]),
-                                         initial_state_columns=True, command_history=history)
+        ratio = None if rec.speed is None else rec.speed / model.vehicle.speed  # as the fit simulated it
+        tr = simulate_with_sensitivities(model, p, rec.time, rec.elevator, model.initial_state(x0, rec.elevator[0]),
+                                         initial_state_columns=True, command_history=history, speed_ratio=ratio)
         mask = np.isfinite(rec.measurements)
         sens = tr.output_sensitivities * sqrt_w[None, :, None]
         cols = np.zeros((int(mask.sum()), n_p + 4 * len(records)))

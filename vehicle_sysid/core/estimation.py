@@ -74,16 +74,6 @@ PROFILE_ITERATIONS = 15
 SHOOTING_EFOLDS = 3.0
 
 
-#: a record's speed range over its mean above which a fit warns (the model holds each record's mean)
-SPEED_SPREAD_WARNING = 0.02
-
-
-def _speed_spread(recs: Sequence[Record]) -> float:
-    """Largest (max - min) / mean of the measured speed within one record (0 without speeds)."""
-    spreads = [float(np.ptp(r.speed) / np.mean(r.speed)) for r in recs if r.speed is not None]
-    return max(spreads, default=0.0)
-
-
 #: largest dense Jacobian a fit may build (bytes); with its copies the fit stays under 2 GB
 MAX_JACOBIAN_BYTES = 400e6
 
@@ -672,10 +662,6 @@ class OutputErrorEstimator:
         elif not converged:
             warnings.append(f'the fit did not converge (Gauss-Newton still promises {out.gap_chi2:.3g} chi-square units): '
                             'the intervals are centred on an unconverged point')
-        spread = _speed_spread(problem.records)
-        if spread > SPEED_SPREAD_WARNING:
-            warnings.append(f'the logged speed varies by up to {100 * spread:.0f} % within a segment: the model holds it at each '
-                            'segment\'s mean, and the intervals do not include that model error (fit spans of steadier speed)')
         intervals = self._intervals(problem, out, cov, std_free, p)
         measured = np.concatenate([rec.measurements for rec in problem.records])
         simulated = np.concatenate([tr.outputs for tr in ev.trajectories])

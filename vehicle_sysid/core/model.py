@@ -145,19 +145,6 @@ class PitchPlaneModel:
     def as_dict(self, p: np.ndarray) -> dict[str, float]:
         return {n: float(v) for n, v in zip(self.parameter_names, p)}
 
-    def at_speed(self, speed: float) -> 'PitchPlaneModel':
-        """This model of the vehicle at forward speed ``speed`` (m/s), with the same parameters.
-
-        Only the coefficient form has speed-independent parameters; Eq. (17)'s C' and D'
-        carry Gamma and Gamma^2.
-        """
-        if self.parametrisation != 'coefficients':
-            msg = f'a measured speed needs the coefficient parametrisation (Eq. 17\'s C\' and D\' depend on the speed), got {self.parametrisation!r}'
-            raise ModelError(msg)
-        if speed == self.vehicle.speed:
-            return self
-        return PitchPlaneModel(self.vehicle.with_speed(speed), self.effects, self.parametrisation)
-
     def with_effects(self, effects: Iterable[Effect]) -> 'PitchPlaneModel':
         """A copy of this model with ``effects`` appended."""
         return PitchPlaneModel(self.vehicle, (*self.effects, *effects), self.parametrisation)
@@ -394,9 +381,10 @@ class ModelAtParameters:
         """(G row-major, g, N row-major) as floats, for the unrolled RK4 of the base model."""
         return self._g, self._gd, self._n
 
-    def derivative(self, t: float, x: np.ndarray, u: float, signal: object = None) -> np.ndarray:
-        """dx/dt (n_x,) at time ``t`` (s), state ``x``, fin command ``u`` (rad)."""
-        f = self.evaluate(np.array([t]), x[None, :], np.array([u]), signal, jacobians=False)[0]
+    def derivative(self, t: float, x: np.ndarray, u: float, signal: object = None, ratio: float | None = None) -> np.ndarray:
+        """dx/dt (n_x,) at time ``t`` (s), state ``x``, fin command ``u`` (rad), speed ``ratio`` U(t) / U."""
+        f = self.evaluate(np.array([t]), x[None, :], np.array([u]), signal, jacobians=False,
+                          ratio=None if ratio is None else np.array([ratio]))[0]
         return f[0]
 
     @property
@@ -419,19 +407,29 @@ class ModelAtParameters:
 
     def evaluate(
         self, t: np.ndarray, x: np.ndarray, u: np.ndarray, signal: object = None, jacobians: bool = True,
-        du_dp: np.ndarray | None = None,
+        du_dp: np.ndarray | None = None, ratio: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None, np.ndarray | None]:
         """Vectorised over K points: dx/dt (K, n_x), df/dx (K, n_x, n_x), df/dp (K, n_x, n_p), df/du (K, n_x).
 
         ``u`` (K,) is the elevator command as the fins receive it (rad): the logged command,
         or what :meth:`fin_command` made of it when an effect reshapes it; ``du_dp``
-        (K, n_p) is then its derivative with respect to the parameters.
+        (K, n_p) is then its derivative with respect to the parameters.  ``ratio`` (K,) is
+        a measured forward speed over the vehicle's, U(t) / U: Gamma = U / l scales the
+        damping terms and the kinematics, Gamma^2 the control terms (the coefficient form;
+        None: 1).
         """
         v, gamma = self._v, self._gamma
         n_pts = x.shape[0]
         chi, theta, q = x[:, 0], x[:, 1], x[:, 2]
         st, ct = np.sin(theta), np.cos(theta)
         g, gd, n = self._g, self._gd, self._n
+        if ratio is not None:
+            if self.model.parametrisation != 'coefficients':
+                raise ModelError('a measured speed needs the coefficient parametrisation (Eq. 17\'s C\' and D\' carry the speed)')
+            r = np.asarray(ratio, dtype=float)
+            g = tuple(gi * r for gi in g)  # (K,) arrays: the same formulas below, point by point
+            gd = tuple(gi * r * r for gi in gd)
+            gamma = gamma * r
         n_x, n_p = self._n_x, self._n_p
         mzg = v.m * v.zg
         fz = mzg * q * q + (v.W - v.B) * ct
@@ -486,8 +484,8 @@ class ModelAtParameters:
         dfdx[:, 3, 0] = ct
         dfdx[:, 3, 1] = -gamma * ct - chi * st
         # acceleration per unit fin angle (control derivative incl. effects' dF/ddelta)
-        ad1 = np.full(n_pts, gd[0])
-        ad2 = np.full(n_pts, gd[1])
+        ad1 = np.broadcast_to(gd[0], (n_pts,)).astype(float)
+        ad2 = np.broadcast_to(gd[1], (n_pts,)).astype(float)
         if self._force_effects:
             ad1 = ad1 + n[0] * dF_dd[:, 0] + n[1] * dF_dd[:, 1]
             ad2 = ad2 + n[2] * dF_dd[:, 0] + n[3] * dF_dd[:, 1]

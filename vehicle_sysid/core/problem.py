@@ -173,8 +173,8 @@ class OutputErrorProblem:
                  weights: tuple[float, float], max_step: float, hold: str, physical_only: bool = True,
                  prior: GaussianPrior | None = None, simulation_counter: list[int] | None = None) -> None:
         self.model, self.records, self.layout = model, list(records), layout
-        #: the model each record is simulated with: the vehicle at the record's measured speed
-        self.models = _models_at_speed(model, self.records)
+        #: U(t) / U per row of each record with a measured speed (None: the vehicle's U)
+        self._speed_ratios = [None if r.speed is None else r.speed / model.vehicle.speed for r in self.records]
         #: shared with the other problems of one fit, so that it can count all its simulations
         self.simulation_counter = simulation_counter if simulation_counter is not None else [0]
         self.prior = prior
@@ -230,15 +230,16 @@ class OutputErrorProblem:
             if why is not None:
                 raise Unphysical(why)
         # full starting states (a servo settled by the command history) and their d / d p
-        full_starts = [m.initial_state_with_sensitivity(x0, float(rec.elevator[0]), before, p)
-                       for m, rec, x0, before in zip(self.models, self.records, x0s, self._before)]
+        full_starts = [model.initial_state_with_sensitivity(x0, float(rec.elevator[0]), before, p)
+                       for rec, x0, before in zip(self.records, x0s, self._before)]
         if jacobian and self._last_theta is not None and np.array_equal(self._last_theta, theta):
             trajs = self._last_trajectories
         else:
-            trajs = [self._simulate(m, rec, p, x0, history)
-                     for m, rec, (x0, _), history in zip(self.models, self.records, full_starts, self._histories)]
+            trajs = [self._simulate(rec, p, x0, history, ratio)
+                     for rec, (x0, _), history, ratio in zip(self.records, full_starts, self._histories, self._speed_ratios)]
         if jacobian:
-            trajs = self._sensitivities(trajs, full_starts)
+            trajs = with_sensitivities(model, trajs, initial_state_columns=[bool(sl) for sl in layout.state_slots],
+                                       initial_sensitivities=[d if d.any() else None for _, d in full_starts])
         else:
             self._last_theta, self._last_trajectories = theta.copy(), trajs
         residuals = np.concatenate([*[((tr.outputs - rec.measurements) * self.sqrt_w)[mask]
@@ -246,24 +247,11 @@ class OutputErrorProblem:
                                     self._prior_root @ (theta[self._prior_index] - self._prior_mean)])
         return Evaluation(residuals, self._jacobian(trajs) if jacobian else None, trajs)
 
-    def _simulate(self, model: PitchPlaneModel, rec: Record, p: np.ndarray, x0: np.ndarray,
-                  history: InputSignal | None) -> Trajectory:
+    def _simulate(self, rec: Record, p: np.ndarray, x0: np.ndarray, history: InputSignal | None,
+                  speed_ratio: np.ndarray | None) -> Trajectory:
         self.simulation_counter[0] += 1
-        return simulate(model, p, rec.time, rec.elevator, x0, max_step=self.max_step, hold=self.hold,
-                        command_history=history, keep_stages=True)
-
-    def _sensitivities(self, trajs: list[Trajectory], full_starts: list) -> list[Trajectory]:
-        """Sensitivities of every record's trajectory, in one vectorised pass per model (per speed)."""
-        columns = [bool(sl) for sl in self.layout.state_slots]
-        starts = [d if d.any() else None for _, d in full_starts]
-        out: list[Trajectory | None] = [None] * len(trajs)
-        for model in {id(m): m for m in self.models}.values():
-            idx = [k for k, m in enumerate(self.models) if m is model]
-            done = with_sensitivities(model, [trajs[k] for k in idx], initial_state_columns=[columns[k] for k in idx],
-                                      initial_sensitivities=[starts[k] for k in idx])
-            for k, tr in zip(idx, done):
-                out[k] = tr
-        return out
+        return simulate(self.model, p, rec.time, rec.elevator, x0, max_step=self.max_step, hold=self.hold,
+                        command_history=history, keep_stages=True, speed_ratio=speed_ratio)
 
     def _jacobian(self, trajs: Sequence[Trajectory]) -> np.ndarray:
         layout, n_p = self.layout, self.model.n_parameters
@@ -279,22 +267,6 @@ class OutputErrorProblem:
         prior_rows = np.zeros((self._prior_root.shape[0], layout.size))
         prior_rows[:, self._prior_index] = self._prior_root
         return np.concatenate([*blocks, prior_rows])
-
-
-def _models_at_speed(model: PitchPlaneModel, records: Sequence[Record]) -> list[PitchPlaneModel]:
-    """One model per record: ``model`` itself, or the vehicle at the record's mean measured speed."""
-    cache: dict[float, PitchPlaneModel] = {}
-    out = []
-    for rec in records:
-        speed = rec.mean_speed
-        if speed is None:
-            out.append(model)
-            continue
-        key = round(speed, 6)  # segments at the same speed share a model (and a vectorised pass)
-        if key not in cache:
-            cache[key] = model.at_speed(key)
-        out.append(cache[key])
-    return out
 
 
 def check_initial(model: PitchPlaneModel, initial: Mapping[str, float] | np.ndarray | None) -> np.ndarray:

@@ -52,7 +52,7 @@ class Record:
         (or not known): the noise model never assumes less than step^2 / 12.
     speed : ndarray (N,) or None
         Measured forward speed (m/s) on each row, or None: the vehicle file's constant U.
-        A fit simulates each record (each segment of a long log) at its mean speed.
+        A fit then simulates with Gamma(t) = U(t) / l (linear between rows).
     """
 
     time: np.ndarray
@@ -166,11 +166,6 @@ class Record:
     def head(self, span: float) -> 'Record':
         """The first ``span`` seconds of the record (all of it if it is shorter)."""
         return replace(self, **self._rows(self.time <= self.time[0] + span + 1e-9))
-
-    @property
-    def mean_speed(self) -> float | None:
-        """Mean measured forward speed (m/s) over the rows, None without a speed."""
-        return None if self.speed is None else float(np.mean(self.speed))
 
     def _rows(self, keep: np.ndarray | slice) -> dict:
         """The row-wise fields restricted to ``keep`` (for ``replace``)."""

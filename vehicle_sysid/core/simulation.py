@@ -156,6 +156,7 @@ def simulate(
     limits: dict[str, float] | None = None,
     command_history: InputSignal | None = None,
     keep_stages: bool = False,
+    speed_ratio: np.ndarray | None = None,
 ) -> Trajectory:
     """Simulate ``model`` at parameters ``p`` over the log rows ``times``.
 
@@ -173,6 +174,9 @@ def simulate(
     keep_stages : bool
         Keep the RK4 stage states, so that :func:`with_sensitivities` can add the
         sensitivities later without integrating again.
+    speed_ratio : ndarray (N,), optional
+        A measured forward speed over the vehicle's, U(t) / U, on every row (linear
+        between rows): Gamma varies in time (coefficient form only).
 
     Raises
     ------
@@ -180,7 +184,7 @@ def simulate(
         When the state leaves ``limits`` (default :data:`DEFAULT_STATE_LIMITS`).
     """
     return _integrate(model, p, times, elevator, x0, max_step, hold, limits, sensitivities=False, initial_state_columns=False,
-                      command_history=command_history, keep_stages=keep_stages)
+                      command_history=command_history, keep_stages=keep_stages, speed_ratio=speed_ratio)
 
 
 def simulate_with_sensitivities(
@@ -196,6 +200,7 @@ def simulate_with_sensitivities(
     initial_state_columns: bool = False,
     command_history: InputSignal | None = None,
     initial_sensitivity: np.ndarray | None = None,
+    speed_ratio: np.ndarray | None = None,
 ) -> Trajectory:
     """As :func:`simulate`, also integrating the forward sensitivity equations (Eq. 11).
 
@@ -205,7 +210,7 @@ def simulate_with_sensitivities(
     """
     return _integrate(model, p, times, elevator, x0, max_step, hold, limits, sensitivities=True,
                       initial_state_columns=initial_state_columns, command_history=command_history,
-                      initial_sensitivity=initial_sensitivity)
+                      initial_sensitivity=initial_sensitivity, speed_ratio=speed_ratio)
 
 
 def _step_grid(times: np.ndarray, steps: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -220,6 +225,14 @@ def _step_in_row(steps: np.ndarray, rows: np.ndarray) -> np.ndarray:
     """0, 1, ... steps[i] - 1 for each log interval i, concatenated (as floats)."""
     first = np.cumsum(steps) - steps
     return (np.arange(rows.size) - first[rows]).astype(float)
+
+
+def _checked_ratio(speed_ratio: np.ndarray, times: np.ndarray) -> np.ndarray:
+    r = np.asarray(speed_ratio, dtype=float)
+    if r.shape != times.shape or not np.all(np.isfinite(r) & (r > 0)):
+        msg = f'speed_ratio must be positive and finite on every row ({times.size}), got shape {r.shape}'
+        raise DataError(msg)
+    return r
 
 
 def _stage_inputs(elevator: np.ndarray, steps: np.ndarray, linear: bool) -> np.ndarray:
@@ -237,6 +250,7 @@ def _stage_inputs(elevator: np.ndarray, steps: np.ndarray, linear: bool) -> np.n
 def _integrate_states(
     dyn: object, times: np.ndarray, steps: np.ndarray, u_stage: np.ndarray, x0: np.ndarray,
     lim: dict[str, float], names: Sequence[str], signal: InputSignal, keep_stages: bool,
+    r_stage: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None, np.ndarray]:
     """RK4 of the state alone.  Returns states at rows, and, when asked, the stage states
     (n_steps, 4, n_x) and stage times (n_steps, 4) the sensitivity pass re-uses; also the step sizes."""
@@ -249,7 +263,7 @@ def _integrate_states(
     stage_t = np.stack([t_step, t_step + h_step / 2, t_step + h_step / 2, t_step + h_step], axis=1) if keep_stages else None
     row_end = np.cumsum(steps)
     fin_offset = dyn.base_dynamics_with_fin_offset
-    if fin_offset is not None and n_x == 4:
+    if fin_offset is not None and n_x == 4 and r_stage is None:
         # Unrolled scalar RK4 of Eq. (4): about 10x faster than NumPy on 4-element arrays.
         (g0, g1, g2, g3), (d0, d1), (n0, n1, n2, n3) = dyn.base_constants()
         if fin_offset:
@@ -298,7 +312,7 @@ def _integrate_states(
             stage_x = np.array(stage_list)
         return states, stage_x, stage_t, h_step
 
-    terms = dyn.scalar_effect_terms() if n_x <= 5 else None
+    terms = dyn.scalar_effect_terms() if n_x <= 5 and r_stage is None else None
     if terms is not None:
         return _integrate_states_scalar_effects(dyn, terms, times, steps, u_stage, x0, lim, names, keep_stages,
                                                 h_step, t_step, stage_t, row_end)
@@ -306,16 +320,19 @@ def _integrate_states(
     fd = dyn.derivative
     x = np.array(x0, dtype=float)
     row = 0
+    ones = np.ones(3)
     for j in range(n_steps):
         h, t = float(h_step[j]), float(t_step[j])
         ua, um, ub = u_stage[j]
-        k1 = fd(t, x, ua, signal)
+        # a measured speed (U(t) / U at the stages) takes this general path
+        ra, rm, rb = r_stage[j] if r_stage is not None else ones
+        k1 = fd(t, x, ua, signal, ra)
         x2 = x + (h / 2) * k1
-        k2 = fd(t + h / 2, x2, um, signal)
+        k2 = fd(t + h / 2, x2, um, signal, rm)
         x3 = x + (h / 2) * k2
-        k3 = fd(t + h / 2, x3, um, signal)
+        k3 = fd(t + h / 2, x3, um, signal, rm)
         x4 = x + h * k3
-        k4 = fd(t + h, x4, ub, signal)
+        k4 = fd(t + h, x4, ub, signal, rb)
         if keep_stages:
             stage_x[j] = (x, x2, x3, x4)
         x = x + (h / 6) * (k1 + 2 * k2 + 2 * k3 + k4)
@@ -411,6 +428,7 @@ class _Path:
     stage_t: np.ndarray
     h_step: np.ndarray
     signal: InputSignal
+    r_stage: np.ndarray | None = None  # U(t) / U at the 3 stage times of each step (a measured speed)
 
 
 def _integrate(
@@ -428,6 +446,7 @@ def _integrate(
     command_history: InputSignal | None = None,
     initial_sensitivity: np.ndarray | None = None,
     keep_stages: bool = False,
+    speed_ratio: np.ndarray | None = None,
 ) -> Trajectory:
     times = np.asarray(times, dtype=float)
     elevator = np.asarray(elevator, dtype=float)
@@ -451,8 +470,10 @@ def _integrate(
         u_stage = u_flat.reshape(-1, 3)
         du_stage = du_flat.reshape(-1, 3, model.n_parameters)
     keep = sensitivities or keep_stages
+    # a measured speed varies slowly: linear between rows, whatever the elevator's hold
+    r_stage = None if speed_ratio is None else _stage_inputs(_checked_ratio(speed_ratio, times), steps, True)
     try:
-        states, stage_x, stage_t, h_step = _integrate_states(dyn, times, steps, u_stage, x0, lim, names, signal, keep)
+        states, stage_x, stage_t, h_step = _integrate_states(dyn, times, steps, u_stage, x0, lim, names, signal, keep, r_stage)
     except (ValueError, OverflowError) as err:
         # a state overflowed inside an RK4 step (sin(inf) is a domain error): divergence too
         msg = f'simulation diverged between {times[0]:g} s and {times[-1]:g} s: a state overflowed ({err})'
@@ -460,7 +481,7 @@ def _integrate(
     outputs = model.outputs(states, p)
     trajectory = Trajectory(times, states, outputs)
     if keep:
-        trajectory._path = _Path(dyn, np.array(p, dtype=float), steps, u_stage, du_stage, stage_x, stage_t, h_step, signal)
+        trajectory._path = _Path(dyn, np.array(p, dtype=float), steps, u_stage, du_stage, stage_x, stage_t, h_step, signal, r_stage)
     if sensitivities:
         trajectory.output_sensitivities = _output_sensitivities(model, [trajectory._path], [times.size], [initial_state_columns],
                                                                 [initial_sensitivity])[0]
@@ -533,8 +554,12 @@ def _output_sensitivities(model: PitchPlaneModel, paths: Sequence[_Path], n_rows
     du4 = None
     if paths[0].du_stage is not None:
         du4 = np.concatenate([path.du_stage for path in paths])[:, [0, 1, 1, 2]].reshape(-1, n_p)
+    r4 = None
+    if any(path.r_stage is not None for path in paths):
+        r4 = np.concatenate([path.r_stage if path.r_stage is not None else np.ones((path.h_step.size, 3))
+                             for path in paths])[:, [0, 1, 1, 2]].ravel()
     # the evaluation does not read the signal (a reshaped command arrives as u4, du4)
-    _, a, b, _ = dyn.evaluate(stage_t.ravel(), stage_x.reshape(-1, n_x), u4.ravel(), signal, du_dp=du4)
+    _, a, b, _ = dyn.evaluate(stage_t.ravel(), stage_x.reshape(-1, n_x), u4.ravel(), signal, du_dp=du4, ratio=r4)
     a = a.reshape(n_steps, 4, n_x, n_x)
     b = b.reshape(n_steps, 4, n_x, n_p)
     h = h_step[:, None, None]

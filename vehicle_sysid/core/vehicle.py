@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 import reprlib
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -66,16 +66,6 @@ class Vehicle:
     def speed(self) -> float:
         """Forward speed U (m/s)."""
         return self.Gamma * self.length
-
-    def with_speed(self, speed: float) -> 'Vehicle':
-        """The same vehicle at forward speed ``speed`` (m/s): only Gamma = U / l changes.
-
-        The nondimensional coefficients, mass, inertia, weight and buoyancy (per rho l^4,
-        in s^-2) do not depend on the speed.
-        """
-        if not (isinstance(speed, (int, float)) and math.isfinite(speed) and speed > 0):
-            raise VehicleError(f'speed must be a positive number of m/s, got {reprlib.repr(speed)}')
-        return replace(self, Gamma=float(speed) / self.length)
 
 
 # The seed paper's "representative torpedo"; l follows from W/m = g/l (NOTES.md).

@@ -10,7 +10,7 @@ A format file is YAML (read with the bounded safe loader of :mod:`.yaml_file`)::
       elevator: [16, 17]       # a list is averaged (port and starboard fins)
       pitch: 6
       depth: 4
-      speed: 11                # optional: forward speed (each segment simulated at its mean)
+      speed: 11                # optional: forward speed (the fit integrates Gamma(t) = U(t) / l)
     units: {time: s, elevator: deg, pitch: deg, depth: m, speed: m/s}
                                # time s|ms; angles rad|deg; depth m|ft; speed m/s|knots
     sign: {pitch: -1}          # +1 or -1 per column, to meet nose-up + and depth down +
@@ -363,4 +363,4 @@ def speed_note(speed: np.ndarray | None, model_speed: float) -> str | None:
     if max(abs(lo - model_speed), abs(hi - model_speed)) <= 0.1 * model_speed:
         return None
     return (f'the logged forward speed is {lo:.3g}-{hi:.3g} m/s (5-95 %, median {med:.3g}; the vehicle file says '
-            f'{model_speed:.3g}): each segment is simulated at its mean logged speed')
+            f'{model_speed:.3g}): the fit integrates Gamma(t) = U(t) / l')
