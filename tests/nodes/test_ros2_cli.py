@@ -90,6 +90,9 @@ def test_ros2_run_the_closed_loop_echo_an_estimate_and_read_a_parameter(ros2):
     echo = ros2('topic', 'echo', '/coefficient_estimate', 'vehicle_sysid_msgs/msg/CoefficientEstimate', '--once', timeout=120)
     assert echo.returncode == 0, echo.stderr
     assert 'names:\n- Z_wdot' in echo.stdout and 'model: pitch_plane/coefficients' in echo.stdout
+    # the README's line: the running estimate, latched (transient local), so a late echo gets the latest at once
+    running = ros2('topic', 'echo', '/running_estimate', 'vehicle_sysid_msgs/msg/CoefficientEstimate', '--once', timeout=120)
+    assert running.returncode == 0 and 'converged: true' in running.stdout, running.stdout[-1500:] + running.stderr
     for _ in range(20):  # the daemon discovers the node within a few seconds
         got = ros2('param', 'get', '/identifier', 'window')
         if got.stdout.strip() == 'Double value is: 5.0':
