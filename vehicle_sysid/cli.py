@@ -99,39 +99,20 @@ def _check_outputs(args: argparse.Namespace) -> None:
             raise SysidError(f'--{option} {_short(value)} is a directory')
 
 
-def load_log(path: str, args: argparse.Namespace | None = None):
-    """A Record from a CSV log, or from a rosbag2 directory / .mcap file when readers exist."""
-    p = Path(path)
-    if p.is_dir() or p.suffix in ('.mcap', '.db3'):
-        from .io.bag import read_bag_record  # optional: bag readers need rosbags/mcap
-
-        record = read_bag_record(p, **_topic_options(args))
-        # e.g. a file cut short (what was recovered), duplicate stamps (what was kept)
-        for note in record.notes:
-            print(f'warning: {note}', file=sys.stderr, flush=True)
-        return record
-    from .io.csv_log import read_csv_log
-
-    return read_csv_log(p)
-
-
 def load_records(args: argparse.Namespace, model: PitchPlaneModel) -> tuple[list[Any], list[tuple[float, float]] | None]:
     """The log of ``args.log`` (through ``--format`` if given), cut to its spans; warnings printed.
 
     Returns the records to fit (one per span, or the whole log) and the spans (None: whole log).
     """
-    from .io.log_format import read_formatted_log, read_log_format, speed_note, submerged_spans
+    from .io.log_format import read_log_format, speed_note, submerged_spans
+    from .io.logs import read_log
 
     fmt = read_log_format(args.format) if getattr(args, 'format', None) else None
-    if fmt is None:
-        record, speed = load_log(args.log, args), None
-    else:
-        record, speed = read_formatted_log(args.log, fmt)
-        for note in record.notes:
-            print(f'warning: {note}', file=sys.stderr, flush=True)
-    note = speed_note(speed, model.vehicle.speed)
-    if note:
-        print(f'warning: {note}', file=sys.stderr, flush=True)
+    record = read_log(args.log, fmt, **_topic_options(args))
+    # e.g. a file cut short (what was recovered), duplicate stamps (what was kept), rows left out
+    note = speed_note(record.speed, model.vehicle.speed)
+    for text in (*record.notes, *([note] if note else [])):
+        print(f'warning: {text}', file=sys.stderr, flush=True)
     spans, why = _spans(args, fmt, record, submerged_spans)
     if spans is None:
         return [record], None
@@ -197,7 +178,7 @@ def cmd_fit(args: argparse.Namespace) -> int:
     progress = None if args.quiet else _progress
     result = estimator.fit(records, initial, progress=progress)
     _print_fit(result, initial)
-    extra: dict[str, Any] = {'spans': [list(span) for span in spans] if spans else None}
+    extra: dict[str, Any] = {'spans': _spans_json(spans)}
     try:
         from .core.linear import linear_summary
 
@@ -328,8 +309,17 @@ def _check_simulate_options(args: argparse.Namespace) -> None:
         raise SysidError(f'--seed must be >= 0, got {args.seed}')
 
 
-#: Most diagnosis worker processes (each forks this process).
+#: Most worker processes of diagnose and batch (each starts a copy of this process).
 MAX_WORKERS = 32
+
+
+def _check_workers(workers: int) -> None:
+    if not 1 <= workers <= MAX_WORKERS:
+        raise SysidError(f'--workers must be from 1 to {MAX_WORKERS}, got {workers}')
+
+
+def _spans_json(spans: list[tuple[float, float]] | None) -> list[list[float]] | None:
+    return [list(span) for span in spans] if spans else None
 
 
 def cmd_diagnose(args: argparse.Namespace) -> int:
@@ -337,8 +327,7 @@ def cmd_diagnose(args: argparse.Namespace) -> int:
 
     if not (args.segment >= 0 and math.isfinite(args.segment)):
         raise SysidError(f'--segment must be seconds > 0, or 0 for the whole log, got {args.segment}')
-    if not 1 <= args.workers <= MAX_WORKERS:
-        raise SysidError(f'--workers must be from 1 to {MAX_WORKERS}, got {args.workers}')
+    _check_workers(args.workers)
     vehicle = _vehicle(args.vehicle)
     model = PitchPlaneModel(vehicle)
     records, spans = load_records(args, model)
@@ -357,7 +346,7 @@ def cmd_diagnose(args: argparse.Namespace) -> int:
     print(_format_diagnosis(d))
     print(f'({elapsed:.1f} s)')
     if args.json:
-        _write_json(args.json, {**_diagnosis_json(d, model, elapsed), 'spans': [list(span) for span in spans] if spans else None})
+        _write_json(args.json, {**_diagnosis_json(d, model, elapsed), 'spans': _spans_json(spans)})
     if args.plot:
         from .plots import plot_diagnosis
 
@@ -557,8 +546,8 @@ def cmd_batch(args: argparse.Namespace) -> int:
         return EXIT_OK
     if not args.inputs or not args.out:
         raise SysidError('batch: give INPUT... and --out DIR (or --summary DIR)')
-    if args.workers is not None and not 1 <= args.workers <= MAX_WORKERS:
-        raise SysidError(f'--workers must be from 1 to {MAX_WORKERS}, got {args.workers}')
+    if args.workers is not None:
+        _check_workers(args.workers)
     model = PitchPlaneModel(_vehicle(args.vehicle))  # checked here, read again on each worker
     free = tuple(_names(args.free, model.parameter_names, '--free'))
     for option in ('format', 'priors'):

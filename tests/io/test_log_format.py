@@ -53,7 +53,7 @@ def _iver_format(tmp_path, **changes) -> Path:
 def test_a_logger_layout_reads_as_the_same_record_as_the_csv(tmp_path, truth_log):
     log_path = tmp_path / 'logger.txt'
     log_path.write_text(_logger_text(truth_log, np.random.default_rng(0)))
-    record, speed = read_formatted_log(log_path, read_log_format(_iver_format(tmp_path)))
+    record = read_formatted_log(log_path, read_log_format(_iver_format(tmp_path)))
     rec = truth_log.record
     np.testing.assert_allclose(record.time, rec.time)
     np.testing.assert_allclose(record.elevator, rec.elevator, atol=1e-12)  # degrees back to radians, fins averaged
@@ -61,7 +61,7 @@ def test_a_logger_layout_reads_as_the_same_record_as_the_csv(tmp_path, truth_log
     dropped = np.arange(len(rec.time)) % 13 == 5
     assert np.all(np.isnan(record.depth[dropped]))  # 999: not measured
     np.testing.assert_allclose(record.depth[~dropped], rec.depth[~dropped], atol=1e-12)
-    assert np.all(speed == SEED_TORPEDO.speed) and np.all(record.speed == SEED_TORPEDO.speed)
+    assert np.all(record.speed == SEED_TORPEDO.speed)
 
 
 def test_the_six_damping_and_control_terms_from_a_logger_log_equal_the_csvs(tmp_path, truth_log):
@@ -69,7 +69,7 @@ def test_the_six_damping_and_control_terms_from_a_logger_log_equal_the_csvs(tmp_
     log_path.write_text(_logger_text(truth_log, np.random.default_rng(1), missing_every=None))
     truth_log.to_csv(csv_path)
     estimator = OutputErrorEstimator(free=SIX, intervals='linearised')
-    from_logger = estimator.fit(read_formatted_log(log_path, read_log_format(_iver_format(tmp_path)))[0], dict(SEED_TRUE))
+    from_logger = estimator.fit(read_formatted_log(log_path, read_log_format(_iver_format(tmp_path))), dict(SEED_TRUE))
     from_csv = estimator.fit(read_csv_log(csv_path), dict(SEED_TRUE))
     assert from_logger.converged and from_csv.converged
     for name in SIX:
@@ -133,8 +133,8 @@ def test_rows_without_time_or_elevator_are_left_out_and_counted(tmp_path):
     fmt.write_text('header: true\ncolumns: {time: t, elevator: [a, b], pitch: p, depth: d}\nmissing: [999]\n')
     path = tmp_path / 'log.csv'
     path.write_text('t,a,b,p,d\n0,0.01,0.03,0,1\n0.1,999,0.02,0,1\n0.2,999,999,0,1\n999,0,0,0,1\n0.3,0,0,0,1\n')
-    record, speed = read_formatted_log(path, read_log_format(fmt))
-    assert speed is None
+    record = read_formatted_log(path, read_log_format(fmt))
+    assert record.speed is None
     np.testing.assert_allclose(record.time, [0, 0.1, 0.3])
     np.testing.assert_allclose(record.elevator, [0.02, 0.02, 0.0])
     assert set(record.notes) == {'1 row(s) without a time left out', '1 row(s) without a elevator left out',

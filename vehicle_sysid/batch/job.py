@@ -57,16 +57,14 @@ def process_log(path: str, options: FitOptions) -> dict[str, Any]:
 
 
 def _fit(path: Path, options: FitOptions) -> dict[str, Any]:
-    from ..io.log_format import read_formatted_log, read_log_format
+    from ..io.log_format import read_log_format
+    from ..io.logs import read_log
     from ..io.results import result_to_json
     from ..io.yaml_file import read_coefficients, read_priors, read_vehicle
 
     vehicle = read_vehicle(options.vehicle) if options.vehicle else SEED_TORPEDO
     model = PitchPlaneModel(vehicle)
-    if options.format:
-        record, _ = read_formatted_log(path, read_log_format(options.format))
-    else:
-        record = _read(path)
+    record = read_log(path, read_log_format(options.format) if options.format else None)
     initial = {'seed': SEED_INITIAL, 'true': SEED_TRUE}.get(options.init) or read_coefficients(options.init, model.parameter_names)
     priors = read_priors(options.priors, model.parameter_names) if options.priors else None
     estimator = OutputErrorEstimator(model, free=list(options.free) or list(COEFFICIENT_NAMES), weights=options.weights,
@@ -80,16 +78,6 @@ def _fit(path: Path, options: FitOptions) -> dict[str, Any]:
         summary = diagnosis_summary(diagnose(record, model, dict(initial), estimator_options={'free': list(options.free)} if options.free else None))
         doc['diagnosis'] = {k: summary[k] for k in ('verdict', 'effect', 'effects', 'parameters', 'alternatives') if k in summary}
     return doc
-
-
-def _read(path: Path):
-    if path.is_dir() or path.suffix in ('.mcap', '.db3'):
-        from ..io.bag import read_bag_record
-
-        return read_bag_record(path)
-    from ..io.csv_log import read_csv_log
-
-    return read_csv_log(path)
 
 
 def _row(path: str, status: str, error: str, doc: dict[str, Any], elapsed: float) -> dict[str, Any]:

@@ -42,7 +42,7 @@ from .errors import ReaderError
 from .files import check_readable_file
 from .yaml_file import read_yaml_mapping, short
 
-__all__ = ['LogFormat', 'read_log_format', 'read_formatted_log', 'submerged_spans', 'speed_note', 'CSV_FORMAT']
+__all__ = ['LogFormat', 'read_log_format', 'read_formatted_log', 'submerged_spans', 'speed_note']
 
 _DELIMITERS = {',': ',', ';': ';', 'tab': '\t', 'whitespace': None}
 _QUANTITIES = ('time', 'elevator', 'pitch', 'depth', 'speed')
@@ -74,10 +74,6 @@ class LogFormat:
     resolution: dict[str, float] = field(default_factory=dict)
     submerged: tuple[float, float] | None = None
     source: str = 'format'
-
-
-#: the package's own CSV (header time, elevator, pitch, depth in SI): what ``read_csv_log`` reads
-CSV_FORMAT = LogFormat({q: (q,) for q in _REQUIRED}, source='built-in CSV format')
 
 
 def read_log_format(path: str | Path) -> LogFormat:
@@ -197,8 +193,8 @@ def _positive(value: Any, what: str, where: str) -> float:
 
 
 # ---------------------------------------------------------------------------- reading a log
-def read_formatted_log(path: str | Path, fmt: LogFormat) -> tuple[Record, np.ndarray | None]:
-    """Read ``path`` through ``fmt``: the record (SI, stated signs) and the speed column (m/s) or None.
+def read_formatted_log(path: str | Path, fmt: LogFormat) -> Record:
+    """Read ``path`` through ``fmt``: the record in SI units and the stated signs (a speed column in ``speed``).
 
     Raises
     ------
@@ -231,7 +227,7 @@ def read_formatted_log(path: str | Path, fmt: LogFormat) -> tuple[Record, np.nda
                         speed=values.get('speed'))
     except DataError as err:
         raise ReaderError(str(err)) from err
-    return record, values.get('speed')
+    return record
 
 
 def _rows(text: str, fmt: LogFormat, path: Path) -> list[tuple[int, list[str]]]:
@@ -289,14 +285,11 @@ def _table(rows: list[tuple[int, list[str]]], index: dict[str, tuple[int, ...]],
         partial += len(elevators) < len(row['elevator'])
         for q in index:
             vals = elevators if q == 'elevator' else row[q]
-            out[q].append(float(np.mean(vals)))
+            out[q].append(sum(vals) / len(vals))  # one or two cells: no NumPy call per cell
     notes = [f'{n} row(s) without a {q} left out' for q, n in skipped.items() if n]
     if partial:
         notes.append(f'{partial} row(s) with some elevator columns missing: the others averaged')
-    arrays = {}
-    for q, vals in out.items():
-        arr = np.array(vals) * fmt.factors.get(q, 1.0) * fmt.signs.get(q, 1.0)
-        arrays[q] = arr
+    arrays = {q: np.array(vals) * fmt.factors.get(q, 1.0) * fmt.signs.get(q, 1.0) for q, vals in out.items()}
     if 'speed' in arrays:
         arrays['speed'] = _filled_speed(arrays['speed'], notes)
     return arrays, notes
