@@ -102,8 +102,8 @@ class BagContents:
     files: list[Path]
     storage: str  # 'sqlite3' or 'mcap'
     formats: dict[str, str] = field(default_factory=dict)
-    #: MCAP files cut short (no footer, a torn chunk): read by a streaming scan
-    streamed: set[Path] = field(default_factory=set)
+    #: MCAP files cut short (no footer, a torn chunk): what the streaming scan of each found
+    streamed: dict[Path, '_Scan'] = field(default_factory=dict)
     #: what the user should know about how the log was read (a file cut short, messages recovered)
     notes: list[str] = field(default_factory=list)
 
@@ -171,7 +171,7 @@ def open_log(path: str | Path) -> BagContents:
 def _inspect_mcap(path: Path, files: list[Path]) -> BagContents:
     from mcap.reader import make_reader
 
-    topics, formats, streamed, notes = {}, {}, set(), []
+    topics, formats, streamed, notes = {}, {}, {}, []
     for f in files:
         try:
             with f.open('rb') as handle:
@@ -195,7 +195,7 @@ def _inspect_mcap(path: Path, files: list[Path]) -> BagContents:
             if not scan.messages:
                 msg = f'{f}: cannot read MCAP ({type(err).__name__}: {err})'
                 raise ReaderError(msg) from err
-            streamed.add(f)
+            streamed[f] = scan
             for topic, name, encoding, _ in scan.channels.values():
                 topics[topic], formats[topic] = name, encoding
             last = max(m[2] for m in scan.messages) * 1e-9
@@ -277,7 +277,7 @@ def _iter_direct(contents: BagContents, topics: set[str]) -> Iterator[tuple[str,
     for f in contents.files:
         checked: set[tuple] = set()
         if f in contents.streamed:
-            scan = _stream_mcap(f)
+            scan = contents.streamed[f]  # scanned once, when the file was inspected
             for topic, name, log_time, data, channel_id in scan.messages:
                 if topic in topics:
                     _, _, message_encoding, schema_id = scan.channels[channel_id]
