@@ -217,9 +217,7 @@ def split_record(record: Record, span: float) -> list[Record]:
         sl = slice(lo, hi)
         start = record.initial_state if k == 0 else None
         # effects that look back in time (a transport delay) need the commands before the segment
-        parts.append(Record(t[sl], record.elevator[sl], record.pitch[sl], record.depth[sl], initial_state=start,
-                            name=f'{record.name} [{t[lo]:.1f}-{t[sl][-1]:.1f} s]',
-                            command_history=(t[: sl.stop], record.elevator[: sl.stop]), time_origin=record.time_origin,
-                            segment_index=record.segment_index + k, resolution=record.resolution,
-                            speed=None if record.speed is None else record.speed[sl]))
+        parts.append(replace(record, **record._rows(sl), initial_state=start, name=f'{record.name} [{t[lo]:.1f}-{t[sl][-1]:.1f} s]',
+                             command_history=(t[: sl.stop], record.elevator[: sl.stop]),
+                             segment_index=record.segment_index + k))
     return parts

@@ -320,12 +320,12 @@ def _integrate_states(
     fd = dyn.derivative
     x = np.array(x0, dtype=float)
     row = 0
-    ones = np.ones(3)
+    unscaled = (None, None, None)  # no measured speed: the model's constant Gamma, no per-point scaling
     for j in range(n_steps):
         h, t = float(h_step[j]), float(t_step[j])
         ua, um, ub = u_stage[j]
         # a measured speed (U(t) / U at the stages) takes this general path
-        ra, rm, rb = r_stage[j] if r_stage is not None else ones
+        ra, rm, rb = r_stage[j] if r_stage is not None else unscaled
         k1 = fd(t, x, ua, signal, ra)
         x2 = x + (h / 2) * k1
         k2 = fd(t + h / 2, x2, um, signal, rm)

@@ -55,22 +55,28 @@ class Window:
         return self.record is not None
 
 
+def _check_seconds(**values: object) -> None:
+    for name, value in values.items():
+        if not (isinstance(value, (int, float)) and value > 0 and math.isfinite(value)):
+            raise ModelError(f'window {name} must be a positive number of seconds, got {value!r}')
+
+
+def _check_step(length: float, step: float) -> None:
+    if step > length:
+        raise ModelError(f'window step ({step} s) longer than the window ({length} s) would skip data')
+
+
 class SampleWindows:
     """Buffer of samples cut into overlapping windows (module docstring)."""
 
     def __init__(self, length: float = 5.0, step: float = 1.0, min_samples: int = 20, max_gap: float = 0.5,
                  max_jump: float | None = None) -> None:
         max_jump = length if max_jump is None else max_jump
-        for name, value in (('length', length), ('step', step), ('max_gap', max_gap), ('max_jump', max_jump)):
-            if not (isinstance(value, (int, float)) and value > 0 and math.isfinite(value)):
-                msg = f'window {name} must be a positive number of seconds, got {value!r}'
-                raise ModelError(msg)
+        _check_seconds(length=length, step=step, max_gap=max_gap, max_jump=max_jump)
         if not (isinstance(min_samples, int) and min_samples >= 1):
             msg = f'min_samples must be a positive integer, got {min_samples!r}'
             raise ModelError(msg)
-        if step > length:
-            msg = f'window step ({step} s) longer than the window ({length} s) would skip data'
-            raise ModelError(msg)
+        _check_step(length, step)
         self.length, self.step, self.min_samples, self.max_gap = float(length), float(step), min_samples, float(max_gap)
         self.max_jump = float(max_jump)
         self._held: list[tuple[str, float, float]] = []  # samples far ahead of the stream, not yet believed
@@ -139,11 +145,8 @@ class SampleWindows:
         ModelError
             A length or step that is not a positive number, or a step longer than the window.
         """
-        for name, value in (('length', length), ('step', step)):
-            if not (isinstance(value, (int, float)) and value > 0 and math.isfinite(value)):
-                raise ModelError(f'window {name} must be a positive number of seconds, got {value!r}')
-        if step > length:
-            raise ModelError(f'window step ({step} s) longer than the window ({length} s) would skip data')
+        _check_seconds(length=length, step=step)
+        _check_step(length, step)
         follows = self.max_jump == self.length  # the default: a jump is "far" beyond one window
         self._new_epoch('window resized')
         self.length, self.step = float(length), float(step)

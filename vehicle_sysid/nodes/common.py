@@ -165,18 +165,19 @@ def run_node(factory: Callable[..., Node], args: list[str] | None = None) -> int
         # after Ctrl-C the context is gone, and a node's logger would still try /rosout
         # ("Failed to publish log message to rosout"): destroy the node first, then let it
         # log its closing account to the console only
-        destroyed = node is not None and not rclpy.ok()
-        if destroyed:
-            executor.shutdown(timeout_sec=1.0)
-            node.destroy_node()
-        if node is not None:
-            close = getattr(node, 'close', None)
-            if close is not None:
-                close()
-        if not destroyed:
+        def take_down() -> None:
             executor.shutdown(timeout_sec=1.0)
             if node is not None:
                 node.destroy_node()
+
+        context_gone = not rclpy.ok()
+        if context_gone:
+            take_down()
+        close = getattr(node, 'close', None)
+        if close is not None:
+            close()
+        if not context_gone:
+            take_down()
         if rclpy.ok():
             rclpy.shutdown()
     return getattr(node, 'exit_code', code) if code == 0 else code
