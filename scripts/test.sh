@@ -5,7 +5,10 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 python3.11 -m venv .venv
 .venv/bin/python -m pip install --quiet --disable-pip-version-check -r requirements-test.txt
-.venv/bin/python -m pip install --quiet --disable-pip-version-check --no-deps -e .
+# --use-pep517: with the `wheel` package in the venv (the ros2cli kit brings it) pip would
+# otherwise fall back to `setup.py develop`, which puts vehicle-sysid under lib/vehicle_sysid
+# (setup.cfg's ament layout), not on PATH
+.venv/bin/python -m pip install --quiet --disable-pip-version-check --use-pep517 --no-deps -e .
 bash scripts/setup_ros.sh
 . scripts/ros_env.sh
 export VEHICLE_SYSID_REQUIRE_ROS=1  # the node tests fail, not skip, if ROS is missing here
