@@ -288,9 +288,53 @@ def test_a_candidate_must_pass_alpha_over_the_number_of_candidates():
     assert best is None and significant == []
     best, significant = _best_significant(ctx, state, seven + [_candidate('real', 0.005, 50.0)])
     assert best.name == 'real' and [c.name for c in significant] == ['real']
-    # significant but not supported by BIC (a higher BIC than the current model's): not taken
-    best, _ = _best_significant(ctx, state, seven + [_candidate('costly', 1e-6, 120.0)])
-    assert best is None
+
+
+def test_the_likelihood_ratio_test_decides_even_where_bic_would_refuse():
+    # BIC's ln N per parameter refused four-parameter effects found at p < 1e-4 in long logs
+    ctx = SimpleNamespace(alpha=0.05, duration=30.0, options={'max_step': 0.05})
+    state = SimpleNamespace(summary=_summary(0.0, 0.0, bic=100.0))
+    best, _ = _best_significant(ctx, state, [_candidate(f'e{k}', 0.5, 90.0) for k in range(6)] + [_candidate('costly', 1e-6, 120.0)])
+    assert best is not None and best.name == 'costly'
+
+
+def _timing(name: str, value: float) -> Candidate:
+    parameter = {'actuator_lag': 'tau_servo', 'actuator_delay': 'delay'}[name]
+    return Candidate(name, (parameter,), 0.0, 50.0, 1e-10, 1.0, 0.0, 1, fit=_Fit(**{parameter: value}))
+
+
+@pytest.mark.parametrize('row_interval, alias', [(0.1, True), (0.02, False)])
+def test_a_lag_and_a_delay_shorter_than_the_rows_interval_are_aliases(row_interval, alias):
+    from vehicle_sysid.core.diagnosis import _below_resolution
+
+    ctx = SimpleNamespace(records=[SimpleNamespace(time=np.arange(0.0, 10.0, row_interval))])
+    lag, delay = _timing('actuator_lag', 0.034), _timing('actuator_delay', 0.036)
+    assert _below_resolution(ctx, lag, delay) is alias
+    assert _below_resolution(ctx, delay, lag) is alias
+    assert not _below_resolution(ctx, lag, _candidate('elevator_bias', 1e-10, 0.0))
+
+
+def test_an_effect_a_later_one_makes_superfluous_is_dropped_by_backward_elimination():
+    from vehicle_sysid.core.diagnosis import _Context, _eliminate, _estimator_options, _Selection
+    from vehicle_sysid.core.effects import make_effect
+    from vehicle_sysid.core.estimation import OutputErrorEstimator
+
+    records = split_record(_log_with('elevator_bias'), 5.0)
+    options = _estimator_options({**OPTIONS, 'intervals': 'none'}, records)
+    # chosen in this order by a forward selection: the buoyancy offset first, then the bias the truth has
+    model = PitchPlaneModel(effects=[make_effect('buoyancy_offset'), make_effect('elevator_bias')])
+    fit = OutputErrorEstimator(model, **{**options, 'free': [*OPTIONS['free'], 'delta_WB', 'elevator_bias']}).fit(
+        records, dict(SEED_TRUE))
+    ctx = _Context(records, PitchPlaneModel(), options, list(EFFECT_LIBRARY), dict(SEED_TRUE), 0.05, 3, 20, 5, 100, None)
+    summary = ctx.summary(fit)
+    state = _Selection(fit, summary, fit, model, summary, chosen=list(model.effects),
+                       alternatives={'buoyancy_offset': [], 'elevator_bias': []})
+    _eliminate(ctx, state)
+    assert [e.name for e in state.chosen] == ['elevator_bias']
+    assert [e.name for e in state.model.effects] == ['elevator_bias'] and 'delta_WB' not in state.current.parameter_names
+    assert list(state.alternatives) == ['elevator_bias']
+    assert state.notes[0].startswith('buoyancy_offset dropped: not significant once elevator_bias was added (p = ')
+    assert state.current.cost <= fit.cost * 1.01  # nothing lost by dropping it
 
 
 class FinOffsetCopy(ElevatorBias):

@@ -111,3 +111,21 @@ def test_scalar_twins_integrate_like_the_vectorised_hooks(name):
     slow_run = simulate_with_sensitivities(slow, p, TIMES, ELEVATOR, x0)
     np.testing.assert_allclose(fast_run.states, slow_run.states, rtol=0, atol=1e-13)
     np.testing.assert_allclose(fast_run.output_sensitivities, slow_run.output_sensitivities, rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.parametrize('hold', ['zoh', 'linear'])
+def test_a_delay_of_zero_has_the_slope_towards_positive_delays(hold):
+    # d = 0 is the default start: a derivative taken on the side of negative delays made it
+    # a false minimum, and an undeclared delay was never found from there
+    from vehicle_sysid.core.simulation import InputSignal
+
+    ts = np.arange(0.0, 1.0 + 1e-9, 0.1)
+    signal = InputSignal(ts, np.where(ts >= 0.45, 0.1, 0.0) + 0.02 * ts, hold)
+    t = ts[:-1]  # each interval's first RK4 stage: on the row itself
+    interval = np.stack([ts[:-1], ts[1:]], axis=1)
+    delay = make_effect('actuator_delay')
+    u0, du = delay.command(t, interval, signal, np.array([0.0]))
+    h = 1e-6
+    u1, _ = delay.command(t, interval, signal, np.array([h]))
+    np.testing.assert_allclose(du[:, 0], (u1 - u0) / h, rtol=1e-5, atol=1e-9)
+    assert np.any(np.abs(du[:, 0]) > 0.1)  # the step at 0.5 s does move it

@@ -5,7 +5,7 @@ import pytest
 
 from vehicle_sysid.core.coefficients import SEED_TRUE
 from vehicle_sysid.core.estimation import OutputErrorEstimator
-from vehicle_sysid.core.evidence import bic, likelihood_ratio, measurement_count, minus_two_log_likelihood
+from vehicle_sysid.core.evidence import bic, frequency_trials, likelihood_ratio, measurement_count, minus_two_log_likelihood, scanned_p_value
 from vehicle_sysid.core.model import PitchPlaneModel
 
 
@@ -45,6 +45,29 @@ def test_likelihood_ratio_is_the_drop_and_its_chi_square_tail(fits):
     assert test.p_value == pytest.approx(math.exp(-drop / 2) * (1 + drop / 2), rel=1e-9)  # chi^2(4) tail
     assert likelihood_ratio(better, worse, [record], dof=4).statistic == 0.0  # a worse fit counts as no gain
     assert likelihood_ratio(better, worse, [record], dof=4).p_value == 1.0
+
+
+def test_a_searched_frequency_has_one_independent_try_per_fourier_frequency():
+    from vehicle_sysid.core.record import Record
+
+    t = np.arange(0.0, 30.0 + 1e-9, 0.01)  # commands at 100 Hz, measurements every 0.05 s
+    pitch = np.where(np.arange(t.size) % 5 == 0, 0.0, np.nan)
+    record = Record(t, np.zeros(t.size), pitch, pitch.copy())
+    assert frequency_trials([record]) == pytest.approx(30.0 / (2 * 0.05))  # T / (2 dt) = 300
+    assert frequency_trials([record, record]) == pytest.approx(600.0)
+
+
+def test_a_scanned_p_value_is_that_of_the_largest_of_its_tries():
+    from scipy.special import chdtrc
+
+    assert scanned_p_value(12.0, 4, 1.0) == pytest.approx(float(chdtrc(4, 12.0)), rel=1e-12)
+    assert scanned_p_value(12.0, 4, 300.0) > scanned_p_value(12.0, 4, 30.0) > scanned_p_value(12.0, 4, 1.0)
+    # Monte Carlo: the largest of 50 chi-square(4) draws falls below p = 0.05 in 5 % of trials
+    rng = np.random.default_rng(12)
+    largest = rng.chisquare(4, size=(20000, 50)).max(axis=1)
+    p = np.array([scanned_p_value(x, 4, 50.0) for x in largest])
+    assert 0.045 <= np.mean(p < 0.05) <= 0.055
+    assert 0.48 <= np.mean(p < 0.5) <= 0.52
 
 
 class _Estimate:

@@ -313,6 +313,7 @@ def diagnose(
             if _rebase(ctx, state, best, len(judged)):
                 continue
             _accept(ctx, state, best, significant)
+        _eliminate(ctx, state)
         return _verdict(ctx, state)
     finally:
         if executor is not None:
@@ -454,7 +455,9 @@ def _retry_failed(ctx: _Context, state: _Selection, screened: list[Candidate], f
 
 def _finish_contenders(ctx: _Context, state: _Selection, screened: list[Candidate]) -> list[Candidate]:
     """The candidates near the best screened one refitted to convergence from where they stopped."""
-    contenders = _contenders(screened, state.summary.bic)
+    # a refused value (a servo faster than the integrator) does not set the bar: the
+    # candidates near the best acceptable one are the ones that may be chosen
+    contenders = _contenders([c for c in screened if not _degenerate(c, ctx)], state.summary.bic)
     finish = ctx.with_iterations(ctx.candidate_iterations)
     jobs = [(c, state.current, state.model, ctx.records, finish) for c in contenders]
     finished = {id(c): _result(f) for c, f in zip(contenders, ctx.submit(_finish_candidate, jobs))}
@@ -464,12 +467,18 @@ def _finish_contenders(ctx: _Context, state: _Selection, screened: list[Candidat
 def _best_significant(ctx: _Context, state: _Selection, judged: list[Candidate]) -> tuple[Candidate | None, list[Candidate]]:
     """The best candidate passing the Bonferroni test with a lower BIC and sane parameters,
     and all that pass."""
+    # the likelihood-ratio test alone decides: BIC's penalty (ln N per parameter) refused
+    # four-parameter effects that the test finds at p < 1e-4 in long logs (7 of 100 tuning
+    # cases missed that way); BIC still orders the candidates and judges aliases
     threshold = ctx.alpha / max(len(judged), 1)
-    significant = [c for c in judged if c.fit is not None and c.p_value < threshold and c.bic < state.summary.bic
-                   and not _degenerate(c, ctx)]
+    passing = [c for c in judged if c.fit is not None and c.p_value < threshold]
+    significant = [c for c in passing if not _degenerate(c, ctx)]
     if not significant:
         return None, []
-    return min(significant, key=lambda c: (c.p_value, c.bic)), significant
+    best = min(significant, key=lambda c: (c.p_value, c.bic))
+    # a servo fitted too fast for the integrator is refused, but it still says that the
+    # fins' timing is off: it stays among the aliases of a delay
+    return best, [c for c in passing if c in significant or c.name in TIMING_EFFECTS]
 
 
 def _rebase(ctx: _Context, state: _Selection, best: Candidate, n_candidates: int) -> bool:
@@ -482,7 +491,8 @@ def _rebase(ctx: _Context, state: _Selection, best: Candidate, n_candidates: int
                              ctx.candidate_iterations)
     if rebased is None or not rebased.cost < state.current.cost:
         return False
-    if likelihood_ratio(rebased, best.fit, ctx.records, len(best.parameters)).p_value < ctx.alpha / max(n_candidates, 1):
+    scanned = best.effect is not None and best.effect.scanned is not None
+    if likelihood_ratio(rebased, best.fit, ctx.records, len(best.parameters), scanned).p_value < ctx.alpha / max(n_candidates, 1):
         return False
     state.current, state.summary = rebased, ctx.summary(rebased)
     if not state.chosen:
@@ -493,11 +503,51 @@ def _rebase(ctx: _Context, state: _Selection, best: Candidate, n_candidates: int
 def _accept(ctx: _Context, state: _Selection, best: Candidate, significant: list[Candidate]) -> None:
     """Add ``best`` to the model; the significant candidates the data cannot tell from it are its alternatives."""
     state.chosen.append(best.effect)
-    state.alternatives[best.name] = [c.name for c in significant if c is not best and c.bic - best.bic < BIC_INDISTINGUISHABLE]
+    state.alternatives[best.name] = [c.name for c in significant if c is not best and (
+        _below_resolution(ctx, best, c) or (c.bic - best.bic < BIC_INDISTINGUISHABLE and not _degenerate(c, ctx)))]
     state.current, state.model = best.fit, state.model.with_effects([best.effect])
     state.summary = ctx.summary(state.current)
 
 
+
+
+def _eliminate(ctx: _Context, state: _Selection) -> None:
+    """Backward elimination once two or more effects were chosen: an effect chosen early
+    can stand in for one found later (a delay taken for part of a quadratic drag), and
+    is dropped, weakest first, when refitting without it is no worse by the round's
+    likelihood-ratio test."""
+    threshold = ctx.alpha / max(len(ctx.pool), 1)
+    while len(state.chosen) >= 2:
+        models = [ctx.base_model.with_effects([x for x in state.chosen if x is not e]) for e in state.chosen]
+        jobs = [(m, ctx.records, state.current, ctx.options, ctx.candidate_iterations) for m in models]
+        tests = []
+        for e, m, outcome in zip(state.chosen, models, ctx.submit(_refit_reduced, jobs)):
+            fit = _result(outcome)
+            if isinstance(fit, FitResult):
+                test = likelihood_ratio(fit, state.current, ctx.records, len(e.parameter_names), e.scanned is not None)
+                tests.append((test.p_value, e, m, fit))
+        if not tests:
+            return
+        p_value, weakest, model, fit = max(tests, key=lambda t: t[0])
+        if p_value < threshold:
+            return
+        state.chosen.remove(weakest)
+        state.alternatives.pop(weakest.name, None)
+        state.current, state.model, state.summary = fit, model, ctx.summary(fit)
+        kept = ', '.join(e.name for e in state.chosen)
+        state.notes.append(f'{weakest.name} dropped: not significant once {kept} was added (p = {p_value:.2g})')
+
+
+def _refit_reduced(model: PitchPlaneModel, recs: Sequence[Record], current: FitResult, options: Mapping[str, object],
+                   iterations: int) -> FitResult | str:
+    """``model`` (the current one less an effect) refitted from the current fit's values, or why that failed."""
+    values = {n: v for n, v in zip(current.parameter_names, current.values) if n in model.parameter_names}
+    free = [n for n in current.free if n in model.parameter_names]
+    try:
+        return _refit_from(model, recs, model.parameter_vector(values), current.initial_states, options, free=free,
+                           max_iterations=iterations)
+    except SysidError as err:
+        return str(err)
 
 
 def _verdict(ctx: _Context, state: _Selection) -> Diagnosis:
@@ -542,6 +592,20 @@ def _absorbed(ctx: _Context, state: _Selection) -> list[Absorption]:
 
 
 # ---------------------------------------------------------------------------- steps' helpers
+#: Effects that shape the fin's response in time: below the log's row interval the
+#: product represents both only approximately (the delay as an interval average, the
+#: servo by RK4), so the likelihood difference between them there is the models'.
+TIMING_EFFECTS = {'actuator_lag': 'tau_servo', 'actuator_delay': 'delay'}
+
+
+def _below_resolution(ctx: _Context, chosen: Candidate, other: Candidate) -> bool:
+    """Are ``chosen`` and ``other`` a servo lag and a delay both fitted shorter than the log's row interval?"""
+    if {chosen.name, other.name} != set(TIMING_EFFECTS) or chosen.fit is None or other.fit is None:
+        return False
+    interval = max(float(np.median(np.diff(r.time))) for r in ctx.records if r.time.size > 1)
+    return all(abs(c.fit.value(TIMING_EFFECTS[c.name])) < interval for c in (chosen, other))
+
+
 def _degenerate(candidate: Candidate, ctx: _Context) -> bool:
     """A parameter value that makes the effect another one: a 'wave' longer than the record
     is a bias or trend; a servo much faster than the integrator step is a delay."""
@@ -665,7 +729,8 @@ def _refit_from(model: PitchPlaneModel, recs: Sequence[Record], values: np.ndarr
 
 def _judge(cand: Candidate, fit: FitResult, current: FitResult, recs: Sequence[Record]) -> None:
     """Fill in the candidate's likelihood-ratio statistic, p-value, cost and BIC from ``fit``."""
-    test = likelihood_ratio(current, fit, recs, len(cand.parameters))
+    scanned = cand.effect is not None and cand.effect.scanned is not None
+    test = likelihood_ratio(current, fit, recs, len(cand.parameters), scanned)
     cand.statistic, cand.p_value = test.statistic, test.p_value
     cand.cost, cand.bic, cand.fit, cand.message = fit.cost, bic(fit, recs), fit, fit.message
 

@@ -51,6 +51,10 @@ class Effect:
         Further starts of the effect's parameters for a diagnosis whose refit from
         ``default_parameters`` failed or did not move (e.g. other time constants of a
         servo: a valley in tau that the default start does not see).
+    scanned : str or None
+        A parameter the diagnosis searches over a range (a frequency): the likelihood
+        ratio is then the largest of many and its p-value is corrected for the search
+        (:func:`~vehicle_sysid.core.evidence.scanned_p_value`).
     """
 
     name: str = 'effect'
@@ -59,6 +63,7 @@ class Effect:
     state_names: tuple[str, ...] = ()
     description: str = ''
     starting_points: tuple[tuple[float, ...], ...] = ()
+    scanned: str | None = None
 
     # Which hooks are overridden is decided once, so the model skips the rest.
     def hooks(self) -> frozenset[str]:

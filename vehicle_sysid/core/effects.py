@@ -130,7 +130,7 @@ class ActuatorDelay(Effect):
         if signal.hold == 'linear':
             shifted = np.clip(np.asarray(t, dtype=float) - d, ts[0], ts[-1])
             u = np.interp(shifted, ts, vs)
-            i = np.clip(np.searchsorted(ts, shifted, side='right') - 1, 0, ts.size - 2)
+            i = np.clip(np.searchsorted(ts, shifted, side='left') - 1, 0, ts.size - 2)  # slope as the delay grows
             slope = (vs[i + 1] - vs[i]) / (ts[i + 1] - ts[i])
             inside = (np.asarray(t) - d > ts[0]) & (np.asarray(t) - d < ts[-1])
             return u, (-slope * inside)[:, None]
@@ -139,7 +139,11 @@ class ActuatorDelay(Effect):
 
         def held(s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
             k = np.clip(np.searchsorted(ts, s, side='right') - 1, 0, ts.size - 1)
-            return cumulative[k] + vs[k] * (s - ts[k]), vs[k]
+            # the derivative as the delay grows (s moving back): at a row the command held
+            # before it; the one after it made d = 0 a false minimum for d > 0 (a fit started
+            # there saw only the slope towards negative delays and stopped)
+            before = np.clip(np.searchsorted(ts, s, side='left') - 1, 0, ts.size - 1)
+            return cumulative[k] + vs[k] * (s - ts[k]), vs[before]
 
         a, b = interval[:, 0] - d, interval[:, 1] - d
         c_a, u_a = held(a)
@@ -204,6 +208,7 @@ class PeriodicDisturbance(Effect):
     name = 'periodic_disturbance'
     parameter_names = ('Z_wave_c', 'Z_wave_s', 'M_wave_c', 'M_wave_s', 'omega_wave')
     description = 'wave-like sinusoidal heave force and pitch moment'
+    scanned = 'omega_wave'
 
     def __init__(self, omega: float = 1.0) -> None:
         if not (omega > 0 and math.isfinite(omega)):

@@ -30,6 +30,7 @@ from .estimation import FitResult
 from .record import Record
 
 __all__ = ['minus_two_log_likelihood', 'measurement_count', 'bic', 'LikelihoodRatio', 'likelihood_ratio',
+           'frequency_trials', 'scanned_p_value',
            'WaldDifference', 'wald_difference', 'BIC_INDISTINGUISHABLE']
 
 #: BIC difference below which the evidence for one model over another is not "strong"
@@ -80,10 +81,42 @@ class LikelihoodRatio:
     p_value: float
 
 
-def likelihood_ratio(small: FitResult, big: FitResult, records: Sequence[Record], dof: int) -> LikelihoodRatio:
-    """LR of ``big`` (``dof`` more parameters) against ``small``; a worse big fit counts as 0."""
+def likelihood_ratio(small: FitResult, big: FitResult, records: Sequence[Record], dof: int,
+                     scanned: bool = False) -> LikelihoodRatio:
+    """LR of ``big`` (``dof`` more parameters) against ``small``; a worse big fit counts as 0.
+
+    ``scanned``: one of the ``dof`` parameters is a frequency searched for (see
+    :func:`scanned_p_value`).
+    """
     statistic = max(minus_two_log_likelihood(small, records) - minus_two_log_likelihood(big, records), 0.0)
+    if scanned:
+        return LikelihoodRatio(statistic, dof, scanned_p_value(statistic, dof - 1, frequency_trials(records)))
     return LikelihoodRatio(statistic, dof, float(chdtrc(dof, statistic)))
+
+
+def frequency_trials(records: Sequence[Record]) -> float:
+    """Independent frequencies in the records' band: T / (2 dt) (Fourier frequencies 2 pi k / T
+    from 0 to the measurements' Nyquist pi / dt), T the records' total length, dt their
+    median measurement interval; at least 1."""
+    total = sum(r.duration for r in records)
+    intervals = [np.diff(r.time[np.isfinite(r.measurements).any(axis=1)]) for r in records]
+    steps = np.concatenate([d for d in intervals if d.size]) if any(d.size for d in intervals) else np.zeros(0)
+    if not steps.size or not total > 0:
+        return 1.0
+    return max(1.0, total / (2 * float(np.median(steps))))
+
+
+def scanned_p_value(statistic: float, dof: int, trials: float) -> float:
+    """p-value of the largest of ``trials`` independent chi-square(``dof``) statistics.
+
+    A periodic disturbance's frequency is searched for: with its amplitudes it fits the
+    residual's largest spectral peak, and the peak of white noise over T / (2 dt)
+    frequencies is far above one chi-square(5) draw (measured on six clean 30-s logs: LR
+    11-20, where chi-square(5) has mean 5).  The frequency's own degree of freedom is the
+    search, so ``dof`` counts the amplitudes.
+    """
+    single = float(chdtrc(max(dof, 1), statistic))
+    return float(-np.expm1(trials * np.log1p(-min(single, 1.0 - 1e-16))))
 
 
 

@@ -169,17 +169,24 @@ def _truth_statistic(case: DiagnosisCase, d: Diagnosis, name: str) -> float:
     kwargs = {'omega': params['omega_wave']} if name == 'periodic_disturbance' else {}
     effect = make_effect(name, **kwargs)
     model = PitchPlaneModel(case.scenario.vehicle, effects=[effect])
-    start = model.parameter_vector({**case.scenario.coefficients, **params})
+    fitted = dict(zip(d.base.parameter_names, d.base.values))
     options = {'free': [*case.free, *effect.parameter_names], 'weights': noise_weights(d.records), 'segments': None,
                'intervals': 'none', 'input_check': False, 'horizons': None,
                'estimate_initial_state': ('chi0', 'theta0', 'q0', 'xi0')}
-    try:
-        # from the base fit's starting states of the segments (the truth's are not the segments')
-        records = [r.with_initial_state(x0) for r, x0 in zip(d.records, d.base.initial_states)]
-        fit = OutputErrorEstimator(model, **options).fit(records, start)
-    except SysidError:
+    # from the base fit's starting states of the segments (the truth's are not the segments'),
+    # with the truth's coefficients, and (where that diverges: the truth's other effect is
+    # missing) with the base fit's; the better fit counts
+    records = [r.with_initial_state(x0) for r, x0 in zip(d.records, d.base.initial_states)]
+    best = math.inf
+    for coefficients in (case.scenario.coefficients, fitted):
+        try:
+            fit = OutputErrorEstimator(model, **options).fit(records, model.parameter_vector({**coefficients, **params}))
+        except SysidError:
+            continue
+        best = min(best, minus_two_log_likelihood(fit, d.records))
+    if not math.isfinite(best):
         return float('nan')
-    return max(minus_two_log_likelihood(d.base, d.records) - minus_two_log_likelihood(fit, d.records), 0.0)
+    return max(minus_two_log_likelihood(d.base, d.records) - best, 0.0)
 
 
 def tally(outcomes: list[CaseOutcome]) -> dict[str, int]:
