@@ -76,6 +76,23 @@ def _ctrl_c(proc: subprocess.Popen, timeout: float = 30) -> str:
     return out
 
 
+def _left_in_group(pgid: int, grace: float = 5.0) -> list[str]:
+    """Command lines of processes still in process group ``pgid`` after ``grace`` seconds."""
+    deadline = time.monotonic() + grace
+    while True:
+        left = []
+        for stat in Path('/proc').glob('[0-9]*/stat'):
+            try:
+                fields = stat.read_text().rsplit(')', 1)[1].split()
+                if int(fields[2]) == pgid and fields[0] != 'Z':  # state, ppid, pgrp: a zombie is gone
+                    left.append((stat.parent / 'cmdline').read_bytes().replace(b'\0', b' ').decode(errors='replace'))
+            except (OSError, IndexError, ValueError):
+                continue  # exited while read
+        if not left or time.monotonic() > deadline:
+            return left
+        time.sleep(0.2)
+
+
 def test_ros2_pkg_lists_the_executables(ros2):
     proc = ros2('pkg', 'executables', 'vehicle_sysid')
     assert proc.returncode == 0, proc.stderr
@@ -127,6 +144,7 @@ def test_ros2_launch_shows_its_arguments_and_runs_the_closed_loop(ros2, tmp_path
     assert launch.returncode == 0, out[-3000:]
     assert not any(noise in out for noise in SHUTDOWN_NOISE), out[-3000:]
     assert out.count('process has finished cleanly') == 4, out[-3000:]  # simulator, autopilot, identifier, recorder
+    assert _left_in_group(launch.pid) == []  # the identifier's fitting process included
     assert 'actuator_lag' in out  # the simulator says what its vehicle has
     from vehicle_sysid.io.bag import iter_messages, open_log
 

@@ -23,17 +23,21 @@
    effect chosen and the effects it is compared with are judged converged.
 4. Each candidate is judged by the likelihood-ratio statistic for Gaussian errors with
    an unknown variance per output (:mod:`vehicle_sysid.core.evidence`),
-   LR ~ chi^2(k), and by BIC.  The best is *accepted* when its p-value is below
-   alpha / (number of candidates) (Bonferroni), BIC drops and its parameters are not
-   degenerate (a "wave" longer than the record is a bias; a servo faster than the
-   integrator step is a delay); a refit of the current model from the candidate's
-   values guards against crediting the effect with what was only a better optimum
-   (then the current fit is *rebased* and the round repeated without using up an
-   effect).  The other significant candidates that the data cannot tell from it --
-   converged refits whose BIC is within 6 of its own (no "strong" evidence either way)
-   -- are its ``alternatives``.
+   LR ~ chi^2(k) (for a periodic disturbance, whose frequency is searched for, the
+   largest of T / (2 dt) chi^2(4) tries), and by BIC.  The best is *accepted* when its
+   p-value is below alpha / (number of candidates) (Bonferroni; the test alone decides)
+   and its parameters are not degenerate (a "wave" longer than the record is a bias; a
+   servo faster than the integrator step is a delay); a refit of the current model from
+   the candidate's values guards against crediting the effect with what was only a
+   better optimum (then the current fit is *rebased* and the round repeated without
+   using up an effect).  The other significant candidates that the data cannot tell
+   from it -- converged refits whose BIC is within 6 of its own (no "strong" evidence
+   either way), and a servo lag and a delay both shorter than the log's row interval --
+   are its ``alternatives``.
 5. Forward selection repeats 3-4 on the augmented model while the residual is coloured,
-   until nothing is significant, or ``max_effects`` are in.  The *verdict* is ``explained``
+   until nothing is significant, or ``max_effects`` are in; then backward elimination
+   drops, weakest first, a chosen effect that is no longer significant given the others.
+   The *verdict* is ``explained``
    only when the residual is white at the end and the final fit converged; if nothing
    was significant, or the significant effects leave it coloured, it is ``unexplained``
    (the effects found significant are still listed, but no effect is named).
@@ -465,11 +469,11 @@ def _finish_contenders(ctx: _Context, state: _Selection, screened: list[Candidat
 
 
 def _best_significant(ctx: _Context, state: _Selection, judged: list[Candidate]) -> tuple[Candidate | None, list[Candidate]]:
-    """The best candidate passing the Bonferroni test with a lower BIC and sane parameters,
-    and all that pass."""
+    """The best candidate passing the Bonferroni test with sane parameters, and all that
+    pass (a refused servo lag among them: see below)."""
     # the likelihood-ratio test alone decides: BIC's penalty (ln N per parameter) refused
-    # four-parameter effects that the test finds at p < 1e-4 in long logs (7 of 100 tuning
-    # cases missed that way); BIC still orders the candidates and judges aliases
+    # four-parameter effects that the test finds at p < 1e-4 in long logs (tuning cases
+    # 136 and 162: quadratic_drag at LR 24-27, missed); BIC still orders and judges aliases
     threshold = ctx.alpha / max(len(judged), 1)
     passing = [c for c in judged if c.fit is not None and c.p_value < threshold]
     significant = [c for c in passing if not _degenerate(c, ctx)]
@@ -507,8 +511,6 @@ def _accept(ctx: _Context, state: _Selection, best: Candidate, significant: list
         _below_resolution(ctx, best, c) or (c.bic - best.bic < BIC_INDISTINGUISHABLE and not _degenerate(c, ctx)))]
     state.current, state.model = best.fit, state.model.with_effects([best.effect])
     state.summary = ctx.summary(state.current)
-
-
 
 
 def _eliminate(ctx: _Context, state: _Selection) -> None:
