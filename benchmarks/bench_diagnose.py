@@ -5,14 +5,15 @@
     python benchmarks/bench_diagnose.py --workers 2 --duration 120   # the 2-minute logs
     python benchmarks/bench_diagnose.py --false-alarms 40  # clean seeded logs: how often not 'adequate'
     python benchmarks/bench_diagnose.py --power 4          # each effect at 1, 1/2, 1/4, 1/8 of its size, seeds 1-4
-    python benchmarks/bench_diagnose.py --random 100 --first 1000 --jobs 2 --out docs/diagnosis_random.json
+    python benchmarks/bench_diagnose.py --random 100 --first 2000 --jobs 2 --out docs/diagnosis_heldout_2000.json
                                                            # randomised logs of vehicle_sysid.testing.diagnosis_cases
 
 The randomised cases (``--random``) are drawn from their seeds by
 :func:`vehicle_sysid.testing.diagnosis_cases.random_case` (two vehicles, 6-120 s, five
 excitations, 5-50 Hz, a truth integrated 2-20 times finer than the log, zero, one or two
 effects from barely visible to large, ten or six free) and scored by ``judge_case``;
-seeds 0-99 are the tuning set, 1000 on the held-out set (judged, never tuned on).
+seeds 0-199 are the tuning set; 1000-1099 was a held-out set until its cases were read one
+by one (now a second tuning set); 2000-2099 is held out (judged, never tuned on).
 Replay one: ``--random 1 --first SEED -v``.
 
 The logs are the tests' (tests/core/test_diagnosis.py): a seeded closed loop with a PRBS

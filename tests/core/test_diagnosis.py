@@ -5,8 +5,8 @@ effects written afresh, RK4 at 0.005 s against the product's 0.05 s, its own LQR
 autopilot): 30 s of PRBS on the elevator, a depth change at 1 s, noise 5e-4 rad and
 5e-3 m.  Seeds 200-299 and 400-499 are used here and nowhere else (the screening
 settings were tuned on the package's own logs at seed 3 and on the randomised cases
-0-59; the held-out cases are 1000-1099).  Only the user-effect tests fly the package's
-own model, because the truth does not know a user's effect.
+0-199 and 1000-1099; the held-out cases are 2000-2099).  Only the user-effect tests fly
+the package's own model, because the truth does not know a user's effect.
 
 The added-mass group is held at its known value (the user's strip-theory numbers, as a
 user would): with all ten coefficients free, a constant force (elevator_bias,
