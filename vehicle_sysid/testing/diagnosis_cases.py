@@ -11,8 +11,9 @@ user frees (all ten, or the added-mass group given at its true value), started u
 :func:`judge_case` runs the diagnosis as ``vehicle-sysid diagnose`` does and scores it:
 
 * an effect is *visible* when refitting the base model with the truth's effect added
-  (started at the truth) lowers -2 log L significantly: p < alpha / (library size),
-  the same Bonferroni level the diagnosis uses;
+  (started at the truth, and at the base fit's coefficients: the better counts) lowers
+  -2 log L significantly: p < alpha / (library size), the same Bonferroni level the
+  diagnosis uses;
 * ``correct``: every visible truth effect is named, or listed as an alternative the
   data cannot tell from a named one, and every named effect is a truth effect or has
   one among its alternatives; ``wrong``: a named effect with no truth effect in it or
@@ -164,7 +165,8 @@ def _score(truth: tuple[str, ...], visible: Mapping[str, bool], d: Diagnosis, la
 
 def _truth_statistic(case: DiagnosisCase, d: Diagnosis, name: str) -> float:
     """-2 log L of the base fit minus that of the base model with the truth's effect ``name``
-    added, fitted from the truth (coefficients and effect), on the diagnosis's segments."""
+    added, fitted from the truth's effect with the truth's coefficients and with the base fit's
+    (the better of the two), on the diagnosis's segments."""
     params = dict(case.scenario.effects)[name]
     kwargs = {'omega': params['omega_wave']} if name == 'periodic_disturbance' else {}
     effect = make_effect(name, **kwargs)
