@@ -145,6 +145,12 @@ def run_node(factory: Callable[..., Node], args: list[str] | None = None) -> int
                     executor.spin_once(timeout_sec=0.05)
             except (KeyboardInterrupt, ExternalShutdownException):
                 pass  # Ctrl-C shut the context down under the spin: a normal end, not an error
+            except RuntimeError:
+                # a callback that was running when Ctrl-C shut the context down fails to
+                # publish ("publisher's context is invalid", an RCLError): the same normal
+                # end, seen 1 in 6 launches; with the context still up it is a real error
+                if rclpy.ok():
+                    raise
 
         spinner = threading.Thread(target=spin, daemon=True)
         spinner.start()
