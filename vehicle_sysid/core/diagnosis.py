@@ -482,7 +482,7 @@ def _best_significant(ctx: _Context, state: _Selection, judged: list[Candidate])
     best = min(significant, key=lambda c: (c.p_value, c.bic))
     # a servo fitted too fast for the integrator is refused, but it still says that the
     # fins' timing is off: it stays among the aliases of a delay
-    return best, [c for c in passing if c in significant or c.name in TIMING_EFFECTS]
+    return best, [c for c in passing if c.name in TIMING_EFFECTS or not _degenerate(c, ctx)]
 
 
 def _rebase(ctx: _Context, state: _Selection, best: Candidate, n_candidates: int) -> bool:
@@ -516,8 +516,8 @@ def _accept(ctx: _Context, state: _Selection, best: Candidate, significant: list
 def _eliminate(ctx: _Context, state: _Selection) -> None:
     """Backward elimination once two or more effects were chosen: an effect chosen early
     can stand in for one found later (a delay taken for part of a quadratic drag), and
-    is dropped, weakest first, when refitting without it is no worse by the round's
-    likelihood-ratio test."""
+    is dropped, weakest first, while refitting without it is no worse by the
+    likelihood-ratio test at alpha / (library size)."""
     threshold = ctx.alpha / max(len(ctx.pool), 1)
     while len(state.chosen) >= 2:
         models = [ctx.base_model.with_effects([x for x in state.chosen if x is not e]) for e in state.chosen]
@@ -542,12 +542,9 @@ def _eliminate(ctx: _Context, state: _Selection) -> None:
 
 def _refit_reduced(model: PitchPlaneModel, recs: Sequence[Record], current: FitResult, options: Mapping[str, object],
                    iterations: int) -> FitResult | str:
-    """``model`` (the current one less an effect) refitted from the current fit's values, or why that failed."""
-    values = {n: v for n, v in zip(current.parameter_names, current.values) if n in model.parameter_names}
-    free = [n for n in current.free if n in model.parameter_names]
+    """``model`` (the current one less an effect) refitted from the current fit, or why that failed."""
     try:
-        return _refit_from(model, recs, model.parameter_vector(values), current.initial_states, options, free=free,
-                           max_iterations=iterations)
+        return _refit_within(model, current, recs, options, max_iterations=iterations)
     except SysidError as err:
         return str(err)
 
@@ -729,6 +726,15 @@ def _refit_from(model: PitchPlaneModel, recs: Sequence[Record], values: np.ndarr
     return OutputErrorEstimator(model, **{**options, 'horizons': None, **overrides}).fit(started, values)
 
 
+def _refit_within(model: PitchPlaneModel, fit: FitResult, recs: Sequence[Record], options: Mapping[str, object],
+                  **overrides: object) -> FitResult:
+    """``model`` refitted from ``fit``: its values and initial states, free as in it (the
+    free parameters ``model`` has; the rest of ``fit.free`` are initial states)."""
+    values = {n: v for n, v in zip(fit.parameter_names, fit.values) if n in model.parameter_names}
+    free = [n for n in fit.free if n in model.parameter_names]
+    return _refit_from(model, recs, model.parameter_vector(values), fit.initial_states, options, free=free, **overrides)
+
+
 def _judge(cand: Candidate, fit: FitResult, current: FitResult, recs: Sequence[Record]) -> None:
     """Fill in the candidate's likelihood-ratio statistic, p-value, cost and BIC from ``fit``."""
     scanned = cand.effect is not None and cand.effect.scanned is not None
@@ -791,11 +797,8 @@ def _candidate_from(effect: Effect, round_no: int, corr: float, outcomes: Sequen
 def _finish_candidate(cand: Candidate, current: FitResult, current_model: PitchPlaneModel, recs: Sequence[Record],
                       options: Mapping[str, object]) -> Candidate:
     """Refit a screened candidate to convergence from where its screening stopped."""
-    model = current_model.with_effects([cand.effect])
     try:
-        # free as in its screening (the parameters among the fit's free names; the rest are initial states)
-        free = [n for n in cand.fit.free if n in model.parameter_names]
-        fit = _refit_from(model, recs, cand.fit.values, cand.fit.initial_states, options, free=free)
+        fit = _refit_within(current_model.with_effects([cand.effect]), cand.fit, recs, options)
     except SysidError:
         return cand  # judged where the screening stopped
     if fit.cost <= cand.cost:
