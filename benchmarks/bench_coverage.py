@@ -37,6 +37,8 @@ def _job(args: tuple[str, int]):
 
 def summarise(name: str, outcomes: list) -> dict:
     covered = [c for o in outcomes for c in o.covered.values()]
+    # an unbounded ("none": not determined) interval always covers and claims nothing
+    bounded = [c for o in outcomes for n, c in o.covered.items() if o.methods.get(n) != 'none']
     z2 = [z * z for o in outcomes for z in o.z.values() if math.isfinite(z)]
     ratios = [r for o in outcomes for r in o.width_over_crb.values() if math.isfinite(r)]
     methods: dict[str, int] = {}
@@ -46,6 +48,7 @@ def summarise(name: str, outcomes: list) -> dict:
     return {
         'case': name, 'fits': len(outcomes), 'intervals': len(covered),
         'coverage': float(np.mean(covered)) if covered else math.nan,
+        'bounded_intervals': len(bounded), 'bounded_coverage': float(np.mean(bounded)) if bounded else math.nan,
         'mean_z2': float(np.mean(z2)) if z2 else math.nan,
         'median_width_over_crb': float(np.median(ratios)) if ratios else math.nan,
         'converged': sum(o.converged for o in outcomes), 'errors': sum(bool(o.error) for o in outcomes),
@@ -62,14 +65,18 @@ def markdown(rows: list[dict], command: str) -> str:
              'Monte Carlo on logs flown on the independent truth (`vehicle_sysid/testing/`: Eq. 4 written',
              'afresh, RK4 at 0.005 s, its own LQR autopilot), fitted with `vehicle-sysid fit`\'s defaults from a',
              'start perturbed by up to +-20 %. Measured with', '', f'    {command}', '',
-             '| case | fits | intervals | coverage | mean z^2 | median width / CRB | converged | errors | fit time median / max | methods |',
-             '|---|---|---|---|---|---|---|---|---|---|']
+             '| case | fits | intervals | coverage | bounded: coverage | mean z^2 | median width / CRB | converged | errors | '
+             'fit time median / max | methods |',
+             '|---|---|---|---|---|---|---|---|---|---|---|']
     for r in rows:
         methods = ', '.join(f'{k} {v}' for k, v in sorted(r['methods'].items()))
-        lines.append(f"| {r['case']} | {r['fits']} | {r['intervals']} | {100 * r['coverage']:.1f} % | {r['mean_z2']:.2f} | "
+        lines.append(f"| {r['case']} | {r['fits']} | {r['intervals']} | {100 * r['coverage']:.1f} % | "
+                     f"{r['bounded_intervals']}: {100 * r['bounded_coverage']:.1f} % | {r['mean_z2']:.2f} | "
                      f"{r['median_width_over_crb']:.2f} | {r['converged']}/{r['fits']} | {r['errors']} | "
                      f"{r['median_fit_s']:.2f} / {r['max_fit_s']:.2f} s | {methods} |")
-    lines += ['', 'mean z^2: the mean of ((estimate - truth) / standard error)^2 over all intervals (1 when the',
+    lines += ['', 'bounded: the intervals with at least one finite end ("none", not determined, always covers and',
+              'claims nothing), and how often they cover.',
+              'mean z^2: the mean of ((estimate - truth) / standard error)^2 over all intervals (1 when the',
               'standard errors are right). Width / CRB: the interval width over 2 x 1.96 x the Cramer-Rao',
               'standard deviation of the same parametrisation at the truth with the true noise variances.',
               'Seeds of uncovered and failed fits are in `coverage.json` beside this file.', '']
@@ -98,7 +105,8 @@ def main(argv: list[str] | None = None) -> int:
             rows.append(row)
             print(json.dumps(row), f'({time.perf_counter() - t0:.0f} s)', flush=True)
     if args.out:
-        command = f'.venv/bin/python benchmarks/bench_coverage.py --fits {args.fits} --workers {args.workers}'
+        command = (f'.venv/bin/python benchmarks/bench_coverage.py --fits {args.fits} --workers {args.workers} '
+                   f'--cases {",".join(names)}')
         Path(args.out).write_text(markdown(rows, command), encoding='utf-8')
         Path(args.out).with_suffix('.json').write_text(json.dumps(rows, indent=1) + '\n', encoding='utf-8')
     return 0

@@ -4,7 +4,9 @@ import math
 
 import numpy as np
 import pytest
+from scipy.optimize import brentq
 
+from vehicle_sysid.core.errors import SimulationDiverged
 from vehicle_sysid.core.problem import Evaluation
 from vehicle_sysid.core.step_rules import LMSettings
 from vehicle_sysid.core.uncertainty import (
@@ -87,3 +89,52 @@ def test_a_confidence_level_outside_0_1_is_refused():
 
     with pytest.raises(ModelError, match='confidence level must be between 0 and 1, got 1.5'):
         z_value(1.5)
+
+
+X2 = X**2
+Y2 = 3.0 * X + 0.5 * X2 + 0.2 * RNG.standard_normal(X.size)
+
+
+def _best_quadratic(b: float) -> float:
+    """The quadratic coefficient that fits Y2 best for a given slope b (the profile's nuisance)."""
+    return float(X2 @ (Y2 - b * X) / (X2 @ X2))
+
+
+def _fragile(theta: np.ndarray, jacobian: bool) -> Evaluation:
+    """y = exp(theta0) x + theta1 x^2, which 'cannot be flown' beyond the optimum's slope
+    unless theta1 is near its best value for that slope: a simulation that diverges from
+    a poor start, not a place the data exclude."""
+    b = math.exp(theta[0])
+    if theta[0] > FRAGILE_BEYOND and abs(theta[1] - _best_quadratic(b)) > 0.03:
+        raise SimulationDiverged('diverges from this start', 0.0, 'theta1')
+    r = b * X + theta[1] * X2 - Y2
+    return Evaluation(r, np.column_stack([b * X, X2]) if jacobian else None, [])
+
+
+A = np.column_stack([X, X2])
+FRAGILE_BEYOND = math.log(float(np.linalg.lstsq(A, Y2, rcond=None)[0][0]))
+
+
+def test_a_profile_point_that_cannot_be_flown_from_its_start_does_not_end_the_interval():
+    b, c = np.linalg.lstsq(A, Y2, rcond=None)[0]
+    theta = np.array([math.log(b), c])
+    ev = _fragile(theta, True)
+    cov, _, _ = covariance(ev.residuals, ev.jacobian, np.zeros(X.size, dtype=int))
+    # without the regression of theta1 on theta0 the path from the optimum moves theta0
+    # alone and leaves the valley, as the straight path does in this problem's curved ones
+    cov = np.diag(np.diag(cov))
+    dof = X.size - 2
+    z, s2 = z_value(0.95), ev.cost / dof
+
+    def profile_rise(t0: float) -> float:
+        bb = math.exp(t0)
+        r = bb * X + _best_quadratic(bb) * X2 - Y2
+        return float(r @ r) - ev.cost - z**2 * s2
+
+    half = z * math.sqrt(cov[0, 0])
+    exact_high = brentq(profile_rise, theta[0], theta[0] + 10 * half)
+    iv = profile_interval(_fragile, theta, ev.cost, cov, 0, z, s2, np.full(2, -np.inf), np.full(2, np.inf),
+                          LMSettings(max_iterations=20), dof)
+    assert iv.method == 'profile'
+    # the end is the likelihood's (within the profile tolerance), not the first start that diverged
+    assert abs(iv.high - exact_high) < 0.03 * half, (iv.high, exact_high)

@@ -19,7 +19,7 @@ Three steps, each its own function:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Callable, Mapping, Sequence
 
 import numpy as np
@@ -27,7 +27,7 @@ from scipy.special import ndtri
 
 from .errors import ModelError, SimulationDiverged
 from .problem import Evaluation
-from .step_rules import LMSettings, levenberg_marquardt
+from .step_rules import LMSettings, StepOutcome, levenberg_marquardt
 
 __all__ = ['covariance', 'Interval', 'linearised_interval', 'check_linearity', 'profile_interval', 'determination_verdict',
            'relative_half_width', 'LINEARITY_BAND', 'PROFILE_REACH']
@@ -40,11 +40,24 @@ LINEARITY_BAND = (0.8, 1.25)
 #: a profile searched this many linearised half-widths out without reaching the level is unbounded
 PROFILE_REACH = 30.0
 #: most profile points per side
-PROFILE_POINTS = 8
+PROFILE_POINTS = 12
 #: posterior / prior standard deviation above which a coefficient "stayed at its prior"
 PRIOR_HELD = 0.8
 #: how close (relative, in sqrt of the cost rise) a profile end must be to the level
 PROFILE_TOLERANCE = 0.03
+#: most iterations of a profile point's refit continued because it ended unsettled above the interval's level
+PROFILE_ITERATIONS_MAX = 200
+#: the finer tolerance of such a continued refit; it restarts nearly undamped, since restarted at
+#: the usual damping the first step along the valley is so short that its cost change alone
+#: stops it again
+PROFILE_FINE_TOL = 0.01
+PROFILE_FINE_DAMPING = 1e-10
+#: shortest step (in linearised half-widths) by which a profile approaches a point it could not fly
+PROFILE_MIN_STEP = 0.02
+#: a profile point this many times the level (in sqrt of the cost rise) is approached in shorter
+#: steps as well: the refit jumped to another branch (ten free: from 2.1 to 6249 chi-square units
+#: in one step, while the profile at the truth, farther out, was 3.3)
+PROFILE_CLIFF = 4.0
 
 
 def covariance(r: np.ndarray, jac: np.ndarray, output_of_cell: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -175,46 +188,113 @@ def profile_interval(evaluate: Evaluate, theta: np.ndarray, cost: float, cov: np
 
 def _profile_reach(evaluate: Evaluate, theta: np.ndarray, cost: float, cov: np.ndarray, j: int, z: float, s2: float,
                    lo: np.ndarray, hi: np.ndarray, settings: LMSettings, dof: int, sign: float) -> float:
-    """Distance from theta[j] to where the profile rises by z^2 s^2 on one side (inf: never)."""
+    """Distance from theta[j] to where the profile rises by z^2 s^2 on one side (inf: never, or not followed).
+
+    The profile is followed outwards, each point's refit started from the last point's.
+    A point that cannot be had (its start diverges, or its refit stalls above the level;
+    see :func:`_profile_point`), or that lies ``PROFILE_CLIFF`` times the level above it
+    (a jump to another branch, not a continuous profile), says nothing about the data: it
+    is approached again in shorter steps from the last good point.  Treating such points
+    as "the data end here" made ten-free profile intervals 30x narrower than the
+    Cramer-Rao bound, and they missed the truth in 31 of 57 intervals.  If even a step of
+    ``PROFILE_MIN_STEP`` half-widths cannot be had, the profile is not followed further
+    and that end is unbounded.  A value beyond the coefficient's bound ends the profile
+    at the bound.
+    """
     half = z * math.sqrt(cov[j, j])
+    limit = (hi[j] - theta[j]) if sign > 0 else (theta[j] - lo[j])
     target = z  # work in sqrt(rise): nearly linear in the distance
     below, above = (0.0, 0.0), None  # (distance, sqrt rise)
-    delta, warm = half, theta
+    wall = math.inf  # nearest distance whose refit could not be flown
+    delta, warm = min(half, limit), theta
     for _ in range(PROFILE_POINTS):
-        rise, warm_next = _profile_point(evaluate, theta, warm, cov, j, sign * delta, lo, hi, settings, dof)
-        if rise is None:  # diverges or leaves the bounds: the data bound it nearer than this
-            above = (delta, math.inf)
+        rise, warm_next = _profile_point(evaluate, theta, warm, cov, j, sign * delta, lo, hi, settings, dof,
+                                         cost + target**2 * s2)
+        root = math.inf if rise is None else math.sqrt(max((rise - cost) / s2, 0.0))
+        if root > PROFILE_CLIFF * target:
+            # not flown, or a jump no continuous profile makes from the last point: the
+            # refit left the valley for another branch; approach it in shorter steps
+            if delta - below[0] <= PROFILE_MIN_STEP * half:
+                return math.inf
+            wall = min(wall, delta)
+            delta = (below[0] + delta) / 2
+            continue
+        if abs(root - target) <= PROFILE_TOLERANCE * target:
+            return delta
+        if root < target:
+            below, warm = (delta, root), warm_next
+            if delta >= limit:
+                return limit
+            if delta >= wall:
+                wall = math.inf  # flown from this nearer start after all
         else:
-            root = math.sqrt(max((rise - cost) / s2, 0.0))
-            if abs(root - target) <= PROFILE_TOLERANCE * target:
-                return delta
-            if root < target:
-                below, warm = (delta, root), warm_next
-            else:
-                above = (delta, root)
+            above = (delta, root)
         if above is None:
             if delta >= PROFILE_REACH * half:
                 return math.inf
-            # extrapolate the square root of the rise linearly, at least doubling
+            # extrapolate the square root of the rise linearly, at least doubling, but no
+            # farther than a point that could not be flown (retried from this nearer start)
             slope = below[1] / below[0] if below[0] > 0 and below[1] > 0 else 0.0
-            delta = min(max(2 * delta, target / slope if slope > 0 else 2 * delta), PROFILE_REACH * half)
+            delta = min(max(2 * delta, target / slope if slope > 0 else 2 * delta), PROFILE_REACH * half, limit, wall)
         else:
             (d0, r0), (d1, r1) = below, above
-            delta = d0 + (d1 - d0) * ((target - r0) / (r1 - r0) if math.isfinite(r1) and r1 > r0 else 0.5)
+            delta = d0 + (d1 - d0) * ((target - r0) / (r1 - r0) if r1 > r0 else 0.5)
     return (below[0] + above[0]) / 2 if above is not None else math.inf
 
 
 def _profile_point(evaluate: Evaluate, theta: np.ndarray, warm: np.ndarray, cov: np.ndarray, j: int, delta: float,
-                   lo: np.ndarray, hi: np.ndarray, settings: LMSettings, dof: int) -> tuple[float | None, np.ndarray]:
-    """Cost with coordinate j held at theta[j] + delta and the rest refitted; None if it cannot be evaluated."""
+                   lo: np.ndarray, hi: np.ndarray, settings: LMSettings, dof: int,
+                   level: float) -> tuple[float | None, np.ndarray]:
+    """Cost with coordinate j held at theta[j] + delta and the rest refitted; None if it cannot be had.
+
+    The start is the last profile point's refit (``warm``), or from the optimum the
+    others' regression on coordinate j; if that diverges, the optimum with only j moved.
+    A refit that ends above ``level`` (the interval's cost level) unfinished, or with its
+    Gauss-Newton step promising to take it to the level, is continued with a finer
+    tolerance: below the level an unfinished refit already shows the profile is below it,
+    above it the refit may only be crawling along a flat valley (ten free: stopped by a
+    0.05 chi-square cost change at 4.2 units above the optimum, Gauss-Newton promising
+    5.1; continued, 0.17 in 50 iterations).  If the continued refit is still unsettled,
+    the point is treated as one that cannot be had (None).  Accepting it once the LM
+    says converged, Gauss-Newton's promise notwithstanding, bounded Table 1's two
+    profiles on both sides, but on 200 ten-free logs the bounded intervals then covered
+    47 of 57 instead of 51.
+    """
     value = theta[j] + delta
-    if not lo[j] <= value <= hi[j]:
-        return None, warm
     others = np.array([k for k in range(theta.size) if k != j], dtype=int)
-    start = _path_point(theta, cov, j, delta)
-    if warm is not theta:
-        start[others] = warm[others]  # the last profile point's refit is a better start
-    start[j] = value
+    if warm is theta:
+        starts = [_path_point(theta, cov, j, delta), theta.copy()]
+    else:
+        starts = [warm.copy()]
+    for start in starts:
+        start[j] = value
+        try:
+            if not others.size:
+                return evaluate(start, False).cost, start
+            full, out = _refit_others(evaluate, start, others, lo[others], hi[others], settings, dof)
+            if _unsettled(out, level, dof):
+                finer = replace(settings, max_iterations=PROFILE_ITERATIONS_MAX, chi2_tol=PROFILE_FINE_TOL,
+                                initial_damping=PROFILE_FINE_DAMPING)
+                full, out = _refit_others(evaluate, full, others, lo[others], hi[others], finer, dof)
+                if _unsettled(out, level, dof):
+                    return None, warm  # above the level, but not shown to stay there
+            return out.evaluation.cost, full
+        except (SimulationDiverged, ModelError):
+            continue
+    return None, warm
+
+
+def _unsettled(out: StepOutcome, level: float, dof: int) -> bool:
+    """A refit that ended above ``level`` but might not stay there: unfinished, or its
+    Gauss-Newton step still promises to take it to the level or below."""
+    cost = out.evaluation.cost
+    promised = out.gap_chi2 * cost / (dof + 1)  # gap_chi2 is in the refit's cost / dof units
+    return cost > level and (not out.converged or cost - promised <= level)
+
+
+def _refit_others(evaluate: Evaluate, start: np.ndarray, others: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                  settings: LMSettings, dof: int) -> tuple[np.ndarray, StepOutcome]:
+    """Refit the coordinates ``others`` from ``start`` (the rest held): the refitted vector and the LM outcome."""
 
     def sub(t_sub: np.ndarray, jacobian: bool) -> Evaluation:
         full = start.copy()
@@ -222,16 +302,10 @@ def _profile_point(evaluate: Evaluate, theta: np.ndarray, warm: np.ndarray, cov:
         ev = evaluate(full, jacobian)
         return Evaluation(ev.residuals, None if ev.jacobian is None else ev.jacobian[:, others], ev.trajectories)
 
-    try:
-        if not others.size:
-            return evaluate(start, False).cost, start
-        ev = sub(start[others], True)
-        out = levenberg_marquardt(sub, start[others], ev, lo[others], hi[others], settings, dof + 1, 0.0)
-    except (SimulationDiverged, ModelError):
-        return None, warm
+    out = levenberg_marquardt(sub, start[others], sub(start[others], True), lo, hi, settings, dof + 1, 0.0)
     full = start.copy()
     full[others] = out.theta
-    return out.evaluation.cost, full
+    return full, out
 
 
 def relative_half_width(interval: Interval, value: float) -> float:
