@@ -11,6 +11,7 @@ kit installed these tests must run.
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -123,10 +124,20 @@ def test_ros2_run_the_closed_loop_echo_an_estimate_and_read_a_parameter(ros2):
     changed = ros2('param', 'set', '/identifier', 'window', '3.0')
     assert changed.stdout.strip() == 'Set parameter successful', changed.stdout + changed.stderr
     assert ros2('param', 'get', '/identifier', 'window').stdout.strip() == 'Double value is: 3.0'
+    rosout = ros2.start('topic', 'echo', '/rosout', 'rcl_interfaces/msg/Log')
+    for _ in range(30):  # subscribed once the graph shows it
+        if 'Subscription count: 1' in ros2('topic', 'info', '/rosout').stdout:
+            break
+        time.sleep(1.0)
     for proc in reversed(nodes):
         out = _ctrl_c(proc)
         assert proc.returncode == 0, out[-2000:]
         assert not any(noise in out for noise in SHUTDOWN_NOISE), out[-2000:]
+    # the identifier's closing account reaches /rosout, not only its console: Ctrl-C asks
+    # the node to stop, and the context goes down after it has logged
+    log = _ctrl_c(rosout)
+    closing = [block for block in log.split('---') if 'name: identifier' in block and 'samples: {' in block]
+    assert len(closing) == 1, log[-3000:]
 
 
 def test_ros2_launch_shows_its_arguments_and_runs_the_closed_loop(ros2, tmp_path):
@@ -140,6 +151,16 @@ def test_ros2_launch_shows_its_arguments_and_runs_the_closed_loop(ros2, tmp_path
                         'depth_noise:=0.005', 'truth_effects:=[actuator_lag=tau_servo:0.15]', f'record:={bag}')
     echo = ros2('topic', 'echo', '/coefficient_estimate', 'vehicle_sysid_msgs/msg/CoefficientEstimate', '--once', timeout=120)
     assert echo.returncode == 0, echo.stderr
+    # 20 simulated seconds and more (the simulator's clock runs in real time here): the
+    # running estimate (latched) then covers a window ending past 20 s
+    deadline, reached = time.monotonic() + 90, 0
+    while reached < 20 and time.monotonic() < deadline:
+        time.sleep(2.0)
+        running = ros2('topic', 'echo', '/running_estimate', 'vehicle_sysid_msgs/msg/CoefficientEstimate', '--once',
+                       timeout=60)
+        end = re.search(r'window_end:\n\s+sec: (\d+)', running.stdout)
+        reached = int(end.group(1)) if end else 0
+    assert reached >= 20, running.stdout[-1500:]
     out = _ctrl_c(launch, timeout=60)
     assert launch.returncode == 0, out[-3000:]
     assert not any(noise in out for noise in SHUTDOWN_NOISE), out[-3000:]

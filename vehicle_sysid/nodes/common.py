@@ -18,6 +18,9 @@ from ..core.errors import SysidError
 from ..core.model import PitchPlaneModel
 from ..core.vehicle import SEED_TORPEDO, Vehicle
 
+#: time given to DDS to deliver a node's closing log lines on /rosout before the node is destroyed
+ROSOUT_GRACE_S = 0.2
+
 Check = Callable[[Any], str | None]
 
 
@@ -127,13 +130,19 @@ def run_node(factory: Callable[..., Node], args: list[str] | None = None) -> int
     """
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
 
-    rclpy.init(args=args)
+    # rclpy's own SIGINT handler shuts the context down at once, so a node's closing
+    # account could only reach the console; here Ctrl-C and SIGTERM (ros2 launch) only ask
+    # the node to stop, and the context goes down after close() has logged to /rosout
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node = None
     code = 0
     # one thread is enough: fits run elsewhere, and rclpy's multi-threaded executor costs a core
     executor = SingleThreadedExecutor()
     stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
     spinner = None
     try:
         node = factory()
@@ -144,17 +153,17 @@ def run_node(factory: Callable[..., Node], args: list[str] | None = None) -> int
                 while not stop.is_set() and rclpy.ok():
                     executor.spin_once(timeout_sec=0.05)
             except (KeyboardInterrupt, ExternalShutdownException):
-                pass  # Ctrl-C shut the context down under the spin: a normal end, not an error
+                pass  # the context was shut down under the spin: a normal end, not an error
             except RuntimeError:
-                # a callback that was running when Ctrl-C shut the context down fails to
-                # publish ("publisher's context is invalid", an RCLError): the same normal
-                # end, seen 1 in 6 launches; with the context still up it is a real error
+                # a callback still running when the context went down fails to publish
+                # ("publisher's context is invalid", an RCLError): the same normal end;
+                # with the context still up it is a real error
                 if rclpy.ok():
                     raise
 
         spinner = threading.Thread(target=spin, daemon=True)
         spinner.start()
-        while rclpy.ok() and spinner.is_alive() and not getattr(node, 'finished', False):
+        while not stop.is_set() and rclpy.ok() and spinner.is_alive() and not getattr(node, 'finished', False):
             time.sleep(0.05)
     except SysidError as err:
         print(f'ERROR: {err}', file=sys.stderr, flush=True)
@@ -163,14 +172,14 @@ def run_node(factory: Callable[..., Node], args: list[str] | None = None) -> int
         pass
     finally:
         # a second Ctrl-C (or the launcher's SIGINT after the terminal's) must not cut the
-        # shutdown short with a KeyboardInterrupt traceback: the first one already asked for it
+        # shutdown short: the first one already asked for it
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         stop.set()
         if spinner is not None:
             spinner.join(timeout=5.0)  # a C++ abort awaits a process that exits mid-spin
-        # after Ctrl-C the context is gone, and a node's logger would still try /rosout
-        # ("Failed to publish log message to rosout"): destroy the node first, then let it
-        # log its closing account to the console only
+        # with the context up, close() logs its account to /rosout as well; if something
+        # else shut the context down, the node is destroyed first so that its logger does
+        # not try /rosout ("Failed to publish log message to rosout")
         def take_down() -> None:
             executor.shutdown(timeout_sec=1.0)
             if node is not None:
@@ -183,6 +192,7 @@ def run_node(factory: Callable[..., Node], args: list[str] | None = None) -> int
         if close is not None:
             close()
         if not context_gone:
+            time.sleep(ROSOUT_GRACE_S)  # let DDS deliver the closing lines before the node goes
             take_down()
         if rclpy.ok():
             rclpy.shutdown()
