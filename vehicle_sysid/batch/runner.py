@@ -68,8 +68,16 @@ def _client(workers: int, scheduler: str | None):
 
     # worker processes of one thread each; BLAS stays single-threaded in them (vehicle_sysid/__init__).
     # Dask's statistical profiler samples the task thread's stack every 10 ms: measured, it made
-    # each fit ~10 % slower (a 30-s log: median 136 ms in a worker, 123 ms without, 93 ms in this process)
-    with dask.config.set({'distributed.worker.profile.enabled': False}):
+    # each fit ~10 % slower (a 30-s log: median 136 ms in a worker, 123 ms without, 93 ms in this process).
+    # Dask also starts its workers with MALLOC_TRIM_THRESHOLD_=65536, which turns off glibc's
+    # dynamic mmap threshold: every array above 128 kB (a fit's RK4 stages) is then mmap'ed and
+    # page-faulted afresh; measured, a 30-s fit took 186 ms instead of 131 ms in the same process.
+    # The event loop's 20-ms tick and the 0.5-s system monitor (dashboard figures, off here) cost
+    # another ~8 % (147 ms against 137 ms at a 1-s tick; the fit in this process: 134 ms)
+    with dask.config.set({'distributed.worker.profile.enabled': False,
+                          'distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_': None,
+                          'distributed.admin.tick.interval': '1s', 'distributed.admin.system-monitor.interval': '10s',
+                          'distributed.worker.memory.monitor-interval': '1s'}):
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
                                silence_logs=40)
     return Client(cluster), cluster
