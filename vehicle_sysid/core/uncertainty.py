@@ -11,7 +11,8 @@ Three steps, each its own function:
 3. :func:`profile_interval`: where the check fails, the profile likelihood: the
    coefficient is held at trial values, everything else refitted, and the interval end
    is where the cost has risen by ``z^2`` residual variances (likelihood ratio).  An end
-   that no value within ``PROFILE_REACH`` linearised half-widths reaches is unbounded.
+   that no value within ``PROFILE_REACH`` linearised half-widths reaches, or that the
+   profile cannot be followed to (see :func:`_profile_reach`), is unbounded.
 
 :func:`determination_verdict` turns the intervals into one line a user can act on.
 """
@@ -39,7 +40,7 @@ Evaluate = Callable[[np.ndarray, bool], Evaluation]
 LINEARITY_BAND = (0.8, 1.25)
 #: a profile searched this many linearised half-widths out without reaching the level is unbounded
 PROFILE_REACH = 30.0
-#: most profile points per side
+#: most profile points per side (approaching a point that could not be had in shorter steps uses them too)
 PROFILE_POINTS = 12
 #: posterior / prior standard deviation above which a coefficient "stayed at its prior"
 PRIOR_HELD = 0.8
@@ -205,7 +206,7 @@ def _profile_reach(evaluate: Evaluate, theta: np.ndarray, cost: float, cov: np.n
     limit = (hi[j] - theta[j]) if sign > 0 else (theta[j] - lo[j])
     target = z  # work in sqrt(rise): nearly linear in the distance
     below, above = (0.0, 0.0), None  # (distance, sqrt rise)
-    wall = math.inf  # nearest distance whose refit could not be flown
+    wall = math.inf  # nearest distance whose point could not be had
     delta, warm = min(half, limit), theta
     for _ in range(PROFILE_POINTS):
         rise, warm_next = _profile_point(evaluate, theta, warm, cov, j, sign * delta, lo, hi, settings, dof,
