@@ -17,4 +17,5 @@ export VEHICLE_SYSID_REQUIRE_ROS=1  # the node tests fail, not skip, if ROS is m
 if [ -x .venv/bin/ros2 ]; then export VEHICLE_SYSID_REQUIRE_ROS2CLI=1; fi
 # the linter first (ruff.toml: pyflakes, pycodestyle, import order): a finding fails the run
 .venv/bin/ruff check vehicle_sysid tests benchmarks fuzz launch
-.venv/bin/python -m pytest -q tests "$@"
+# -rfER: the summary names failed, errored and rerun tests (the node tests get one retry)
+.venv/bin/python -m pytest -q -rfER tests "$@"

@@ -35,9 +35,11 @@ def test_fit_writes_the_documented_json_and_a_plot(log_csv, tmp_path):
         if entry['interval_method'] == 'none':  # not determined: unbounded, written as null
             assert low is None and high is None
         else:
-            assert entry['interval_method'] in ('linearised', 'profile') and low < entry['value'] < high
+            # a profile end the data do not reach is unbounded (null) too, but not both
+            assert entry['interval_method'] in ('linearised', 'profile') and (low, high) != (None, None)
+            assert (low is None or low < entry['value']) and (high is None or entry['value'] < high)
             bounded += 1
-    assert bounded >= 2  # Table 1 determines at least M_qdot and Z_de
+    assert bounded >= 2  # Table 1 bounds at least M_qdot and Z_de (from above)
     assert doc['level'] == 0.95 and doc['determination'].startswith(('these data determine', 'weakly', 'not at all'))
     assert 'determination:' in proc.stdout and '95 % interval' in proc.stdout
     assert doc['converged'] is True
