@@ -129,6 +129,7 @@ def test_ros2_run_the_closed_loop_echo_an_estimate_and_read_a_parameter(ros2):
         if 'Subscription count: 1' in ros2('topic', 'info', '/rosout').stdout:
             break
         time.sleep(1.0)
+    time.sleep(2.0)  # the graph shows the subscription before every publisher has matched it
     for proc in reversed(nodes):
         out = _ctrl_c(proc)
         assert proc.returncode == 0, out[-2000:]

@@ -19,7 +19,7 @@ from ..core.model import PitchPlaneModel
 from ..core.vehicle import SEED_TORPEDO, Vehicle
 
 #: time given to DDS to deliver a node's closing log lines on /rosout before the node is destroyed
-ROSOUT_GRACE_S = 0.2
+ROSOUT_GRACE_S = 0.5
 
 Check = Callable[[Any], str | None]
 
