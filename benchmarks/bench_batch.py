@@ -32,7 +32,7 @@ from pathlib import Path
 
 from vehicle_sysid.batch.inputs import find_logs
 from vehicle_sysid.batch.job import FitOptions, process_log
-from vehicle_sysid.batch.runner import run_batch
+from vehicle_sysid.batch.runner import BatchReport, run_batch
 from vehicle_sysid.batch.store import ResultStore
 from vehicle_sysid.testing import Scenario, make_log
 
@@ -47,11 +47,16 @@ def _make_logs(folder: Path, count: int, duration: float) -> list[Path]:
     return find_logs([str(folder)])
 
 
-def _batch(logs: list[Path], out: Path, workers: int) -> tuple[float, dict[str, dict]]:
+def _batch(logs: list[Path], out: Path, workers: int) -> tuple[float, ResultStore, BatchReport]:
+    """Wall time of a batch of ``logs`` into ``out``; its store and report (rows read by the caller)."""
     store = ResultStore(out)
     start = time.perf_counter()
     report = run_batch(logs, OPTIONS, store, workers=workers, quiet=True)
-    return time.perf_counter() - start, {r['log']: r for r in store.rows(report.keys)}
+    return time.perf_counter() - start, store, report
+
+
+def _table(store: ResultStore, report: BatchReport) -> dict[str, dict]:
+    return {r['log']: r for r in store.rows(report.keys)}
 
 
 def speed(count: int, duration: float, tmp: Path) -> dict:
@@ -64,9 +69,10 @@ def speed(count: int, duration: float, tmp: Path) -> dict:
         loop_s[str(p)] = time.perf_counter() - start
     t_loop = sum(loop_s.values())
     t_loop_half = sum(loop_s[str(p)] for p in half)
-    t1_half, _ = _batch(half, tmp / 'one-half', 1)
-    t1, table1 = _batch(logs, tmp / 'one', 1)
-    t2, table2 = _batch(logs, tmp / 'two', 2)
+    t1_half, _, _ = _batch(half, tmp / 'one-half', 1)
+    t1, *one = _batch(logs, tmp / 'one', 1)
+    t2, *two = _batch(logs, tmp / 'two', 2)
+    table1, table2 = _table(*one), _table(*two)
     per_log = ((t1 - t1_half) - (t_loop - t_loop_half)) / (count - len(half))
     worst = max(abs(t[log][n] - loop[log][n]) / abs(loop[log][n]) for t in (table1, table2) for log in loop for n in SIX
                 if loop[log][n] is not None)
@@ -103,10 +109,7 @@ def memory(count: int, tmp: Path) -> dict:
     before = _rss_kb()
     sampler = threading.Thread(target=sample, daemon=True)
     sampler.start()
-    store = ResultStore(tmp / 'out')
-    start = time.perf_counter()
-    report = run_batch(logs, OPTIONS, store, workers=2, quiet=True)
-    elapsed = time.perf_counter() - start
+    elapsed, store, report = _batch(logs, tmp / 'out', 2)
     stop.set()
     sampler.join()
     rows = sum(1 for _ in store.rows(report.keys))  # read after sampling: this benchmark's, not the batch's
