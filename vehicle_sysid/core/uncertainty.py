@@ -250,23 +250,42 @@ def _profile_point(evaluate: Evaluate, theta: np.ndarray, warm: np.ndarray, cov:
 
     The start is the last profile point's refit (``warm``), or from the optimum the
     others' regression on coordinate j; if that diverges, the optimum with only j moved.
-    A refit that ends above ``level`` (the interval's cost level) unfinished, or with its
-    Gauss-Newton step promising to take it to the level, is continued with a finer
-    tolerance: below the level an unfinished refit already shows the profile is below it,
-    above it the refit may only be crawling along a flat valley (ten free: stopped by a
-    0.05 chi-square cost change at 4.2 units above the optimum, Gauss-Newton promising
-    5.1; continued, 0.17 in 50 iterations).  If the continued refit is still unsettled,
-    the point is treated as one that cannot be had (None).  Accepting it once the LM
-    says converged, Gauss-Newton's promise notwithstanding, bounded Table 1's two
-    profiles on both sides, but on 200 ten-free logs the bounded intervals then covered
-    47 of 57 instead of 51.
+    A refit from the last point that ends above ``level`` (the interval's cost level), or
+    cannot be had, is tried once more from the optimum's regression path, and the lower
+    of the two is the profile's value: a profile can have two branches, and following it
+    outwards may stay on the higher one (ten free, 200 logs: 3 of the 6 bounded intervals
+    that missed the truth missed it that way).  See :func:`_refit_from` for a refit that
+    stops short.
     """
     value = theta[j] + delta
-    others = np.array([k for k in range(theta.size) if k != j], dtype=int)
+    path = _path_point(theta, cov, j, delta)
     if warm is theta:
-        starts = [_path_point(theta, cov, j, delta), theta.copy()]
-    else:
-        starts = [warm.copy()]
+        cost, full = _refit_from(evaluate, [path, theta.copy()], value, j, lo, hi, settings, dof, level)
+        return (cost, full) if full is not None else (None, warm)
+    cost, full = _refit_from(evaluate, [warm.copy()], value, j, lo, hi, settings, dof, level)
+    if cost is None or cost > level:
+        other_cost, other = _refit_from(evaluate, [path], value, j, lo, hi, settings, dof, level)
+        if other_cost is not None and (cost is None or other_cost < cost):
+            cost, full = other_cost, other
+    return (cost, full) if full is not None else (None, warm)
+
+
+def _refit_from(evaluate: Evaluate, starts: Sequence[np.ndarray], value: float, j: int, lo: np.ndarray, hi: np.ndarray,
+                settings: LMSettings, dof: int, level: float) -> tuple[float | None, np.ndarray | None]:
+    """(cost, refitted vector) with coordinate j held at ``value``, from the first start that
+    can be flown; (None, None) when none can.
+
+    A refit that ends above ``level`` unfinished, or with its Gauss-Newton step promising
+    to take it to the level, is continued with a finer tolerance: below the level an
+    unfinished refit already shows the profile is below it, above it the refit may only
+    be crawling along a flat valley (ten free: stopped by a 0.05 chi-square cost change at
+    4.2 units above the optimum, Gauss-Newton promising 5.1; continued, 0.17 in 50
+    iterations).  If the continued refit is still unsettled, the point cannot be had.
+    Accepting it once the LM says converged, Gauss-Newton's promise notwithstanding,
+    bounded Table 1's two profiles on both sides, but on 200 ten-free logs the bounded
+    intervals then covered 47 of 57 instead of 51.
+    """
+    others = np.array([k for k in range(starts[0].size) if k != j], dtype=int)
     for start in starts:
         start[j] = value
         try:
@@ -278,11 +297,11 @@ def _profile_point(evaluate: Evaluate, theta: np.ndarray, warm: np.ndarray, cov:
                                 initial_damping=PROFILE_FINE_DAMPING)
                 full, out = _refit_others(evaluate, full, others, lo[others], hi[others], finer, dof)
                 if _unsettled(out, level, dof):
-                    return None, warm  # above the level, but not shown to stay there
+                    return None, None  # above the level, but not shown to stay there
             return out.evaluation.cost, full
         except (SimulationDiverged, ModelError):
             continue
-    return None, warm
+    return None, None
 
 
 def _unsettled(out: StepOutcome, level: float, dof: int) -> bool:
