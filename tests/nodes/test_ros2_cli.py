@@ -153,8 +153,9 @@ def test_ros2_launch_shows_its_arguments_and_runs_the_closed_loop(ros2, tmp_path
     echo = ros2('topic', 'echo', '/coefficient_estimate', 'vehicle_sysid_msgs/msg/CoefficientEstimate', '--once', timeout=120)
     assert echo.returncode == 0, echo.stderr
     # 20 simulated seconds and more (the simulator's clock runs in real time here): the
-    # running estimate (latched) then covers a window ending past 20 s
-    deadline, reached = time.monotonic() + 90, 0
+    # running estimate (latched) then covers a window ending past 20 s.  Alone this takes
+    # about 30 s; with both cores busy elsewhere the fits fall behind (measured: 100 s)
+    deadline, reached = time.monotonic() + 240, 0
     while reached < 20 and time.monotonic() < deadline:
         time.sleep(2.0)
         running = ros2('topic', 'echo', '/running_estimate', 'vehicle_sysid_msgs/msg/CoefficientEstimate', '--once',
