@@ -2,8 +2,10 @@
 
 import json
 import os
+import re
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -45,6 +47,31 @@ def test_fit_writes_the_documented_json_and_a_plot(log_csv, tmp_path):
     assert doc['converged'] is True
     assert doc['fit_percent']['pitch'] > 99.0 and doc['fit_percent']['depth'] > 99.0
     assert png.stat().st_size > 20_000  # a real figure, not an empty canvas
+
+
+def _readme_fit_example() -> tuple[list[str], list[str], list[str]]:
+    """The README's example: (simulate arguments, fit arguments, the printed lines it shows)."""
+    text = (Path(__file__).parents[1] / 'README.md').read_text()
+    intro, block = text.split('then `vehicle-sysid fit run.csv', 1)
+    simulate = intro.rsplit('`vehicle-sysid simulate run.csv', 1)[1].split('`', 1)[0].split()
+    fit = block.split('`', 1)[0].split()
+    lines = [line[4:] for line in block.split('\n\n', 2)[1].splitlines() if line.startswith('    ')]
+    return simulate, fit, lines
+
+
+def test_the_readmes_fit_example_is_what_the_commands_print(tmp_path):
+    simulate, fit, shown = _readme_fit_example()
+    assert len(shown) == 5 and fit[:2] == ['--init', 'true']
+    log = tmp_path / 'run.csv'
+    assert run('simulate', str(log), *simulate).returncode == 0
+    proc = run('fit', str(log), *fit, '-q')
+    assert proc.returncode == 0, proc.stderr
+    printed = proc.stdout.splitlines()
+    for line in shown:
+        # the wall time in the cost line is the machine's
+        pattern = re.escape(line).replace(re.escape(re.search(r'\(\d+\.\d+ s\)', line).group(0)), r'\(\d+\.\d+ s\)') \
+            if line.startswith('cost ') else re.escape(line)
+        assert any(re.fullmatch(pattern, p) for p in printed), f'README line not printed: {line}\n' + proc.stdout
 
 
 def test_fit_with_fixed_coefficients(log_csv, tmp_path):
