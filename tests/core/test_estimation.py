@@ -287,3 +287,14 @@ def test_a_logged_speed_enters_the_model_and_removes_the_bias_a_varying_speed_ca
 def test_a_speed_that_is_not_positive_is_named():
     with pytest.raises(DataError, match=r'log: speed -1 m/s at row 2 \(t = 0.1 s\) is not a positive forward speed'):
         Record(np.array([0.0, 0.1]), np.zeros(2), np.zeros(2), np.zeros(2), name='log', speed=np.array([1.0, -1.0]))
+
+
+def test_the_readmes_segment_span_and_fastest_time_constant_of_the_seed_torpedo():
+    # README, "Segments": 4.85 s (the fastest unstable pole grows e^3-fold); "Coarse input": 0.1 s
+    from vehicle_sysid.core.estimation import _fastest_rate, _shooting_span
+    from vehicle_sysid.core.model import PitchPlaneModel
+
+    model = PitchPlaneModel()
+    p = model.parameter_vector(SEED_TRUE)
+    assert round(_shooting_span(model, p), 2) == 4.85
+    assert round(1 / _fastest_rate(model, p), 1) == 0.1

@@ -279,7 +279,7 @@ class OutputErrorEstimator:
         Multiple shooting: records longer than ``SHOOTING_FACTOR`` segment spans are cut
         into segments fitted jointly, each with its own estimated initial state.
         ``'auto'``: the span in which the starting model's fastest unstable pole grows
-        ``e^3``-fold (4.9 s for the seed torpedo); no cutting for a stable model.
+        ``e^3``-fold (4.85 s for the seed torpedo); no cutting for a stable model.
     intervals : {'auto', 'linearised', 'profile', 'none'}
         Confidence intervals of the coefficients: ``auto`` checks the linearised
         interval at both ends and computes the profile likelihood where it fails.
