@@ -1,6 +1,7 @@
 """Coverage of the 95 % intervals, Monte Carlo on logs from the independent truth.
 
     .venv/bin/python benchmarks/bench_coverage.py --fits 200 --workers 2 --out docs/coverage.md
+    .venv/bin/python benchmarks/bench_coverage.py --fits 200 --check docs/coverage.json   # exit 1 if a number moved
 
 Each case (``vehicle_sysid.testing.coverage.CASES``) is flown ``--fits`` times on the
 truth (RK4 at 0.005 s, ten times finer than the product's), seeds 0..N-1, and fitted
@@ -89,12 +90,21 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--workers', type=int, default=2)
     ap.add_argument('--cases', default=','.join(CASES))
     ap.add_argument('--out', default=None, help='write a markdown table here (and JSON beside it)')
+    ap.add_argument('--check', type=Path, default=None,
+                    help='a JSON of an earlier run (docs/coverage.json): exit 1 when a case it holds came out different')
     args = ap.parse_args(argv)
     names = [n for n in args.cases.split(',') if n]
     unknown = [n for n in names if n not in CASES]
     if unknown:
         print(f'ERROR: unknown case(s) {", ".join(unknown)}; choose from {", ".join(CASES)}', file=sys.stderr)
         return 1
+    recorded = None
+    if args.check is not None:
+        try:
+            recorded = json.loads(args.check.read_text(encoding='utf-8'))
+        except (OSError, ValueError) as err:
+            print(f'ERROR: --check {args.check}: {err}', file=sys.stderr)
+            return 1
     rows = []
     ctx = multiprocessing.get_context('fork')
     with ProcessPoolExecutor(args.workers, mp_context=ctx) as pool:
@@ -109,7 +119,37 @@ def main(argv: list[str] | None = None) -> int:
                    f'--cases {",".join(names)}')
         Path(args.out).write_text(markdown(rows, command), encoding='utf-8')
         Path(args.out).with_suffix('.json').write_text(json.dumps(rows, indent=1) + '\n', encoding='utf-8')
+    if recorded is not None:
+        compared, changes = compare(recorded, rows)
+        for line in changes:
+            print(f'CHANGED: {line}', file=sys.stderr)
+        if not compared:
+            print(f'ERROR: --check {args.check} holds none of these cases run with {args.fits} fits', file=sys.stderr)
+            return 1
+        print(f'checked against {args.check}: {", ".join(compared)}: ' + ('changed' if changes else 'the same'))
+        return 1 if changes else 0
     return 0
+
+
+#: how far a number may move before --check calls it changed: the fits are seeded, so a
+#: rerun on this machine repeats them; the slack covers floating point across machines
+CHECK_TOLERANCE = {'coverage': 0.005, 'bounded_coverage': 0.005, 'mean_z2': 0.01, 'median_width_over_crb': 0.01,
+                   'converged': 0, 'errors': 0, 'intervals': 0, 'bounded_intervals': 0}
+
+
+def compare(recorded: list[dict], rows: list[dict]) -> tuple[list[str], list[str]]:
+    """(cases compared, what differs) between a recorded run and this one (cases run with as many fits)."""
+    earlier = {r['case']: r for r in recorded}
+    compared, changes = [], []
+    for row in rows:
+        old = earlier.get(row['case'])
+        if old is None or old['fits'] != row['fits']:
+            continue
+        compared.append(row['case'])
+        for key, slack in CHECK_TOLERANCE.items():
+            if not abs(row[key] - old[key]) <= slack:  # NaN counts as changed
+                changes.append(f"{row['case']}: {key} {old[key]:.4g} -> {row[key]:.4g}")
+    return compared, changes
 
 
 if __name__ == '__main__':

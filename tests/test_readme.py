@@ -1,0 +1,67 @@
+"""The README's measured numbers are the recorded benchmark results in docs/, as printed.
+
+The benchmarks themselves pin the results to the code (``bench_coverage.py --check
+docs/coverage.json`` exits 1 when a case comes out different); these tests pin the
+README to those results, so neither can drift from the other unnoticed.
+"""
+
+import json
+import re
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).parents[1]
+README = (ROOT / 'README.md').read_text(encoding='utf-8')
+
+#: the README's coverage table rows and the benchmark cases behind them
+COVERAGE_ROWS = {
+    'seed torpedo, six free, 20 s doublets at 20 Hz': 'seed-6free-20Hz',
+    'seed torpedo, six free, 30 s, measured at 5 Hz': 'seed-6free-sparse-5Hz',
+    'NPS AUV II (Healey & Lienard), six free, 40 s at 10 Hz': 'nps-auv-ii-6free-10Hz',
+}
+
+
+def _docs(name: str):
+    return json.loads((ROOT / 'docs' / name).read_text(encoding='utf-8'))
+
+
+def _row(label: str) -> list[str]:
+    line = next(line for line in README.splitlines() if line.startswith(f'| {label} |'))
+    return [cell.strip() for cell in line.strip('|').split('|')][1:]
+
+
+@pytest.mark.parametrize('label, case', COVERAGE_ROWS.items())
+def test_the_coverage_table_is_the_recorded_coverage_run(label, case):
+    recorded = {r['case']: r for r in _docs('coverage.json')}[case]
+    coverage, z2, width, converged = _row(label)
+    assert coverage == f"{100 * recorded['coverage']:.1f} %"
+    assert z2 == f"{recorded['mean_z2']:.2f}"
+    assert width == f"{recorded['median_width_over_crb']:.2f}"
+    assert converged == f"{recorded['converged']}/{recorded['fits']}"
+
+
+def test_the_ten_free_row_is_the_recorded_coverage_run():
+    recorded = {r['case']: r for r in _docs('coverage.json')}['seed-10free-30s-prbs']
+    coverage, z2, _, converged = _row('seed torpedo, ten free, 30 s PRBS')
+    unbounded = 1 - recorded['bounded_intervals'] / recorded['intervals']
+    assert coverage == (f"{100 * recorded['coverage']:.2f} %, but {100 * unbounded:.0f} % of the intervals unbounded "
+                        f"(\"not determined\"); the {recorded['bounded_intervals']} bounded ones "
+                        f"{100 * recorded['bounded_coverage']:.1f} %")
+    assert z2 == f"{recorded['mean_z2']:.2f}" and converged == f"{recorded['converged']}/{recorded['fits']}"
+
+
+def test_the_status_lines_are_the_recorded_diagnosis_running_and_bound_results():
+    held_out = _docs('diagnosis_heldout_2000.json')
+    rates, counts = held_out['rates'], held_out['counts']
+    assert (f"{100 * rates['correct_of_visible']:.1f} % of those with a visible effect\n  named correctly or as an "
+            f"honest alias, {100 * rates['wrong_of_visible']:.1f} % wrongly") in README
+    clean = counts['clean'] + counts['unexplained_clean'] + counts['false_alarm']
+    assert f"but {counts['unexplained_clean']} of {clean} came out \"unexplained\"" in README
+    runs = _docs('running_montecarlo.json')
+    covered = [c for run in runs for c in run['covered'].values()]
+    assert f"{len(runs)} seeds over DDS: its intervals hold\n  the truth {100 * sum(covered) / len(covered):.1f} %" in README
+    bound = _docs('crb_running.json')['relative_crb']['ten free, no priors']
+    low, high = (100 * min(bound[n] for n in ('Z_de', 'M_de', 'M_w', 'M_q')),
+                 100 * max(bound[n] for n in ('Z_de', 'M_de', 'M_w', 'M_q')))
+    assert re.search(rf'those data is {low:.0f}-{high:.0f} % of Z_de, M_de, M_w, M_q', README)
