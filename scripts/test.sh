@@ -17,5 +17,6 @@ export VEHICLE_SYSID_REQUIRE_ROS=1  # the node tests fail, not skip, if ROS is m
 if [ -x .venv/bin/ros2 ]; then export VEHICLE_SYSID_REQUIRE_ROS2CLI=1; fi
 # the linter first (ruff.toml: pyflakes, pycodestyle, import order): a finding fails the run
 .venv/bin/ruff check vehicle_sysid tests benchmarks fuzz launch
-# -rfER: the summary names failed, errored and rerun tests (the node tests get one retry)
-.venv/bin/python -m pytest -q -rfER tests "$@"
+# -rfER: the summary names failed, errored and rerun tests (the node tests get one retry);
+# --rerun-show-tracebacks: and why a rerun test failed the first time
+.venv/bin/python -m pytest -q -rfER --rerun-show-tracebacks tests "$@"
