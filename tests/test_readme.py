@@ -52,12 +52,12 @@ def test_the_ten_free_row_is_the_recorded_coverage_run():
 
 
 def test_the_status_lines_are_the_recorded_diagnosis_running_and_bound_results():
-    held_out = _docs('diagnosis_heldout_2000.json')
-    rates, counts = held_out['rates'], held_out['counts']
-    assert (f"{100 * rates['correct_of_visible']:.1f} % of those with a visible effect\n  named correctly or as an "
-            f"honest alias, {100 * rates['wrong_of_visible']:.1f} % wrongly") in README
-    clean = counts['clean'] + counts['unexplained_clean'] + counts['false_alarm']
-    assert f"but {counts['unexplained_clean']} of {clean} came out \"unexplained\"" in README
+    sets = [_docs(f'diagnosis_heldout_{first}.json') for first in (2000, 3000)]
+    correct, wrong = (' and '.join(f"{100 * s['rates'][key]:.1f} %" for s in sets) for key in ('correct_of_visible', 'wrong_of_visible'))
+    assert f"visible effect {correct} named correctly or as an honest alias, {wrong} wrongly" in ' '.join(README.split())
+    named = ' and '.join(f"{s['counts']['false_alarm']} of {s['counts']['clean'] + s['counts']['unexplained_clean'] + s['counts']['false_alarm']}"
+                         for s in sets)
+    assert f"an effect was named on {named} clean logs" in ' '.join(README.split())
     runs = _docs('running_montecarlo.json')
     covered = [c for run in runs for c in run['covered'].values()]
     assert f"{len(runs)} seeds over DDS: its intervals hold\n  the truth {100 * sum(covered) / len(covered):.1f} %" in README
