@@ -138,3 +138,44 @@ def test_a_profile_point_that_cannot_be_flown_from_its_start_does_not_end_the_in
     assert iv.method == 'profile'
     # the end is the likelihood's (within the profile tolerance), not the first start that diverged
     assert abs(iv.high - exact_high) < 0.03 * half, (iv.high, exact_high)
+
+
+# A profile with two branches: for theta0 held away from 0, theta1 has a well at 0 (whose
+# cost rises steeply with theta0) and one at 2 (shallow); the optimum sits in the first.
+TWO_BRANCH_NOISE = np.random.default_rng(3).standard_normal(60)  # residuals nothing moves: s^2 about 1
+STEEP, SHALLOW = 2.0, 0.5
+
+
+def _two_branch(theta: np.ndarray, jacobian: bool) -> Evaluation:
+    t0, t1 = theta
+    g = STEEP + (SHALLOW - STEEP) * t1 / 2
+    r = np.concatenate([TWO_BRANCH_NOISE, [3.0 * t1 * (t1 - 2), t0 * g, t1 / math.sqrt(2)]])
+    jac = None
+    if jacobian:
+        jac = np.zeros((r.size, 2))
+        jac[-3] = [0.0, 3.0 * (2 * t1 - 2)]
+        jac[-2] = [g, t0 * (SHALLOW - STEEP) / 2]
+        jac[-1] = [0.0, 1 / math.sqrt(2)]
+    return Evaluation(r, jac, [])
+
+
+def test_a_profile_point_above_the_level_on_one_branch_is_taken_from_the_lower_branch():
+    from vehicle_sysid.core.uncertainty import _profile_point
+
+    def branch(t0: float, low: float, high: float) -> tuple[float, float]:
+        grid = np.linspace(low, high, 2001)
+        costs = [float(_two_branch(np.array([t0, t1]), False).cost) for t1 in grid]
+        return min(costs), float(grid[int(np.argmin(costs))])
+
+    cost, t1 = branch(0.0, -0.5, 1.0)
+    theta = np.array([0.0, t1])
+    level = cost + z_value(0.95) ** 2 * cost / (TWO_BRANCH_NOISE.size + 1)
+    # the last profile point's refit, at theta0 = 1, sits in the steep well ...
+    warm = np.array([1.0, branch(1.0, -0.5, 1.0)[1]])
+    steep, shallow = branch(1.5, -0.5, 1.0)[0], branch(1.5, 1.0, 2.5)[0]
+    assert steep > level > shallow  # at theta0 = 1.5 the steep well is above the level, the shallow below
+    # ... and the optimum's regression path (theta1 moving 1.5 per unit of theta0) starts in the shallow one
+    cov = np.array([[1.0, 1.5], [1.5, 2.5]])
+    value, refitted = _profile_point(_two_branch, theta, warm, cov, 0, 1.5, np.full(2, -np.inf), np.full(2, np.inf),
+                                     LMSettings(max_iterations=50), TWO_BRANCH_NOISE.size + 1, level)
+    assert value == pytest.approx(shallow, abs=1e-3) and refitted[1] > 1.0
