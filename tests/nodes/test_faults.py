@@ -131,16 +131,32 @@ def test_kill_9_of_the_recorder_leaves_all_but_the_last_half_second_readable(nod
     nodes.start('autopilot', excitation='prbs')
     nodes.start('simulator', rate_hz=50.0, wait_for_subscribers=3)
     assert _wait_for(lambda: 'recording /pitch_depth' in nodes.log(recorder), 30), nodes.log(recorder)[-2000:]
+    # from the first flushed chunk on, not from the subscription: the simulator starts once all
+    # its subscribers are there, which on a slow machine is a second or two later (CI: 82 and
+    # 114 messages in the 4 s after the recorder's "recording" line)
+    assert _wait_for(lambda: _readable(bag) >= 10, 30), nodes.log(recorder)[-2000:]
+    before = _readable(bag)
     time.sleep(4.0)
     recorder.send_signal(signal.SIGKILL)
     recorder.wait(10)
     contents = open_log(bag)  # no metadata.yaml: the directory's .mcap, cut short
     received = len(iter_messages(contents, ['/pitch_depth']))
-    # 50 Hz for about 4 s after the subscription; the last flush period (0.5 s) may be lost
-    assert received >= 50 * (4.0 - 1.0), received
+    # 50 Hz for 4 s more; the last flush period (0.5 s) may be lost
+    assert received >= before + 50 * (4.0 - 1.0), (before, received)
     assert any('cut short' in note for note in contents.notes), contents.notes
     record = read_bag_record(bag)
     assert np.isfinite(record.pitch).sum() == received
+
+
+def _readable(bag) -> int:
+    """/pitch_depth messages readable now from a recording in progress (0 before its first chunk)."""
+    from vehicle_sysid.io.bag import iter_messages, open_log
+    from vehicle_sysid.io.errors import ReaderError
+
+    try:
+        return len(iter_messages(open_log(bag), ['/pitch_depth']))
+    except ReaderError:
+        return 0
 
 
 def test_the_fitting_process_ends_when_the_identifier_is_killed(nodes):
