@@ -9,10 +9,18 @@ import vehicle_sysid  # noqa: F401  (first: it keeps BLAS single-threaded; see i
 import numpy as np
 import pytest
 
+from vehicle_sysid.core import kernel
 from vehicle_sysid.core.autopilot import DepthAutopilot, simulate_closed_loop
 from vehicle_sysid.core.coefficients import SEED_TRUE
 from vehicle_sysid.core.model import PitchPlaneModel
 from vehicle_sysid.core.table1 import table1_record
+
+
+@pytest.fixture(scope='session', autouse=True)
+def compiled_kernel() -> str:
+    """The compiled simulation for every test (compiled into numba's cache on a first run;
+    tests/core/test_kernel.py compares it with the NumPy paths)."""
+    return kernel.warm()
 
 
 @pytest.fixture(scope='session')

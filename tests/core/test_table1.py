@@ -28,8 +28,11 @@ def test_costs_at_the_start_the_fit_and_the_truth(table):
 
 
 def test_iteration_counts_of_both_step_rules(table):
-    # the paper's rule is Eq. (15) with its mu = 0.5 / 1 / (1 + lambda): any other step changes these
-    assert table.fits['paper'].iterations == 149
+    # the paper's rule is Eq. (15) with its mu = 0.5 / 1 / (1 + lambda): with mu = 1 it stops
+    # after 68-72.  Its last hundred iterations crawl on the 4-decimal data, so where it
+    # stops moves with round-off: 149 with the NumPy sensitivity pass, 147 with the
+    # compiled one (their sums differ in the 16th digit).
+    assert 144 <= table.fits['paper'].iterations <= 154
     assert table.fits['lm'].iterations == 19
     assert table.iterations_to_reach('lm', table.cost_true) == 17
 

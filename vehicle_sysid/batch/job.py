@@ -13,6 +13,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
+from ..core import kernel
 from ..core.coefficients import COEFFICIENT_NAMES, SEED_INITIAL, SEED_TRUE
 from ..core.errors import SysidError
 from ..core.estimation import OutputErrorEstimator
@@ -44,6 +45,7 @@ class FitOptions:
 def process_log(path: str, options: FitOptions) -> dict[str, Any]:
     """Fit (and with ``options.diagnose`` diagnose) one log; the log's JSON document with a ``row`` for the tables."""
     start = time.perf_counter()
+    kernel.warm()  # a worker's first log loads (or compiles, once per machine) the compiled simulation
     try:
         doc = _fit(Path(path), options)
         status = 'ok' if doc['converged'] else 'not_converged'

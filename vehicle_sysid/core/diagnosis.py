@@ -61,6 +61,7 @@ from typing import Callable, Mapping, Sequence
 import numpy as np
 from scipy.special import chdtri  # inverse chi-square survival function (scipy.stats takes 1 s to import)
 
+from . import kernel
 from .effect_base import Effect
 from .effect_directions import Absorption, absorption, periodic_frequency, residual_correlation
 from .effects import EFFECT_LIBRARY, make_effect
@@ -296,7 +297,10 @@ def diagnose(
     """
     recs = _checked_records(records)
     _check_options(alpha, max_effects, screen_iterations, candidate_iterations, workers, candidates)
-    # forked workers copy this process (effects defined in a script included)
+    # a diagnosis refits hundreds of times: the compiled simulation pays for loading it (not
+    # for compiling it: a one-shot command compiles in the background for the next run);
+    # forked workers copy it with this process (effects defined in a script included)
+    kernel.warm(compile=False)
     executor = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context('fork')) if workers > 1 else None
     pool = list(candidates) if candidates is not None else list(EFFECT_LIBRARY)
     # the records and the estimator options are filled in once the segments are settled

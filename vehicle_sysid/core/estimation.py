@@ -24,6 +24,7 @@ Non-convergence is reported in the result (``converged``, ``message``), not rais
 from __future__ import annotations
 
 import copy
+import functools
 import math
 import time as _time
 from dataclasses import dataclass, field
@@ -736,8 +737,17 @@ def _cut(recs: Sequence[Record], span: float | None) -> bool:
 
 def _poles(model: PitchPlaneModel, p: np.ndarray) -> np.ndarray | None:
     """Poles (1/s) of the model linearised about its trim at ``p``; None without a trim."""
+    poles = _poles_cached(model, np.asarray(p, dtype=float).tobytes())
+    return None if poles is None else poles.copy()
+
+
+@functools.lru_cache(maxsize=32)
+def _poles_cached(model: PitchPlaneModel, p_bytes: bytes) -> np.ndarray | None:
+    # a fit asks for the poles at its start and its result more than once (the shooting
+    # span, the input-sampling check): a trim is a nonlinear solve
     from .linear import linearise, trim
 
+    p = np.frombuffer(p_bytes, dtype=float).copy()
     try:
         a, _, _ = linearise(model, p, trim(model, p))
     except (ModelError, SimulationDiverged):

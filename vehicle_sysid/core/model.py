@@ -28,6 +28,7 @@ from typing import Iterable, Mapping, Sequence
 
 import numpy as np
 
+from . import kernel
 from .coefficients import COEFFICIENT_NAMES, EQ17_NAMES, INERTIA_NAMES, SEED_TRUE
 from .effect_base import Effect
 from .errors import ModelError
@@ -189,8 +190,9 @@ class PitchPlaneModel:
             if det == 0 or not np.isfinite(det):
                 return "M' is singular"
             mass = np.linalg.inv(n)
-        sym = (mass + mass.T) / 2
-        if not (sym[0, 0] > 0 and np.linalg.det(sym) > 0 and np.linalg.det(mass) > 0):
+        (m11, m12), (m21, m22) = mass.tolist()
+        off_diagonal = (m12 + m21) / 2  # of the symmetric part
+        if not (m11 > 0 and m11 * m22 - off_diagonal * off_diagonal > 0 and m11 * m22 - m12 * m21 > 0):
             return 'mass matrix not positive definite'
         return None
 
@@ -306,8 +308,12 @@ class ModelAtParameters:
         self._gamma = v.Gamma
         base = p[: model.n_base_parameters]
         if model.parametrisation == 'coefficients':
-            c = dict(zip(COEFFICIENT_NAMES, base))
-            n = _inverse_2x2(model.mass_matrix(c), 'coefficients (' + ', '.join(f'{k}={c[k]:.6g}' for k in INERTIA_NAMES) + ')')
+            c = dict(zip(COEFFICIENT_NAMES, base.tolist()))
+            try:
+                n = _inverse_2x2(model.mass_matrix(c), 'coefficients')
+            except ModelError:
+                # the message names the values only when needed (formatting them costs more than the rest)
+                n = _inverse_2x2(model.mass_matrix(c), 'coefficients (' + ', '.join(f'{k}={c[k]:.6g}' for k in INERTIA_NAMES) + ')')
             damping = np.array([
                 [c['Z_w'] * v.Gamma / 2, (v.m + c['Z_q'] / 2) * v.Gamma],
                 [c['M_w'] * v.Gamma / 2, (-v.m * v.xg + c['M_q'] / 2) * v.Gamma],
@@ -340,6 +346,7 @@ class ModelAtParameters:
         self._force_effects = [(e, pe, sl) for e, pe, sl, h in self._effects if 'forces' in h]
         self._command_effect = next(((e, pe, sl) for e, pe, sl, h in self._effects if 'command' in h), None)
         self._servo_effect = next(((e, pe, sl) for e, pe, sl, h in self._effects if 'servo' in h), None)
+        self._kernel_constants: tuple[float, ...] | None = None  # for derivative(), made on first use
 
     @property
     def base_dynamics_with_fin_offset(self) -> float | None:
@@ -377,12 +384,22 @@ class ModelAtParameters:
         """Sum of the effects' constant fin offsets (rad)."""
         return self._fin_offset
 
+    @property
+    def fin_offset_derivative(self) -> np.ndarray:
+        """d(sum of the constant fin offsets)/dp, (n_p,)."""
+        return self._d_fin_offset
+
     def base_constants(self) -> tuple[tuple[float, ...], tuple[float, float], tuple[float, ...]]:
         """(G row-major, g, N row-major) as floats, for the unrolled RK4 of the base model."""
         return self._g, self._gd, self._n
 
     def derivative(self, t: float, x: np.ndarray, u: float, signal: object = None, ratio: float | None = None) -> np.ndarray:
         """dx/dt (n_x,) at time ``t`` (s), state ``x``, fin command ``u`` (rad), speed ``ratio`` U(t) / U."""
+        if ratio is None and self._n_x == 4 and self._command_effect is None and self.base_dynamics_with_fin_offset is not None:
+            # the base model at one point: the kernel's scalar Eq. (4), no arrays (a trim calls this often)
+            if self._kernel_constants is None:
+                self._kernel_constants = tuple(kernel.base_constants(self).tolist())
+            return np.array(kernel.eq4(float(x[0]), float(x[1]), float(x[2]), float(u) + self._fin_offset, self._kernel_constants))
         f = self.evaluate(np.array([t]), x[None, :], np.array([u]), signal, jacobians=False,
                           ratio=None if ratio is None else np.array([ratio]))[0]
         return f[0]

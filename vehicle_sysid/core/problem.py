@@ -189,7 +189,8 @@ class OutputErrorProblem:
             self._prior_index, self._prior_mean, self._prior_root = np.zeros(0, int), np.zeros(0), np.zeros((0, 0))
         self.max_step, self.hold, self.physical_only = max_step, hold, physical_only
         self.sqrt_w = np.sqrt(np.asarray(weights, dtype=float))
-        self.masks = [np.isfinite(r.measurements) for r in self.records]
+        self._measured = [r.measurements for r in self.records]  # (N, 2) each; a property that stacks
+        self.masks = [np.isfinite(m) for m in self._measured]
         self.n_cells = int(sum(m.sum() for m in self.masks))
         if self.n_cells <= layout.size:
             msg = f'{self.n_cells} measured values for {layout.size} free parameters: need more samples than parameters'
@@ -242,8 +243,8 @@ class OutputErrorProblem:
                                        initial_sensitivities=[d if d.any() else None for _, d in full_starts])
         else:
             self._last_theta, self._last_trajectories = theta.copy(), trajs
-        residuals = np.concatenate([*[((tr.outputs - rec.measurements) * self.sqrt_w)[mask]
-                                      for rec, tr, mask in zip(self.records, trajs, self.masks)],
+        residuals = np.concatenate([*[((tr.outputs - measured) * self.sqrt_w)[mask]
+                                      for measured, tr, mask in zip(self._measured, trajs, self.masks)],
                                     self._prior_root @ (theta[self._prior_index] - self._prior_mean)])
         return Evaluation(residuals, self._jacobian(trajs) if jacobian else None, trajs)
 

@@ -12,13 +12,15 @@ O(h^4) and matches finite differences of the simulator closely.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 from typing import Sequence
 
 import numpy as np
 
-from .errors import DataError, SimulationDiverged
+from . import kernel
+from .errors import DataError, SimulationDiverged, SysidError
 from .model import PitchPlaneModel
 
 __all__ = ['InputSignal', 'Trajectory', 'simulate', 'simulate_with_sensitivities', 'with_sensitivities', 'DEFAULT_STATE_LIMITS', 'HOLDS']
@@ -118,11 +120,8 @@ def _check_inputs(model: PitchPlaneModel, times: np.ndarray, elevator: np.ndarra
     if elevator.shape != times.shape:
         msg = f'elevator has shape {elevator.shape}, times have {times.shape}'
         raise DataError(msg)
-    if not (np.all(np.isfinite(times)) and np.all(np.isfinite(elevator))):
+    if not np.all(np.isfinite(elevator)):
         msg = 'times and elevator must be finite'
-        raise DataError(msg)
-    if np.any(np.diff(times) <= 0):
-        msg = 'times must be strictly increasing'
         raise DataError(msg)
     if x0.shape != (model.n_states,):
         msg = f'initial state has shape {x0.shape}, model has {model.n_states} states'
@@ -213,18 +212,58 @@ def simulate_with_sensitivities(
                       initial_sensitivity=initial_sensitivity, speed_ratio=speed_ratio)
 
 
-def _step_grid(times: np.ndarray, steps: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per RK4 step: its size h (s), its start time (s) and the log interval (row) it lies in."""
+@dataclass(frozen=True)
+class _Grid:
+    """The RK4 grid on one set of row times, shared by every simulation on them (cached
+    by :func:`_grid`; its arrays are not to be written to).
+
+    ``steps`` (n_rows - 1,): RK4 steps per log interval; per step (n_steps,): ``rows`` the
+    interval it lies in, ``h_step`` its size (s), ``t_step`` its start (s); ``row_end``
+    (n_rows - 1,): the steps taken when each row after the first is reached;
+    ``stage_t`` (n_steps, 4): the four stage times; ``fraction`` (n_steps, 3): where the
+    step's start, middle and end lie within its interval (0-1).
+    """
+
+    steps: np.ndarray
+    rows: np.ndarray
+    h_step: np.ndarray
+    t_step: np.ndarray
+    row_end: np.ndarray
+    stage_t: np.ndarray
+    fraction: np.ndarray
+
+    def held(self, values: np.ndarray, linear: bool) -> np.ndarray:
+        """``values`` (n_rows,) held at the 3 distinct stage times (start, middle, end) of every step; (n_steps, 3)."""
+        at_start = values[self.rows]
+        if not linear:
+            return np.repeat(at_start[:, None], 3, axis=1)
+        return at_start[:, None] + (values[self.rows + 1] - at_start)[:, None] * self.fraction
+
+
+def _grid(times: np.ndarray, max_step: float) -> _Grid:
+    """The grid of ``times`` (checked finite and strictly increasing when first seen)."""
+    return _cached_grid(times.tobytes(), float(max_step))
+
+
+@functools.lru_cache(maxsize=16)
+def _cached_grid(times_bytes: bytes, max_step: float) -> _Grid:
+    times = np.frombuffer(times_bytes, dtype=float)
+    if not np.all(np.isfinite(times)):
+        msg = 'times and elevator must be finite'
+        raise DataError(msg)
+    if np.any(np.diff(times) <= 0):
+        msg = 'times must be strictly increasing'
+        raise DataError(msg)
+    steps = _grid_steps(times, max_step)
     rows = np.repeat(np.arange(steps.size), steps)
+    row_end = np.cumsum(steps)
+    k = (np.arange(rows.size) - (row_end - steps)[rows]).astype(float)  # 0, 1, ... within each interval
+    n_sub = steps[rows].astype(float)
     h_step = np.repeat(np.diff(times) / steps, steps)
-    t_step = times[rows] + h_step * _step_in_row(steps, rows)
-    return h_step, t_step, rows
-
-
-def _step_in_row(steps: np.ndarray, rows: np.ndarray) -> np.ndarray:
-    """0, 1, ... steps[i] - 1 for each log interval i, concatenated (as floats)."""
-    first = np.cumsum(steps) - steps
-    return (np.arange(rows.size) - first[rows]).astype(float)
+    t_step = times[rows] + h_step * k
+    stage_t = np.stack([t_step, t_step + h_step / 2, t_step + h_step / 2, t_step + h_step], axis=1)
+    fraction = np.stack([k / n_sub, (k + 0.5) / n_sub, (k + 1) / n_sub], axis=1)
+    return _Grid(steps, rows, h_step, t_step, row_end, stage_t, fraction)
 
 
 def _checked_ratio(speed_ratio: np.ndarray, times: np.ndarray) -> np.ndarray:
@@ -235,87 +274,36 @@ def _checked_ratio(speed_ratio: np.ndarray, times: np.ndarray) -> np.ndarray:
     return r
 
 
-def _stage_inputs(elevator: np.ndarray, steps: np.ndarray, linear: bool) -> np.ndarray:
-    """Held command at the 3 distinct RK4 stage times (start, middle, end) of every step; (n_steps, 3)."""
-    rows = np.repeat(np.arange(steps.size), steps)
-    if not linear:
-        return np.repeat(elevator[rows][:, None], 3, axis=1)
-    k = _step_in_row(steps, rows)
-    n_sub = steps[rows].astype(float)
-    u0, du = elevator[rows], (elevator[rows + 1] - elevator[rows])
-    frac = np.stack([k / n_sub, (k + 0.5) / n_sub, (k + 1) / n_sub], axis=1)
-    return u0[:, None] + du[:, None] * frac
-
-
 def _integrate_states(
-    dyn: object, times: np.ndarray, steps: np.ndarray, u_stage: np.ndarray, x0: np.ndarray,
+    dyn: object, times: np.ndarray, grid: _Grid, u_stage: np.ndarray, x0: np.ndarray,
     lim: dict[str, float], names: Sequence[str], signal: InputSignal, keep_stages: bool,
     r_stage: np.ndarray | None = None,
-) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray | None]:
     """RK4 of the state alone.  Returns states at rows, and, when asked, the stage states
-    (n_steps, 4, n_x) and stage times (n_steps, 4) the sensitivity pass re-uses; also the step sizes."""
-    n_rows, n_x = times.size, x0.size
-    n_steps = int(steps.sum())
-    h_step, t_step, _ = _step_grid(times, steps)
-    states = np.empty((n_rows, n_x))
-    states[0] = x0
-    stage_x = np.empty((n_steps, 4, n_x)) if keep_stages else None
-    stage_t = np.stack([t_step, t_step + h_step / 2, t_step + h_step / 2, t_step + h_step], axis=1) if keep_stages else None
-    row_end = np.cumsum(steps)
+    (n_steps, 4, n_x) the sensitivity pass re-uses."""
+    n_x = x0.size
+    h_step, t_step, row_end = grid.h_step, grid.t_step, grid.row_end
     fin_offset = dyn.base_dynamics_with_fin_offset
     if fin_offset is not None and n_x == 4 and r_stage is None:
-        # Unrolled scalar RK4 of Eq. (4): about 10x faster than NumPy on 4-element arrays.
-        (g0, g1, g2, g3), (d0, d1), (n0, n1, n2, n3) = dyn.base_constants()
-        if fin_offset:
-            u_stage = u_stage + fin_offset
-        v = dyn.model.vehicle
-        mzg, wb, wzg, wxg, gam = v.m * v.zg, v.W - v.B, v.W * v.zg, v.W * v.xg, v.Gamma
-        sin, cos = math.sin, math.cos
-
-        def f(c: float, th: float, q: float, u: float) -> tuple[float, float, float, float]:
-            st, ct = sin(th), cos(th)
-            h1 = mzg * q * q + wb * ct
-            h2 = -mzg * c * q - wzg * st - wxg * ct
-            return (g0 * c + g1 * q + d0 * u + n0 * h1 + n1 * h2, q,
-                    g2 * c + g3 * q + d1 * u + n2 * h1 + n3 * h2, -gam * st + c * ct)
-
-        c, th, q, xi = (float(a) for a in x0)
-        chi_lim, th_lim, q_lim = lim['chi'], lim['theta'], lim['q']
-        row_end_list = row_end.tolist()
-        stage_list: list = []
-        row = 0
-        hs, us = h_step.tolist(), u_stage.tolist()
-        for j in range(n_steps):
-            h = hs[j]
-            ua, um, ub = us[j]
-            k1 = f(c, th, q, ua)
-            x2 = (c + h / 2 * k1[0], th + h / 2 * k1[1], q + h / 2 * k1[2], xi + h / 2 * k1[3])
-            k2 = f(x2[0], x2[1], x2[2], um)
-            x3 = (c + h / 2 * k2[0], th + h / 2 * k2[1], q + h / 2 * k2[2], xi + h / 2 * k2[3])
-            k3 = f(x3[0], x3[1], x3[2], um)
-            x4 = (c + h * k3[0], th + h * k3[1], q + h * k3[2], xi + h * k3[3])
-            k4 = f(x4[0], x4[1], x4[2], ub)
-            if keep_stages:
-                stage_list.append(((c, th, q, xi), x2, x3, x4))
-            w = h / 6
-            c += w * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
-            th += w * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
-            q += w * (k1[2] + 2 * k2[2] + 2 * k3[2] + k4[2])
-            xi += w * (k1[3] + 2 * k2[3] + 2 * k3[3] + k4[3])
-            if j + 1 == row_end_list[row]:
-                row += 1
-                states[row] = (c, th, q, xi)
-                # "not <=" also catches NaN; the full check names the culprit
-                if not (abs(c) <= chi_lim and abs(th) <= th_lim and abs(q) <= q_lim and abs(xi) < math.inf):
-                    _check_limits(states[row], float(times[row]), lim, names)
-        if keep_stages:
-            stage_x = np.array(stage_list)
-        return states, stage_x, stage_t, h_step
+        # the base model's loop (core/kernel.py): compiled with numba, else plain Python
+        limits = (lim['chi'], lim['theta'], lim['q'])
+        states, stage_x, bad = kernel.rk4_states(kernel.base_constants(dyn), h_step, u_stage + fin_offset, x0,
+                                                 row_end, limits, keep_stages)
+        if bad >= 0:
+            if not np.all(np.isfinite(states[bad])):
+                msg = f'simulation diverged between {times[0]:g} s and {times[-1]:g} s: a state overflowed (not finite at {times[bad]:g} s)'
+                raise SimulationDiverged(msg, float(times[bad]), names[int(np.flatnonzero(~np.isfinite(states[bad]))[0])])
+            _check_limits(states[bad], float(times[bad]), lim, names)
+        return states, stage_x if keep_stages else None
 
     terms = dyn.scalar_effect_terms() if n_x <= 5 and r_stage is None else None
     if terms is not None:
-        return _integrate_states_scalar_effects(dyn, terms, times, steps, u_stage, x0, lim, names, keep_stages,
-                                                h_step, t_step, stage_t, row_end)
+        return _integrate_states_scalar_effects(dyn, terms, times, u_stage, x0, lim, names, keep_stages,
+                                                h_step, t_step, row_end)
+    n_steps = h_step.size
+    states = np.empty((times.size, n_x))
+    states[0] = x0
+    stage_x = np.empty((n_steps, 4, n_x)) if keep_stages else None
 
     fd = dyn.derivative
     x = np.array(x0, dtype=float)
@@ -340,14 +328,14 @@ def _integrate_states(
             row += 1
             states[row] = x
             _check_limits(x, float(times[row]), lim, names)
-    return states, stage_x, stage_t, h_step
+    return states, stage_x
 
 
 def _integrate_states_scalar_effects(
-    dyn: object, terms: tuple, times: np.ndarray, steps: np.ndarray, u_stage: np.ndarray, x0: np.ndarray,
+    dyn: object, terms: tuple, times: np.ndarray, u_stage: np.ndarray, x0: np.ndarray,
     lim: dict[str, float], names: Sequence[str], keep_stages: bool,
-    h_step: np.ndarray, t_step: np.ndarray, stage_t: np.ndarray | None, row_end: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None, np.ndarray]:
+    h_step: np.ndarray, t_step: np.ndarray, row_end: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray | None]:
     """The unrolled RK4 with effects' forces and servo in plain floats (their scalar twins).
 
     Same arithmetic as the vectorised right-hand side; a fifth component is the servo
@@ -411,7 +399,7 @@ def _integrate_states_scalar_effects(
             if not (abs(c) <= chi_lim and abs(th) <= th_lim and abs(q) <= q_lim and abs(xi) < math.inf):
                 _check_limits(states[row], float(times[row]), lim, names)
     stage_x = np.array(stage_list) if keep_stages else None
-    return states, stage_x, stage_t, h_step
+    return states, stage_x
 
 
 @dataclass
@@ -421,12 +409,10 @@ class _Path:
 
     dyn: object
     p: np.ndarray
-    steps: np.ndarray
+    grid: _Grid
     u_stage: np.ndarray
     du_stage: np.ndarray | None
     stage_x: np.ndarray
-    stage_t: np.ndarray
-    h_step: np.ndarray
     signal: InputSignal
     r_stage: np.ndarray | None = None  # U(t) / U at the 3 stage times of each step (a measured speed)
 
@@ -457,23 +443,24 @@ def _integrate(
     dyn = model.at(p)
     names = model.state_names
     _check_limits(x0, float(times[0]), lim, names)
-    steps = _grid_steps(times, max_step)
-    u_stage = _stage_inputs(elevator, steps, hold == 'linear')
+    grid = _grid(times, max_step)
+    u_stage = grid.held(elevator, hold == 'linear')
     du_stage = None
     if dyn.reshapes_command:
         # The fins' command (a delay) is known before integrating: compute it at every
         # stage once; the states then integrate like the base model's.
-        h, t0, rows = _step_grid(times, steps)
-        t3 = np.stack([t0, t0 + h / 2, t0 + h], axis=1)
-        interval = np.repeat(np.stack([times[rows], times[rows + 1]], axis=1), 3, axis=0)
+        t3 = grid.stage_t[:, [0, 1, 3]]
+        interval = np.repeat(np.stack([times[grid.rows], times[grid.rows + 1]], axis=1), 3, axis=0)
         u_flat, du_flat = dyn.fin_command(t3.ravel(), interval, signal)
         u_stage = u_flat.reshape(-1, 3)
         du_stage = du_flat.reshape(-1, 3, model.n_parameters)
     keep = sensitivities or keep_stages
     # a measured speed varies slowly: linear between rows, whatever the elevator's hold
-    r_stage = None if speed_ratio is None else _stage_inputs(_checked_ratio(speed_ratio, times), steps, True)
+    r_stage = None if speed_ratio is None else grid.held(_checked_ratio(speed_ratio, times), True)
     try:
-        states, stage_x, stage_t, h_step = _integrate_states(dyn, times, steps, u_stage, x0, lim, names, signal, keep, r_stage)
+        states, stage_x = _integrate_states(dyn, times, grid, u_stage, x0, lim, names, signal, keep, r_stage)
+    except SysidError:
+        raise  # ours (a divergence; a bad VEHICLE_SYSID_KERNEL), though a ValueError too
     except (ValueError, OverflowError) as err:
         # a state overflowed inside an RK4 step (sin(inf) is a domain error): divergence too
         msg = f'simulation diverged between {times[0]:g} s and {times[-1]:g} s: a state overflowed ({err})'
@@ -481,7 +468,7 @@ def _integrate(
     outputs = model.outputs(states, p)
     trajectory = Trajectory(times, states, outputs)
     if keep:
-        trajectory._path = _Path(dyn, np.array(p, dtype=float), steps, u_stage, du_stage, stage_x, stage_t, h_step, signal, r_stage)
+        trajectory._path = _Path(dyn, np.array(p, dtype=float), grid, u_stage, du_stage, stage_x, signal, r_stage)
     if sensitivities:
         trajectory.output_sensitivities = _output_sensitivities(model, [trajectory._path], [times.size], [initial_state_columns],
                                                                 [initial_sensitivity])[0]
@@ -541,13 +528,16 @@ def _output_sensitivities(model: PitchPlaneModel, paths: Sequence[_Path], n_rows
     The paths share the model and parameters; their steps are evaluated together, which
     for the 5-s segments of a log saves most of NumPy's per-call overhead.
     """
+    compiled = _compiled_sensitivities(model, paths, initial_state_columns, initial_sensitivities)
+    if compiled is not None:
+        return compiled
     dyn, p, signal = paths[0].dyn, paths[0].p, paths[0].signal
     # Sensitivities: the exact derivative of the RK4 map, step n: S+ = Phi_n S + Psi_n.
     # Jacobians at all 4 stages of all steps are evaluated in one vectorised call, the
     # per-step Phi, Psi composed with batched matmuls; only S+ = Phi S + Psi is sequential.
     n_x, n_p = model.n_states, model.n_parameters
-    h_step = np.concatenate([path.h_step for path in paths])
-    stage_t = np.concatenate([path.stage_t for path in paths])
+    h_step = np.concatenate([path.grid.h_step for path in paths])
+    stage_t = np.concatenate([path.grid.stage_t for path in paths])
     stage_x = np.concatenate([path.stage_x for path in paths])
     n_steps = h_step.size
     u4 = np.concatenate([path.u_stage for path in paths])[:, [0, 1, 1, 2]]
@@ -556,7 +546,7 @@ def _output_sensitivities(model: PitchPlaneModel, paths: Sequence[_Path], n_rows
         du4 = np.concatenate([path.du_stage for path in paths])[:, [0, 1, 1, 2]].reshape(-1, n_p)
     r4 = None
     if any(path.r_stage is not None for path in paths):
-        r4 = np.concatenate([path.r_stage if path.r_stage is not None else np.ones((path.h_step.size, 3))
+        r4 = np.concatenate([path.r_stage if path.r_stage is not None else np.ones((path.grid.h_step.size, 3))
                              for path in paths])[:, [0, 1, 1, 2]].ravel()
     # the evaluation does not read the signal (a reshaped command arrives as u4, du4)
     _, a, b, _ = dyn.evaluate(stage_t.ravel(), stage_x.reshape(-1, n_x), u4.ravel(), signal, du_dp=du4, ratio=r4)
@@ -576,7 +566,7 @@ def _output_sensitivities(model: PitchPlaneModel, paths: Sequence[_Path], n_rows
     psi = h / 6 * (q1 + 2 * q2 + 2 * q3 + q4)
 
     # One row per path, padded with identity maps (they leave a prefix unchanged).
-    counts = [path.h_step.size for path in paths]
+    counts = [path.grid.h_step.size for path in paths]
     longest = max(counts)
     big_p = np.broadcast_to(eye, (len(paths), longest, n_x, n_x)).copy()
     big_q = np.zeros((len(paths), longest, n_x, n_p))
@@ -597,7 +587,7 @@ def _output_sensitivities(model: PitchPlaneModel, paths: Sequence[_Path], n_rows
     _, d_offset = model.output_offset(p)
     result = []
     for k, (path, rows, columns, start) in enumerate(zip(paths, n_rows, initial_state_columns, initial_sensitivities)):
-        at_rows = np.cumsum(path.steps) - 1
+        at_rows = path.grid.row_end - 1
         n_cols = n_p + (4 if columns else 0)
         sens = np.zeros((rows, n_x, n_cols))
         sens[1:, :, :n_p] = big_q[k, at_rows]
@@ -610,4 +600,35 @@ def _output_sensitivities(model: PitchPlaneModel, paths: Sequence[_Path], n_rows
         out_sens = c @ sens
         out_sens[:, :, :n_p] += d_offset
         result.append(out_sens)
+    return result
+
+
+def _compiled_sensitivities(model: PitchPlaneModel, paths: Sequence[_Path], initial_state_columns: Sequence[bool],
+                            initial_sensitivities: Sequence[np.ndarray | None]) -> list[np.ndarray] | None:
+    """The output sensitivities of base-model paths by the compiled loop (core/kernel.py),
+    path by path; None when the model has forces or a servo, a measured speed, or numba
+    is not in use (then the NumPy pass below applies)."""
+    dyn = paths[0].dyn
+    fin_offset = dyn.base_dynamics_with_fin_offset
+    if fin_offset is None or model.n_states != 4 or any(path.r_stage is not None for path in paths):
+        return None
+    if not kernel.compiled(sum(path.grid.h_step.size for path in paths)):
+        return None
+    n_p = model.n_parameters
+    k = kernel.base_constants(dyn)
+    eq17 = model.parametrisation == 'eq17'
+    _, d_offset = model.output_offset(paths[0].p)
+    result = []
+    for path, columns, start in zip(paths, initial_state_columns, initial_sensitivities):
+        s0 = np.zeros((4, n_p + 4 if columns else n_p))
+        if start is not None:
+            s0[:, :n_p] = start
+        if columns:
+            s0[:, n_p:] = np.eye(4)
+        sens = kernel.rk4_sensitivities(k, eq17, path.stage_x, path.u_stage, fin_offset, path.du_stage,
+                                        dyn.fin_offset_derivative, path.grid.h_step, path.grid.row_end, s0,
+                                        model.vehicle.length)
+        if d_offset.any():
+            sens[:, :, :n_p] += d_offset
+        result.append(sens)
     return result

@@ -41,6 +41,7 @@ from sensor_msgs.msg import FluidPressure, Imu
 from std_msgs.msg import Float64
 from vehicle_sysid_msgs.msg import CoefficientEstimate, Diagnosis, ElevatorCommand, PitchDepth
 
+from ..core import kernel
 from ..core.coefficients import COEFFICIENT_NAMES
 from ..core.effects import EFFECT_LIBRARY
 from ..core.errors import SysidError
@@ -111,6 +112,9 @@ class IdentifierNode(Node):
             # a separate process fits, so this process's callbacks never wait for the GIL
             self.pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context('spawn'), initializer=_lower_priority,
                                             initargs=(os.getpid(),))
+            # the fitting process starts now and loads the compiled simulation (or compiles
+            # it, once per machine), so that the first window's fit does not wait for it
+            self.pool.submit(kernel.warm)
             priors = {}
             if priors_file:
                 from ..io.yaml_file import read_priors

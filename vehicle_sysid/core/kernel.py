@@ -1,0 +1,447 @@
+"""The RK4 of the base model, Eq. (4), and its forward sensitivities as compiled loops.
+
+The loops below are plain Python in the subset numba compiles.  Compiled, a 5-s segment
+with its sensitivities takes tens of microseconds instead of about a millisecond
+(``benchmarks/bench_kernel.py``).  The state loop also runs uncompiled, as ordinary
+Python (the same code, so the same arithmetic: it is the only scalar copy of Eq. 4);
+uncompiled, the sensitivities take :mod:`vehicle_sysid.core.simulation`'s vectorised
+NumPy pass.  Both cover the base model with constant fin offsets and a reshaped command
+(a delay), i.e. :meth:`ModelAtParameters.base_dynamics_with_fin_offset` is not None;
+effects that add forces or a servo state take the general paths.
+
+Which is used (``VEHICLE_SYSID_KERNEL`` in the environment, or :func:`set_backend`):
+
+``auto`` (default)
+    A process takes the compiled loops once it has integrated :data:`AUTO_STEPS` RK4
+    steps, if numba's cache of them is ready; otherwise it stays on NumPy and a
+    detached interpreter compiles them for the next process (about 15 s, once per
+    machine and version).  A small one-shot fit never loads numba (0.3 s to import, 0.3
+    s to load the cache).  :func:`warm` takes them at once: nodes, batch workers and the
+    diagnosis call it when they start.
+``numba``
+    Compiled from the first simulation (compiling then and there if need be).
+``numpy``
+    Never compiled; also what happens without numba installed.
+
+numba caches the compiled code next to this file when that is writable, else in the
+user's cache directory (or ``NUMBA_CACHE_DIR``); :func:`warm` leaves a marker in
+``$XDG_CACHE_HOME/vehicle_sysid`` (default ``~/.cache``) once it is there.
+
+Constants (``k``, 15 floats): G row-major (4), g (2), N row-major (4), then m z_G, W - B,
+W z_G, W x_G (N, N m) and Gamma (1/s), as :meth:`PitchPlaneModel.at` defines them.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import importlib.metadata
+import math
+import os
+import pathlib
+import subprocess
+import sys
+import threading
+import types
+
+import numpy as np
+
+from .errors import ModelError
+
+__all__ = ['backend', 'compiled', 'set_backend', 'warm', 'base_constants', 'eq4', 'rk4_states', 'rk4_sensitivities', 'MODES']
+
+#: The 10 coefficients' columns acting on the heave and on the pitch equation (their
+#: generalised forces: accelerations /2, Gamma chi /2, Gamma q /2, Gamma^2 delta /2).
+_Z_COLUMNS = (0, 1, 4, 5, 8)
+_M_COLUMNS = (2, 3, 6, 7, 9)
+
+
+def eq4(c: float, th: float, q: float, u: float, k) -> tuple[float, float, float, float]:
+    """d[chi, theta, q, xi]/dt of Eq. (4) at state (chi, theta, q), fin angle ``u`` (rad),
+    constants ``k`` (:func:`base_constants`)."""
+    st, ct = math.sin(th), math.cos(th)
+    h1 = k[10] * q * q + k[11] * ct
+    h2 = -k[10] * c * q - k[12] * st - k[13] * ct
+    return (k[0] * c + k[1] * q + k[4] * u + k[6] * h1 + k[7] * h2, q,
+            k[2] * c + k[3] * q + k[5] * u + k[8] * h1 + k[9] * h2, -k[14] * st + c * ct)
+
+
+def _rk4_states_loop(k, h_step, u_stage, x0, row_end, limits, keep):
+    """States at the rows (n_rows, 4), the stage states (n_steps or 0, 4, 4) and the first
+    row beyond ``limits`` (chi, theta, q) or -1.  ``u_stage`` (n_steps, 3): the fin angle
+    at each step's start, middle and end; ``row_end``: the step count at each row."""
+    n_steps = len(h_step)
+    states = np.empty((len(row_end) + 1, 4))
+    stages = _new_stage_store(n_steps if keep else 0)
+    c, th, q, xi = x0[0], x0[1], x0[2], x0[3]
+    states[0, 0], states[0, 1], states[0, 2], states[0, 3] = c, th, q, xi
+    lc, lt, lq = limits[0], limits[1], limits[2]
+    row = 0
+    for j in range(n_steps):
+        h = h_step[j]
+        hh = h / 2
+        ua, um, ub = u_stage[j][0], u_stage[j][1], u_stage[j][2]
+        a0, a1, a2, a3 = eq4(c, th, q, ua, k)
+        c2, t2, q2, x2 = c + hh * a0, th + hh * a1, q + hh * a2, xi + hh * a3
+        b0, b1, b2, b3 = eq4(c2, t2, q2, um, k)
+        c3, t3, q3, x3 = c + hh * b0, th + hh * b1, q + hh * b2, xi + hh * b3
+        e0, e1, e2, e3 = eq4(c3, t3, q3, um, k)
+        c4, t4, q4, x4 = c + h * e0, th + h * e1, q + h * e2, xi + h * e3
+        f0, f1, f2, f3 = eq4(c4, t4, q4, ub, k)
+        if keep:
+            _put_stages(stages, j, c, th, q, xi, c2, t2, q2, x2, c3, t3, q3, x3, c4, t4, q4, x4)
+        w = h / 6
+        c += w * (a0 + 2 * b0 + 2 * e0 + f0)
+        th += w * (a1 + 2 * b1 + 2 * e1 + f1)
+        q += w * (a2 + 2 * b2 + 2 * e2 + f2)
+        xi += w * (a3 + 2 * b3 + 2 * e3 + f3)
+        if j + 1 == row_end[row]:
+            row += 1
+            states[row, 0], states[row, 1], states[row, 2], states[row, 3] = c, th, q, xi
+            # "not <=" also catches NaN; the caller names the culprit
+            if not (abs(c) <= lc and abs(th) <= lt and abs(q) <= lq and abs(xi) < math.inf):
+                return states, stages, row
+    return states, stages, -1
+
+
+# Where the stage states go: a list of tuples in plain Python (the fastest there), an
+# array (n_steps, 4, 4) when compiled (the two pairs below).
+def _new_stage_store(n_steps: int) -> list:
+    return [None] * n_steps
+
+
+def _put_stages(store: list, j: int, *values: float) -> None:
+    store[j] = values
+
+
+def _new_stage_array(n_steps):
+    return np.empty((n_steps, 4, 4))
+
+
+def _put_stage_array(store, j, *values) -> None:
+    for i in range(16):
+        store[j, i // 4, i % 4] = values[i]
+
+
+def _stage_jacobians(k, eq17, x, u, ddelta, b):
+    """df/dp into ``b`` (2, >= n_p: the chi and q rows) and the eight entries of df/dx that
+    are not 0 or 1, at state ``x`` and fin angle ``u``; ``ddelta`` (n_p,) is d(fin angle)/dp.
+
+    df/dx has no xi column; its theta row is d(q) and its xi row [cos theta, -Gamma cos
+    theta - chi sin theta, 0, 0]."""
+    c, th, q = x[0], x[1], x[2]
+    st, ct = math.sin(th), math.cos(th)
+    mzg, wb, wzg, wxg, gam = k[10], k[11], k[12], k[13], k[14]
+    # d(h)/d(chi, theta, q): the restoring and Coriolis terms of Eq. (4)
+    h0t, h0q = -wb * st, 2 * mzg * q
+    h1c, h1t, h1q = -mzg * q, -wzg * ct + wxg * st, -mzg * c
+    b[:, :] = 0.0
+    fz = mzg * q * q + wb * ct
+    fm = -mzg * c * q - wzg * st - wxg * ct
+    if eq17:
+        b[0, 0], b[0, 1], b[1, 2], b[1, 3] = c, q, c, q
+        b[0, 4], b[1, 5] = u, u
+        b[0, 6], b[0, 7], b[1, 8], b[1, 9] = fz, fm, fz, fm
+    else:
+        acc1 = k[0] * c + k[1] * q + k[4] * u + k[6] * fz + k[7] * fm
+        acc2 = k[2] * c + k[3] * q + k[5] * u + k[8] * fz + k[9] * fm
+        # da/dp = N (dr/dp - dM/dp a): N's columns times each coefficient's generalised force
+        forces = (acc1 / 2, acc2 / 2, gam * c / 2, gam * q / 2, gam * gam * u / 2)
+        for i in range(5):
+            b[0, _Z_COLUMNS[i]] = k[6] * forces[i]
+            b[1, _Z_COLUMNS[i]] = k[8] * forces[i]
+            b[0, _M_COLUMNS[i]] = k[7] * forces[i]
+            b[1, _M_COLUMNS[i]] = k[9] * forces[i]
+    for i in range(ddelta.shape[0]):
+        b[0, i] += k[4] * ddelta[i]
+        b[1, i] += k[5] * ddelta[i]
+    return (k[0] + k[7] * h1c, k[6] * h0t + k[7] * h1t, k[1] + k[6] * h0q + k[7] * h1q,
+            k[2] + k[9] * h1c, k[8] * h0t + k[9] * h1t, k[3] + k[8] * h0q + k[9] * h1q,
+            ct, -gam * ct - c * st)
+
+
+#: The RK4 stages' places among a step's start, middle and end commands, and their weights.
+_STAGE_COMMAND = (0, 1, 1, 2)
+_STAGE_WEIGHT = (1.0, 2.0, 2.0, 1.0)
+
+
+def _rk4_sensitivities_loop(k, eq17, stage_x, u_stage, fin_offset, du_stage, d_fin, h_step, row_end, s0, length):
+    """d[pitch, depth] / d columns at the rows, (n_rows, 2, n_cols): the exact derivative
+    of the RK4 map of :func:`_rk4_states_loop` from ``s0`` = d x0 / d columns (4, n_cols),
+    whose first n_p columns are the parameters'.  ``u_stage`` (n_steps, 3): the command at
+    each step's start, middle and end, to which ``fin_offset`` adds; ``du_stage``
+    (n_steps, 3, n_p) its derivative, or (0, 3, n_p) when it has none beyond ``d_fin``."""
+    n_cols, n_p = s0.shape[1], d_fin.shape[0]
+    out = np.empty((len(row_end) + 1, 2, n_cols))
+    s = s0.copy()
+    for col in range(n_cols):
+        out[0, 0, col], out[0, 1, col] = s[1, col], length * s[3, col]
+    k_stage = np.zeros((4, n_cols))  # the last stage's K = dS/dt
+    k_sum = np.empty((4, n_cols))
+    b = np.empty((2, n_cols))
+    ddelta = np.empty(n_p)
+    has_du = du_stage.shape[0] > 0
+    row = 0
+    for j in range(len(h_step)):
+        h = h_step[j]
+        k_sum[:, :] = 0.0
+        for stage in range(4):
+            m = _STAGE_COMMAND[stage]
+            for i in range(n_p):
+                ddelta[i] = d_fin[i] + (du_stage[j, m, i] if has_du else 0.0)
+            a00, a01, a02, a20, a21, a22, a30, a31 = _stage_jacobians(
+                k, eq17, stage_x[j, stage], u_stage[j, m] + fin_offset, ddelta, b)
+            # the stage's S: S, S + h/2 K1, S + h/2 K2, S + h K3; then K = A S_stage + B
+            w = 0.0 if stage == 0 else (h if stage == 3 else h / 2)
+            weight = _STAGE_WEIGHT[stage]
+            for col in range(n_cols):
+                s0c = s[0, col] + w * k_stage[0, col]
+                s1c = s[1, col] + w * k_stage[1, col]
+                s2c = s[2, col] + w * k_stage[2, col]
+                k0 = a00 * s0c + a01 * s1c + a02 * s2c + b[0, col]
+                k2 = a20 * s0c + a21 * s1c + a22 * s2c + b[1, col]
+                k3 = a30 * s0c + a31 * s1c
+                k_stage[0, col], k_stage[1, col], k_stage[2, col], k_stage[3, col] = k0, s2c, k2, k3
+                k_sum[0, col] += weight * k0
+                k_sum[1, col] += weight * s2c
+                k_sum[2, col] += weight * k2
+                k_sum[3, col] += weight * k3
+        w = h / 6
+        for r in range(4):
+            for col in range(n_cols):
+                s[r, col] += w * k_sum[r, col]
+        if j + 1 == row_end[row]:
+            row += 1
+            for col in range(n_cols):
+                out[row, 0, col], out[row, 1, col] = s[1, col], length * s[3, col]
+    return out
+
+
+# ---------------------------------------------------------------------- backend selection
+#: ``auto``: compiled when numba's cache of these loops is ready (else compiled in the
+#: background for the next process); ``numba``: compiled now if need be; ``numpy``: never.
+MODES = ('auto', 'numba', 'numpy')
+_lock = threading.Lock()
+_compiled: dict[str, object] = {}
+_mode = os.environ.get('VEHICLE_SYSID_KERNEL', 'auto').strip().lower() or 'auto'
+_background: list[subprocess.Popen] = []
+_work = [0]  # RK4 steps integrated so far, in the mode auto before its decision
+
+
+def _numba_version() -> str | None:
+    try:
+        return importlib.metadata.version('numba')
+    except importlib.metadata.PackageNotFoundError:
+        return None
+
+
+@functools.lru_cache(maxsize=1)
+def _ready_marker() -> pathlib.Path | None:
+    """The file :func:`warm` leaves once numba has cached this source's loops (None: no numba).
+
+    Named by this file's contents, numba's and Python's versions: an edit or an upgrade
+    makes a new name, so a stale cache is never taken for a ready one.
+    """
+    version = _numba_version()
+    if version is None:
+        return None
+    digest = hashlib.sha1(pathlib.Path(__file__).read_bytes() + f'{version} {sys.version}'.encode()).hexdigest()[:16]
+    base = os.environ.get('XDG_CACHE_HOME') or os.path.join(os.path.expanduser('~'), '.cache')
+    return pathlib.Path(base) / 'vehicle_sysid' / f'kernel-{digest}.ready'
+
+
+def _compile() -> tuple[object, object] | None:
+    """The compiled loops (compiled, or loaded from numba's cache); None without numba."""
+    with _lock:
+        if 'loops' not in _compiled:
+            try:
+                import numba  # noqa: PLC0415 (about 0.2 s: only once a simulation needs it)
+            except ImportError:
+                _compiled['loops'] = None
+            else:
+                jit = numba.njit(cache=True, nogil=True, error_model='numpy')
+                # the helpers are inlined into the loops (a call per stage costs more than its arithmetic)
+                inline = numba.njit(cache=True, inline='always', error_model='numpy')
+                helpers = {'eq4': inline(eq4), '_new_stage_store': inline(_new_stage_array),
+                           '_put_stages': jit(_put_stage_array)}
+                _compiled['loops'] = (jit(_with_globals(_rk4_states_loop, **helpers)),
+                                      jit(_with_globals(_rk4_sensitivities_loop, _stage_jacobians=inline(_stage_jacobians))))
+        return _compiled['loops']
+
+
+def _with_globals(function, **replacements):
+    """``function`` reading ``replacements`` instead of this module's plain-Python helpers
+    (numba calls only compiled functions from compiled code)."""
+    namespace = {**function.__globals__, **replacements}
+    return types.FunctionType(function.__code__, namespace, function.__name__, function.__defaults__)
+
+
+#: In the mode ``auto``, a process takes the compiled loops once it has integrated this
+#: many RK4 steps (about 1 s of the NumPy paths' work; loading the cache costs 0.6 s):
+#: a small fit (Table 1: about 4600 steps, sensitivities included) never pays for loading.
+AUTO_STEPS = 50_000
+
+
+def _loops(work: int = 0) -> tuple[object, object] | None:
+    """The compiled loops if a simulation of ``work`` RK4 steps should use them, else None.
+
+    In the mode ``auto`` this is decided once per process, when its simulations have
+    integrated :data:`AUTO_STEPS` steps: numba's cache is ready (load it), or it is
+    compiled in the background for the next process while this one stays on NumPy.
+    The decision depends on the work done, not on time, so a run is reproducible.
+    """
+    if _mode not in MODES:
+        msg = f'VEHICLE_SYSID_KERNEL must be one of {", ".join(MODES)}, got {_mode!r}'
+        raise ModelError(msg)
+    if _mode == 'numpy':
+        return None
+    if 'loops' in _compiled or _mode == 'numba':
+        return _compile()
+    if 'auto' not in _compiled:
+        _work[0] += work
+        if _work[0] < AUTO_STEPS:
+            return None
+        _compiled['auto'] = _cache_ready()
+    return _compile() if _compiled['auto'] else None
+
+
+def _cache_ready() -> bool:
+    """Whether numba's cache holds these loops; if not (numba installed), start compiling them."""
+    marker = _ready_marker()
+    if marker is None:
+        return False
+    if marker.exists():
+        return True
+    _compile_in_background()
+    return False
+
+
+def compiled(work: int = 0) -> bool:
+    """Whether a simulation of ``work`` RK4 steps takes the compiled loops (counted as work)."""
+    return _loops(work) is not None
+
+
+def _compile_in_background() -> None:
+    """Once per process: a detached interpreter compiles the loops into numba's cache, so
+    that this one (a one-shot command, say) is not held up by compiling."""
+    with _lock:
+        if _background:
+            return
+        code = 'from vehicle_sysid.core import kernel; kernel.warm()'
+        try:
+            _background.append(subprocess.Popen([sys.executable, '-c', code], stdin=subprocess.DEVNULL,
+                                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                                                start_new_session=True))
+        except OSError:
+            _background.append(None)  # not tried again; the NumPy paths serve
+
+
+def set_backend(name: str) -> None:
+    """Choose ``'auto'``, ``'numba'`` (compile now if need be) or ``'numpy'`` (never compiled)."""
+    global _mode
+    if name not in MODES:
+        msg = f'kernel backend must be one of {", ".join(MODES)}, got {name!r}'
+        raise ModelError(msg)
+    _mode = name
+
+
+def backend() -> str:
+    """``'numba'`` when simulations now take the compiled loops, else ``'numpy'``."""
+    return 'numba' if _loops() is not None else 'numpy'
+
+
+def warm(compile: bool = True) -> str:
+    """Take the compiled loops from now on (a node, a worker or a long job at its start),
+    loading them and running them once so that no fit pays for it.
+
+    With ``compile`` false only a ready cache is loaded; otherwise the loops are compiled
+    in the background for the next process and this one stays on NumPy (a one-shot
+    command is never held up by compiling).  Leaves the ready marker.  Returns the
+    backend in use: ``'numpy'`` in the mode ``numpy``, without numba, or not ready.
+    """
+    if _mode == 'numpy':
+        return 'numpy'
+    if not compile and 'loops' not in _compiled and not _cache_ready():
+        return 'numpy'
+    loops = _compile()
+    if loops is None:
+        return 'numpy'
+    k = np.zeros(15)
+    row_end = np.array([1], dtype=np.int64)
+    _, stages, _ = loops[0](k, np.array([0.05]), np.zeros((1, 3)), np.zeros(4), row_end, np.ones(3), True)
+    loops[1](k, False, stages, np.zeros((1, 3)), 0.0, np.zeros((0, 3, 10)), np.zeros(10), np.array([0.05]), row_end,
+             np.zeros((4, 14)), 1.0)
+    marker = _ready_marker()
+    try:
+        marker.parent.mkdir(parents=True, exist_ok=True)
+        marker.touch()
+    except OSError:
+        pass  # a read-only home: processes in the mode auto compile in the background each time
+    return 'numba'
+
+
+def base_constants(dyn: object) -> np.ndarray:
+    """The 15 constants of the loops for a :class:`ModelAtParameters` of the base model."""
+    (g0, g1, g2, g3), (d0, d1), (n0, n1, n2, n3) = dyn.base_constants()
+    v = dyn.model.vehicle
+    return np.array([g0, g1, g2, g3, d0, d1, n0, n1, n2, n3, v.m * v.zg, v.W - v.B, v.W * v.zg, v.W * v.xg, v.Gamma])
+
+
+def rk4_states(k: np.ndarray, h_step: np.ndarray, u_stage: np.ndarray, x0: np.ndarray, row_end: np.ndarray,
+               limits: tuple[float, float, float], keep: bool) -> tuple[np.ndarray, np.ndarray, int]:
+    """RK4 of Eq. (4) over the grid: states at the rows (n_rows, 4), stage states
+    (n_steps, 4, 4) when ``keep``, and the first row beyond ``limits`` (or -1).
+
+    Parameters
+    ----------
+    k : ndarray (15,)
+        :func:`base_constants`.
+    h_step : ndarray (n_steps,)
+        Step sizes (s).
+    u_stage : ndarray (n_steps, 3)
+        Fin angle (rad) at each step's start, middle and end.
+    x0 : ndarray (4,)
+    row_end : ndarray (n_rows - 1,) of int
+        Number of steps taken when each row after the first is reached.
+    limits : (chi, theta, q) bounds
+    """
+    loops = _loops(len(h_step))
+    if loops is not None:
+        return loops[0](k, h_step, u_stage, x0, row_end, np.asarray(limits, dtype=float), keep)
+    # plain Python: lists and tuples index faster than arrays element by element
+    states, stages, bad = _rk4_states_loop(tuple(k.tolist()), h_step.tolist(), u_stage.tolist(), x0.tolist(),
+                                           row_end.tolist(), tuple(limits), keep)
+    stage_x = np.array(stages, dtype=float).reshape(-1, 4, 4) if keep and bad < 0 else np.empty((0, 4, 4))
+    return states, stage_x, bad
+
+
+def rk4_sensitivities(k: np.ndarray, eq17: bool, stage_x: np.ndarray, u_stage: np.ndarray, fin_offset: float,
+                      du_stage: np.ndarray | None, d_fin: np.ndarray, h_step: np.ndarray, row_end: np.ndarray,
+                      s0: np.ndarray, length: float) -> np.ndarray | None:
+    """Compiled output sensitivities at the rows (n_rows, 2, n_cols), or None when not
+    compiled (the caller then takes its NumPy pass).
+
+    Parameters
+    ----------
+    k : ndarray (15,)
+    eq17 : bool
+        The Eq. (17) parametrisation (else the coefficients).
+    stage_x : ndarray (n_steps, 4, 4)
+        The stage states :func:`rk4_states` kept.
+    u_stage : ndarray (n_steps, 3)
+        The command (rad) at each step's start, middle and end, without ``fin_offset``.
+    du_stage : ndarray (n_steps, 3, n_p) or None
+        Its derivative with respect to the parameters (a delay's).
+    d_fin : ndarray (n_p,)
+        d fin_offset / dp.
+    s0 : ndarray (4, n_cols)
+        d x0 / d columns; the first n_p columns are the parameters'.
+    length : float
+        Vehicle length (m): depth = xi * length.
+    """
+    loops = _loops()
+    if loops is None:
+        return None
+    n_p = d_fin.shape[0]
+    du = np.zeros((0, 3, n_p)) if du_stage is None else np.ascontiguousarray(du_stage, dtype=float)
+    return loops[1](k, bool(eq17), stage_x, u_stage, float(fin_offset), du, d_fin, h_step, row_end, s0, float(length))
