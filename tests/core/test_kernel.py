@@ -5,7 +5,7 @@ import pytest
 
 from vehicle_sysid.core import kernel
 from vehicle_sysid.core.coefficients import SEED_INITIAL
-from vehicle_sysid.core.effects import make_effect
+from vehicle_sysid.core.effects import EFFECT_LIBRARY, VISIBLE_EXAMPLES, make_effect
 from vehicle_sysid.core.errors import ModelError
 from vehicle_sysid.core.estimation import OutputErrorEstimator
 from vehicle_sysid.core.linear import trim
@@ -32,14 +32,13 @@ def _case(seed: int, parametrisation: str, effect: str | None):
     p = model.parameter_vector()
     base = model.n_base_parameters
     p[:base] *= 1 + 0.1 * rng.uniform(-1, 1, base)
-    values = {'elevator_bias': 0.01, 'actuator_delay': 0.07, 'pitch_sensor_bias': 0.005}
     if effect:
-        p[base] = values[effect]
+        p = model.parameter_vector({**model.as_dict(p), **VISIBLE_EXAMPLES[effect]})
     # rows 0.04-0.17 s apart: some intervals take one RK4 step, some take several
-    times = np.concatenate([[0.0], np.cumsum(rng.uniform(0.04, 0.17, 30))])
-    op = trim(PitchPlaneModel(parametrisation=parametrisation), p[:base])
+    times = np.concatenate([[0.0], np.cumsum(rng.uniform(0.04, 0.17, 22))])
+    op = trim(model, p)
     elevator = op.elevator + 0.003 * np.sign(np.sin(times * rng.uniform(1.0, 3.0)))
-    x0 = op.state + rng.normal(0, [0.001, 0.003, 0.003, 0.0])
+    x0 = model.initial_state(op.state + rng.normal(0, [0.001, 0.003, 0.003, 0.0]), elevator[0])
     return model, p, times, elevator, x0
 
 
@@ -52,9 +51,11 @@ def _both(backend, *args, **kwargs):
 
 
 @pytest.mark.parametrize('parametrisation', ['coefficients', 'eq17'])
-@pytest.mark.parametrize('effect', [None, 'elevator_bias', 'actuator_delay', 'pitch_sensor_bias'])
+@pytest.mark.parametrize('effect', [None, *EFFECT_LIBRARY])
 @pytest.mark.parametrize('hold', ['zoh', 'linear'])
 def test_compiled_outputs_and_sensitivities_equal_the_numpy_paths_to_1e_12(backend, parametrisation, effect, hold):
+    # the base model, with fin offsets or a delay, takes the compiled loops; forces and a
+    # servo the compiled propagation of their stage Jacobians
     for seed in (1, 2):
         model, p, times, elevator, x0 = _case(seed, parametrisation, effect)
         compiled, numpy = _both(backend, model, p, times, elevator, x0, hold=hold, initial_state_columns=True)

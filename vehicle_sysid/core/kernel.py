@@ -48,7 +48,8 @@ import numpy as np
 
 from .errors import ModelError
 
-__all__ = ['backend', 'compiled', 'set_backend', 'warm', 'base_constants', 'eq4', 'rk4_states', 'rk4_sensitivities', 'MODES']
+__all__ = ['backend', 'compiled', 'set_backend', 'warm', 'base_constants', 'eq4', 'rk4_states', 'rk4_sensitivities', 'propagate',
+           'MODES']
 
 #: The 10 coefficients' columns acting on the heave and on the pitch equation (their
 #: generalised forces: accelerations /2, Gamma chi /2, Gamma q /2, Gamma^2 delta /2).
@@ -217,6 +218,49 @@ def _rk4_sensitivities_loop(k, eq17, stage_x, u_stage, fin_offset, du_stage, d_f
     return out
 
 
+def _propagate_loop(a, b, h_step, row_end, s0):
+    """S at the rows (n_rows, n_x, n_cols) of dS/dt = A S + B through the RK4 stages, for any
+    model: ``a`` (n_steps, 4, n_x, n_x) and ``b`` (n_steps, 4, n_x, n_p) its Jacobians at
+    the stage states, ``s0`` (n_x, n_cols) the start (B acts on the first n_p columns)."""
+    n_x, n_cols = s0.shape[0], s0.shape[1]
+    n_p = b.shape[3]
+    out = np.empty((len(row_end) + 1, n_x, n_cols))
+    out[0] = s0
+    s = s0.copy()
+    k_stage = np.zeros((n_x, n_cols))
+    k_new = np.empty((n_x, n_cols))
+    k_sum = np.empty((n_x, n_cols))
+    s_stage = np.empty((n_x, n_cols))
+    row = 0
+    for j in range(len(h_step)):
+        h = h_step[j]
+        k_sum[:, :] = 0.0
+        for stage in range(4):
+            w = 0.0 if stage == 0 else (h if stage == 3 else h / 2)
+            for r in range(n_x):
+                for col in range(n_cols):
+                    s_stage[r, col] = s[r, col] + w * k_stage[r, col]
+            for r in range(n_x):
+                for col in range(n_cols):
+                    acc = b[j, stage, r, col] if col < n_p else 0.0
+                    for m in range(n_x):
+                        acc += a[j, stage, r, m] * s_stage[m, col]
+                    k_new[r, col] = acc
+            weight = _STAGE_WEIGHT[stage]
+            for r in range(n_x):
+                for col in range(n_cols):
+                    k_stage[r, col] = k_new[r, col]
+                    k_sum[r, col] += weight * k_new[r, col]
+        w = h / 6
+        for r in range(n_x):
+            for col in range(n_cols):
+                s[r, col] += w * k_sum[r, col]
+        if j + 1 == row_end[row]:
+            row += 1
+            out[row] = s
+    return out
+
+
 # ---------------------------------------------------------------------- backend selection
 #: ``auto``: compiled when numba's cache of these loops is ready (else compiled in the
 #: background for the next process); ``numba``: compiled now if need be; ``numpy``: never.
@@ -250,7 +294,7 @@ def _ready_marker() -> pathlib.Path | None:
     return pathlib.Path(base) / 'vehicle_sysid' / f'kernel-{digest}.ready'
 
 
-def _compile() -> tuple[object, object] | None:
+def _compile() -> tuple[object, object, object] | None:
     """The compiled loops (compiled, or loaded from numba's cache); None without numba."""
     with _lock:
         if 'loops' not in _compiled:
@@ -265,7 +309,8 @@ def _compile() -> tuple[object, object] | None:
                 helpers = {'eq4': inline(eq4), '_new_stage_store': inline(_new_stage_array),
                            '_put_stages': jit(_put_stage_array)}
                 _compiled['loops'] = (jit(_with_globals(_rk4_states_loop, **helpers)),
-                                      jit(_with_globals(_rk4_sensitivities_loop, _stage_jacobians=inline(_stage_jacobians))))
+                                      jit(_with_globals(_rk4_sensitivities_loop, _stage_jacobians=inline(_stage_jacobians))),
+                                      jit(_propagate_loop))
         return _compiled['loops']
 
 
@@ -282,7 +327,7 @@ def _with_globals(function, **replacements):
 AUTO_STEPS = 50_000
 
 
-def _loops(work: int = 0) -> tuple[object, object] | None:
+def _loops(work: int = 0) -> tuple[object, object, object] | None:
     """The compiled loops if a simulation of ``work`` RK4 steps should use them, else None.
 
     In the mode ``auto`` this is decided once per process, when its simulations have
@@ -371,6 +416,7 @@ def warm(compile: bool = True) -> str:
     _, stages, _ = loops[0](k, np.array([0.05]), np.zeros((1, 3)), np.zeros(4), row_end, np.ones(3), True)
     loops[1](k, False, stages, np.zeros((1, 3)), 0.0, np.zeros((0, 3, 10)), np.zeros(10), np.array([0.05]), row_end,
              np.zeros((4, 14)), 1.0)
+    loops[2](np.zeros((1, 4, 5, 5)), np.zeros((1, 4, 5, 11)), np.array([0.05]), row_end, np.zeros((5, 15)))
     marker = _ready_marker()
     try:
         marker.parent.mkdir(parents=True, exist_ok=True)
@@ -445,3 +491,25 @@ def rk4_sensitivities(k: np.ndarray, eq17: bool, stage_x: np.ndarray, u_stage: n
     n_p = d_fin.shape[0]
     du = np.zeros((0, 3, n_p)) if du_stage is None else np.ascontiguousarray(du_stage, dtype=float)
     return loops[1](k, bool(eq17), stage_x, u_stage, float(fin_offset), du, d_fin, h_step, row_end, s0, float(length))
+
+
+def propagate(a: np.ndarray, b: np.ndarray, h_step: np.ndarray, row_end: np.ndarray, s0: np.ndarray) -> np.ndarray | None:
+    """Compiled sensitivities of any model from its stage Jacobians, at the rows
+    (n_rows, n_x, n_cols); None when not compiled (the caller then composes the step maps
+    with NumPy).
+
+    Parameters
+    ----------
+    a : ndarray (n_steps, 4, n_x, n_x)
+        df/dx at the four RK4 stages of every step.
+    b : ndarray (n_steps, 4, n_x, n_p)
+        df/dp there.
+    h_step : ndarray (n_steps,)
+    row_end : ndarray (n_rows - 1,) of int
+    s0 : ndarray (n_x, n_cols)
+        d x0 / d columns; the first n_p columns are the parameters'.
+    """
+    loops = _loops()
+    if loops is None:
+        return None
+    return loops[2](np.ascontiguousarray(a), np.ascontiguousarray(b), h_step, row_end, np.ascontiguousarray(s0))

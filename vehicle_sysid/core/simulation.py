@@ -525,21 +525,38 @@ def _output_sensitivities(model: PitchPlaneModel, paths: Sequence[_Path], n_rows
                           initial_state_columns: Sequence[bool], initial_sensitivities: Sequence[np.ndarray | None]) -> list[np.ndarray]:
     """d outputs / d (parameters, initial states) at the rows of each path; (n_rows, 2, n_columns) each.
 
-    The paths share the model and parameters; their steps are evaluated together, which
-    for the 5-s segments of a log saves most of NumPy's per-call overhead.
+    Sensitivities are the exact derivative of the RK4 map.  The base model's come from its
+    compiled loop; any other model's from its Jacobians at all stages of all paths,
+    evaluated in one vectorised call (for the 5-s segments of a log that saves most of
+    NumPy's per-call overhead), then propagated step by step compiled, or composed with
+    NumPy.
     """
     compiled = _compiled_sensitivities(model, paths, initial_state_columns, initial_sensitivities)
     if compiled is not None:
         return compiled
-    dyn, p, signal = paths[0].dyn, paths[0].p, paths[0].signal
-    # Sensitivities: the exact derivative of the RK4 map, step n: S+ = Phi_n S + Psi_n.
-    # Jacobians at all 4 stages of all steps are evaluated in one vectorised call, the
-    # per-step Phi, Psi composed with batched matmuls; only S+ = Phi S + Psi is sequential.
+    a, b = _stage_jacobians(model, paths)
+    counts = [path.grid.h_step.size for path in paths]
+    if kernel.compiled(sum(counts)):
+        sens = _propagated(model, paths, a, b, initial_state_columns, initial_sensitivities)
+    else:
+        sens = _composed(model, paths, n_rows, a, b, initial_state_columns, initial_sensitivities)
+    c = model.output_state_jacobian()
+    _, d_offset = model.output_offset(paths[0].p)
+    result = []
+    for s in sens:
+        out_sens = c @ s
+        out_sens[:, :, :model.n_parameters] += d_offset
+        result.append(out_sens)
+    return result
+
+
+def _stage_jacobians(model: PitchPlaneModel, paths: Sequence[_Path]) -> tuple[np.ndarray, np.ndarray]:
+    """df/dx (n_steps, 4, n_x, n_x) and df/dp (n_steps, 4, n_x, n_p) at the RK4 stages of all paths."""
+    dyn, signal = paths[0].dyn, paths[0].signal
     n_x, n_p = model.n_states, model.n_parameters
-    h_step = np.concatenate([path.grid.h_step for path in paths])
     stage_t = np.concatenate([path.grid.stage_t for path in paths])
     stage_x = np.concatenate([path.stage_x for path in paths])
-    n_steps = h_step.size
+    n_steps = stage_t.shape[0]
     u4 = np.concatenate([path.u_stage for path in paths])[:, [0, 1, 1, 2]]
     du4 = None
     if paths[0].du_stage is not None:
@@ -550,9 +567,33 @@ def _output_sensitivities(model: PitchPlaneModel, paths: Sequence[_Path], n_rows
                              for path in paths])[:, [0, 1, 1, 2]].ravel()
     # the evaluation does not read the signal (a reshaped command arrives as u4, du4)
     _, a, b, _ = dyn.evaluate(stage_t.ravel(), stage_x.reshape(-1, n_x), u4.ravel(), signal, du_dp=du4, ratio=r4)
-    a = a.reshape(n_steps, 4, n_x, n_x)
-    b = b.reshape(n_steps, 4, n_x, n_p)
-    h = h_step[:, None, None]
+    return a.reshape(n_steps, 4, n_x, n_x), b.reshape(n_steps, 4, n_x, n_p)
+
+
+def _propagated(model: PitchPlaneModel, paths: Sequence[_Path], a: np.ndarray, b: np.ndarray,
+                initial_state_columns: Sequence[bool], initial_sensitivities: Sequence[np.ndarray | None]) -> list[np.ndarray]:
+    """d states / d columns at the rows of each path (n_rows, n_x, n_cols), by the compiled propagation."""
+    n_x, n_p = model.n_states, model.n_parameters
+    result, first = [], 0
+    for path, columns, start in zip(paths, initial_state_columns, initial_sensitivities):
+        n = path.grid.h_step.size
+        s0 = np.zeros((n_x, n_p + (4 if columns else 0)))
+        if start is not None:
+            s0[:, :n_p] = start
+        if columns:
+            s0[:4, n_p:] = np.eye(4)
+        result.append(kernel.propagate(a[first:first + n], b[first:first + n], path.grid.h_step, path.grid.row_end, s0))
+        first += n
+    return result
+
+
+def _composed(model: PitchPlaneModel, paths: Sequence[_Path], n_rows: Sequence[int], a: np.ndarray, b: np.ndarray,
+              initial_state_columns: Sequence[bool], initial_sensitivities: Sequence[np.ndarray | None]) -> list[np.ndarray]:
+    """d states / d columns at the rows of each path (n_rows, n_x, n_cols), with NumPy: step n
+    maps S+ = Phi_n S + Psi_n; the per-step Phi, Psi are composed with batched matmuls and
+    then prefix-composed, so that nothing is sequential in Python."""
+    n_x, n_p = model.n_states, model.n_parameters
+    h = np.concatenate([path.grid.h_step for path in paths])[:, None, None]
     eye = np.eye(n_x)
     a1, a2, a3, a4 = a[:, 0], a[:, 1], a[:, 2], a[:, 3]
     p1, q1 = a1, b[:, 0]
@@ -583,13 +624,10 @@ def _output_sensitivities(model: PitchPlaneModel, paths: Sequence[_Path], n_rows
         big_p = np.concatenate([big_p[:, :d], big_p[:, d:] @ big_p[:, :-d]], axis=1)
         big_q = new_q
         d *= 2
-    c = model.output_state_jacobian()
-    _, d_offset = model.output_offset(p)
     result = []
     for k, (path, rows, columns, start) in enumerate(zip(paths, n_rows, initial_state_columns, initial_sensitivities)):
         at_rows = path.grid.row_end - 1
-        n_cols = n_p + (4 if columns else 0)
-        sens = np.zeros((rows, n_x, n_cols))
+        sens = np.zeros((rows, n_x, n_p + (4 if columns else 0)))
         sens[1:, :, :n_p] = big_q[k, at_rows]
         if start is not None:
             sens[0, :, :n_p] = start
@@ -597,9 +635,7 @@ def _output_sensitivities(model: PitchPlaneModel, paths: Sequence[_Path], n_rows
         if columns:
             sens[0, :4, n_p:] = np.eye(4)
             sens[1:, :, n_p:] = big_p[k, at_rows][:, :, :4]
-        out_sens = c @ sens
-        out_sens[:, :, :n_p] += d_offset
-        result.append(out_sens)
+        result.append(sens)
     return result
 
 
