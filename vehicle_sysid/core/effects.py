@@ -37,6 +37,30 @@ __all__ = [
 ]
 
 
+# The scalar twins of the effects' hooks: plain float functions, so that the unrolled RK4
+# calls them directly and numba compiles them into its loop (core/kernel.py).
+def quadratic_drag_forces(t, chi, theta, q, delta, p):
+    """(heave force, pitch moment) of :class:`QuadraticDrag` at one point."""
+    cc, qq = chi * abs(chi), q * abs(q)
+    return 0.5 * (p[0] * cc + p[2] * qq), 0.5 * (p[1] * cc + p[3] * qq)
+
+
+def first_order_servo(u, s, p):
+    """d fin/dt of :class:`ActuatorLag` (tau = p[0] > 0, checked by the callers)."""
+    return (u - s) / p[0]
+
+
+def buoyancy_offset_forces(t, chi, theta, q, delta, p):
+    """(heave force, pitch moment) of :class:`BuoyancyOffset` at one point."""
+    return p[0] * math.cos(theta), 0.0
+
+
+def periodic_disturbance_forces(t, chi, theta, q, delta, p):
+    """(heave force, pitch moment) of :class:`PeriodicDisturbance` at time ``t``."""
+    c, s = math.cos(p[4] * t), math.sin(p[4] * t)
+    return p[0] * c + p[1] * s, p[2] * c + p[3] * s
+
+
 class QuadraticDrag(Effect):
     name = 'quadratic_drag'
     parameter_names = ('Z_wabsw', 'M_wabsw', 'Z_qabsq', 'M_qabsq')
@@ -59,9 +83,7 @@ class QuadraticDrag(Effect):
         return f, dfdx, np.zeros((k, 2)), dfdp
 
 
-    def scalar_forces(self, t, chi, theta, q, delta, p):
-        cc, qq = chi * abs(chi), q * abs(q)
-        return 0.5 * (p[0] * cc + p[2] * qq), 0.5 * (p[1] * cc + p[3] * qq)
+    scalar_forces = compiled_twin = staticmethod(quadratic_drag_forces)
 
 class ActuatorLag(Effect):
     """First-order servo.  Its time constant must be well above the RK4 step (``max_step``,
@@ -105,7 +127,9 @@ class ActuatorLag(Effect):
         if not p[0] > 0:
             msg = f'actuator_lag: tau_servo must be positive, got {p[0]:g}'
             raise ModelError(msg)
-        return (u - s) / p[0]
+        return first_order_servo(u, s, p)
+
+    compiled_twin = staticmethod(first_order_servo)
 
 class ActuatorDelay(Effect):
     """The fins act on the command issued ``delay`` seconds earlier.
@@ -192,8 +216,7 @@ class BuoyancyOffset(Effect):
         return f, dfdx, np.zeros((k, 2)), dfdp
 
 
-    def scalar_forces(self, t, chi, theta, q, delta, p):
-        return p[0] * math.cos(theta), 0.0
+    scalar_forces = compiled_twin = staticmethod(buoyancy_offset_forces)
 
 class PeriodicDisturbance(Effect):
     """Sinusoidal heave force and pitch moment; the angular frequency is a parameter too.
@@ -229,9 +252,7 @@ class PeriodicDisturbance(Effect):
         dfdp[:, 1, 4] = t * (-p[2] * s + p[3] * c)
         return f, np.zeros((k, 2, 4)), np.zeros((k, 2)), dfdp
 
-    def scalar_forces(self, t, chi, theta, q, delta, p):
-        c, s = math.cos(p[4] * t), math.sin(p[4] * t)
-        return p[0] * c + p[1] * s, p[2] * c + p[3] * s
+    scalar_forces = compiled_twin = staticmethod(periodic_disturbance_forces)
 
     def __repr__(self) -> str:
         return f'PeriodicDisturbance(omega={self.omega:g})'

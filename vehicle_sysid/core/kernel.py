@@ -46,23 +46,27 @@ import types
 
 import numpy as np
 
+from .effects import buoyancy_offset_forces, first_order_servo, periodic_disturbance_forces, quadratic_drag_forces
 from .errors import ModelError
 
 __all__ = ['backend', 'compiled', 'set_backend', 'warm', 'base_constants', 'eq4', 'rk4_states', 'rk4_sensitivities', 'propagate',
            'MODES']
 
+#: The library's force twins the compiled loop knows, numbered from 1 in this order (:func:`_force`).
+FORCE_TWINS = (quadratic_drag_forces, buoyancy_offset_forces, periodic_disturbance_forces)
 #: The 10 coefficients' columns acting on the heave and on the pitch equation (their
 #: generalised forces: accelerations /2, Gamma chi /2, Gamma q /2, Gamma^2 delta /2).
 _Z_COLUMNS = (0, 1, 4, 5, 8)
 _M_COLUMNS = (2, 3, 6, 7, 9)
 
 
-def eq4(c: float, th: float, q: float, u: float, k) -> tuple[float, float, float, float]:
+def eq4(c: float, th: float, q: float, u: float, fz: float, fm: float, k) -> tuple[float, float, float, float]:
     """d[chi, theta, q, xi]/dt of Eq. (4) at state (chi, theta, q), fin angle ``u`` (rad),
-    constants ``k`` (:func:`base_constants`)."""
+    with the effects' heave force ``fz`` and pitch moment ``fm`` added; constants ``k``
+    (:func:`base_constants`).  The one scalar copy of Eq. (4)."""
     st, ct = math.sin(th), math.cos(th)
-    h1 = k[10] * q * q + k[11] * ct
-    h2 = -k[10] * c * q - k[12] * st - k[13] * ct
+    h1 = k[10] * q * q + k[11] * ct + fz
+    h2 = -k[10] * c * q - k[12] * st - k[13] * ct + fm
     return (k[0] * c + k[1] * q + k[4] * u + k[6] * h1 + k[7] * h2, q,
             k[2] * c + k[3] * q + k[5] * u + k[8] * h1 + k[9] * h2, -k[14] * st + c * ct)
 
@@ -82,13 +86,13 @@ def _rk4_states_loop(k, h_step, u_stage, x0, row_end, limits, keep):
         h = h_step[j]
         hh = h / 2
         ua, um, ub = u_stage[j][0], u_stage[j][1], u_stage[j][2]
-        a0, a1, a2, a3 = eq4(c, th, q, ua, k)
+        a0, a1, a2, a3 = eq4(c, th, q, ua, 0.0, 0.0, k)
         c2, t2, q2, x2 = c + hh * a0, th + hh * a1, q + hh * a2, xi + hh * a3
-        b0, b1, b2, b3 = eq4(c2, t2, q2, um, k)
+        b0, b1, b2, b3 = eq4(c2, t2, q2, um, 0.0, 0.0, k)
         c3, t3, q3, x3 = c + hh * b0, th + hh * b1, q + hh * b2, xi + hh * b3
-        e0, e1, e2, e3 = eq4(c3, t3, q3, um, k)
+        e0, e1, e2, e3 = eq4(c3, t3, q3, um, 0.0, 0.0, k)
         c4, t4, q4, x4 = c + h * e0, th + h * e1, q + h * e2, xi + h * e3
-        f0, f1, f2, f3 = eq4(c4, t4, q4, ub, k)
+        f0, f1, f2, f3 = eq4(c4, t4, q4, ub, 0.0, 0.0, k)
         if keep:
             _put_stages(stages, j, c, th, q, xi, c2, t2, q2, x2, c3, t3, q3, x3, c4, t4, q4, x4)
         w = h / 6
@@ -101,6 +105,67 @@ def _rk4_states_loop(k, h_step, u_stage, x0, row_end, limits, keep):
             states[row, 0], states[row, 1], states[row, 2], states[row, 3] = c, th, q, xi
             # "not <=" also catches NaN; the caller names the culprit
             if not (abs(c) <= lc and abs(th) <= lt and abs(q) <= lq and abs(xi) < math.inf):
+                return states, stages, row
+    return states, stages, -1
+
+
+def _force(code, t, c, th, q, delta, p):
+    """(heave force, pitch moment) of the library effect numbered ``code`` (:data:`FORCE_TWINS`)."""
+    if code == 1:
+        return quadratic_drag_forces(t, c, th, q, delta, p)
+    if code == 2:
+        return buoyancy_offset_forces(t, c, th, q, delta, p)
+    return periodic_disturbance_forces(t, c, th, q, delta, p)
+
+
+def _effects_rhs(t, c, th, q, s, u, k, codes, params, servo, servo_p, offset):
+    """d[chi, theta, q, xi, servo]/dt with the library's forces ``codes`` (their parameter rows
+    ``params``) and, when ``servo``, a first-order servo between command ``u`` and fins."""
+    delta = (s if servo else u) + offset
+    fz, fm = 0.0, 0.0
+    for i in range(len(codes)):
+        dz, dm = _force(codes[i], t, c, th, q, delta, params[i])
+        fz += dz
+        fm += dm
+    a0, a1, a2, a3 = eq4(c, th, q, delta, fz, fm, k)
+    return a0, a1, a2, a3, (first_order_servo(u, s, servo_p) if servo else 0.0)
+
+
+def _rk4_effects_loop(k, codes, params, servo, servo_p, offset, h_step, t_step, u_stage, x0, row_end, limits, keep):
+    """:func:`_rk4_states_loop` with forces and a servo (compiled only): states (n_rows, 5),
+    stage states (n_steps or 0, 4, 5), first row beyond ``limits`` or -1.  The fifth state
+    is the servo's fin angle (0 without a servo)."""
+    n_steps = len(h_step)
+    states = np.zeros((len(row_end) + 1, 5))
+    stages = np.zeros((n_steps if keep else 0, 4, 5))
+    c, th, q, xi = x0[0], x0[1], x0[2], x0[3]
+    s = x0[4] if servo else 0.0
+    states[0, 0], states[0, 1], states[0, 2], states[0, 3], states[0, 4] = c, th, q, xi, s
+    row = 0
+    for j in range(n_steps):
+        h, t = h_step[j], t_step[j]
+        hh = h / 2
+        ua, um, ub = u_stage[j, 0], u_stage[j, 1], u_stage[j, 2]
+        a0, a1, a2, a3, a4 = _effects_rhs(t, c, th, q, s, ua, k, codes, params, servo, servo_p, offset)
+        c2, t2, q2, x2, s2 = c + hh * a0, th + hh * a1, q + hh * a2, xi + hh * a3, s + hh * a4
+        b0, b1, b2, b3, b4 = _effects_rhs(t + hh, c2, t2, q2, s2, um, k, codes, params, servo, servo_p, offset)
+        c3, t3, q3, x3, s3 = c + hh * b0, th + hh * b1, q + hh * b2, xi + hh * b3, s + hh * b4
+        e0, e1, e2, e3, e4 = _effects_rhs(t + hh, c3, t3, q3, s3, um, k, codes, params, servo, servo_p, offset)
+        c4, t4, q4, x4, s4 = c + h * e0, th + h * e1, q + h * e2, xi + h * e3, s + h * e4
+        f0, f1, f2, f3, f4 = _effects_rhs(t + h, c4, t4, q4, s4, ub, k, codes, params, servo, servo_p, offset)
+        if keep:
+            for i, value in enumerate((c, th, q, xi, s, c2, t2, q2, x2, s2, c3, t3, q3, x3, s3, c4, t4, q4, x4, s4)):
+                stages[j, i // 5, i % 5] = value
+        w = h / 6
+        c += w * (a0 + 2 * b0 + 2 * e0 + f0)
+        th += w * (a1 + 2 * b1 + 2 * e1 + f1)
+        q += w * (a2 + 2 * b2 + 2 * e2 + f2)
+        xi += w * (a3 + 2 * b3 + 2 * e3 + f3)
+        s += w * (a4 + 2 * b4 + 2 * e4 + f4)
+        if j + 1 == row_end[row]:
+            row += 1
+            states[row, 0], states[row, 1], states[row, 2], states[row, 3], states[row, 4] = c, th, q, xi, s
+            if not (abs(c) <= limits[0] and abs(th) <= limits[1] and abs(q) <= limits[2] and abs(xi) < math.inf):
                 return states, stages, row
     return states, stages, -1
 
@@ -310,7 +375,10 @@ def _compile() -> tuple[object, object, object] | None:
                            '_put_stages': jit(_put_stage_array)}
                 _compiled['loops'] = (jit(_with_globals(_rk4_states_loop, **helpers)),
                                       jit(_with_globals(_rk4_sensitivities_loop, _stage_jacobians=inline(_stage_jacobians))),
-                                      jit(_propagate_loop))
+                                      jit(_propagate_loop),
+                                      jit(_with_globals(_rk4_effects_loop, _effects_rhs=inline(_with_globals(
+                                          _effects_rhs, eq4=inline(eq4), first_order_servo=inline(first_order_servo),
+                                          _force=inline(_with_globals(_force, **{f.__name__: inline(f) for f in FORCE_TWINS})))))))
         return _compiled['loops']
 
 
@@ -417,6 +485,8 @@ def warm(compile: bool = True) -> str:
     loops[1](k, False, stages, np.zeros((1, 3)), 0.0, np.zeros((0, 3, 10)), np.zeros(10), np.array([0.05]), row_end,
              np.zeros((4, 14)), 1.0)
     loops[2](np.zeros((1, 4, 5, 5)), np.zeros((1, 4, 5, 11)), np.array([0.05]), row_end, np.zeros((5, 15)))
+    loops[3](k, np.array([1], dtype=np.int64), np.zeros((1, 5)), True, np.ones(1), 0.0, np.array([0.05]), np.zeros(1),
+             np.zeros((1, 3)), np.zeros(5), row_end, np.ones(3), True)
     marker = _ready_marker()
     try:
         marker.parent.mkdir(parents=True, exist_ok=True)
@@ -513,3 +583,46 @@ def propagate(a: np.ndarray, b: np.ndarray, h_step: np.ndarray, row_end: np.ndar
     if loops is None:
         return None
     return loops[2](np.ascontiguousarray(a), np.ascontiguousarray(b), h_step, row_end, np.ascontiguousarray(s0))
+
+
+def effect_codes(dyn: object) -> tuple[np.ndarray, np.ndarray, bool, np.ndarray] | None:
+    """What the compiled loop needs of a model's effects at its parameters: force codes
+    (n_forces,), their parameter rows (n_forces, 5), whether a servo sits between command
+    and fins, and its parameters; None when an effect is not one it knows."""
+    codes, rows = [], []
+    for effect, p, _ in dyn._force_effects:
+        twin = getattr(effect, 'compiled_twin', None)
+        if twin not in FORCE_TWINS or len(p) > 5:
+            return None
+        codes.append(FORCE_TWINS.index(twin) + 1)
+        rows.append(np.pad(np.asarray(p, dtype=float), (0, 5 - len(p))))
+    servo_p = np.ones(1)
+    if dyn._servo_effect is not None:
+        effect, p, _ = dyn._servo_effect
+        if getattr(effect, 'compiled_twin', None) is not first_order_servo:
+            return None
+        effect.scalar_servo(0.0, 0.0, p)  # the parameter check (a ModelError), as the Python loop makes it
+        servo_p = np.asarray(p, dtype=float)
+    params = np.array(rows) if rows else np.zeros((0, 5))
+    return np.array(codes, dtype=np.int64), params, dyn._servo_effect is not None, servo_p
+
+
+def rk4_effects_states(k: np.ndarray, effects: tuple, offset: float, h_step: np.ndarray, t_step: np.ndarray,
+                       u_stage: np.ndarray, x0: np.ndarray, row_end: np.ndarray,
+                       limits: tuple[float, float, float], keep: bool) -> tuple[np.ndarray, np.ndarray, int] | None:
+    """Compiled RK4 of a model with the library's forces and servo: states at the rows
+    (n_rows, n_x), stage states (n_steps, 4, n_x) when ``keep``, first row beyond
+    ``limits`` (or -1); None when not compiled (the caller's Python loop then serves).
+    ``effects`` is what :func:`effect_codes` gave; ``t_step`` (n_steps,) the steps' start times."""
+    loops = _loops(len(h_step))
+    if loops is None:
+        return None
+    codes, params, servo, servo_p = effects
+    n_x = x0.size
+    start = np.zeros(5)
+    start[:n_x] = x0
+    states, stages, bad = loops[3](k, codes, params, servo, servo_p, float(offset), h_step, t_step, u_stage, start, row_end,
+                                   np.asarray(limits, dtype=float), keep)
+    if n_x == 4:
+        states, stages = states[:, :4].copy(), np.ascontiguousarray(stages[:, :, :4])
+    return states, stages, bad

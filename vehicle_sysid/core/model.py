@@ -399,7 +399,7 @@ class ModelAtParameters:
             # the base model at one point: the kernel's scalar Eq. (4), no arrays (a trim calls this often)
             if self._kernel_constants is None:
                 self._kernel_constants = tuple(kernel.base_constants(self).tolist())
-            return np.array(kernel.eq4(float(x[0]), float(x[1]), float(x[2]), float(u) + self._fin_offset, self._kernel_constants))
+            return np.array(kernel.eq4(float(x[0]), float(x[1]), float(x[2]), float(u) + self._fin_offset, 0.0, 0.0, self._kernel_constants))
         f = self.evaluate(np.array([t]), x[None, :], np.array([u]), signal, jacobians=False,
                           ratio=None if ratio is None else np.array([ratio]))[0]
         return f[0]

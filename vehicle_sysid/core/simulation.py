@@ -284,19 +284,22 @@ def _integrate_states(
     n_x = x0.size
     h_step, t_step, row_end = grid.h_step, grid.t_step, grid.row_end
     fin_offset = dyn.base_dynamics_with_fin_offset
+    limits = (lim['chi'], lim['theta'], lim['q'])
     if fin_offset is not None and n_x == 4 and r_stage is None:
         # the base model's loop (core/kernel.py): compiled with numba, else plain Python
-        limits = (lim['chi'], lim['theta'], lim['q'])
         states, stage_x, bad = kernel.rk4_states(kernel.base_constants(dyn), h_step, u_stage + fin_offset, x0,
                                                  row_end, limits, keep_stages)
-        if bad >= 0:
-            if not np.all(np.isfinite(states[bad])):
-                msg = f'simulation diverged between {times[0]:g} s and {times[-1]:g} s: a state overflowed (not finite at {times[bad]:g} s)'
-                raise SimulationDiverged(msg, float(times[bad]), names[int(np.flatnonzero(~np.isfinite(states[bad]))[0])])
-            _check_limits(states[bad], float(times[bad]), lim, names)
+        _check_loop_result(states, bad, times, lim, names)
         return states, stage_x if keep_stages else None
 
     terms = dyn.scalar_effect_terms() if n_x <= 5 and r_stage is None else None
+    effects = kernel.effect_codes(dyn) if terms is not None else None
+    compiled = None if effects is None else kernel.rk4_effects_states(
+        kernel.base_constants(dyn), effects, dyn.fin_offset, h_step, t_step, u_stage, x0, row_end, limits, keep_stages)
+    if compiled is not None:
+        states, stage_x, bad = compiled
+        _check_loop_result(states, bad, times, lim, names)
+        return states, stage_x if keep_stages else None
     if terms is not None:
         return _integrate_states_scalar_effects(dyn, terms, times, u_stage, x0, lim, names, keep_stages,
                                                 h_step, t_step, row_end)
@@ -331,6 +334,16 @@ def _integrate_states(
     return states, stage_x
 
 
+def _check_loop_result(states: np.ndarray, bad: int, times: np.ndarray, lim: dict[str, float], names: Sequence[str]) -> None:
+    """Raise for the row ``bad`` a loop of core/kernel.py stopped at (none when -1)."""
+    if bad < 0:
+        return
+    if not np.all(np.isfinite(states[bad])):
+        msg = f'simulation diverged between {times[0]:g} s and {times[-1]:g} s: a state overflowed (not finite at {times[bad]:g} s)'
+        raise SimulationDiverged(msg, float(times[bad]), names[int(np.flatnonzero(~np.isfinite(states[bad]))[0])])
+    _check_limits(states[bad], float(times[bad]), lim, names)
+
+
 def _integrate_states_scalar_effects(
     dyn: object, terms: tuple, times: np.ndarray, u_stage: np.ndarray, x0: np.ndarray,
     lim: dict[str, float], names: Sequence[str], keep_stages: bool,
@@ -343,26 +356,21 @@ def _integrate_states_scalar_effects(
     """
     forces, servo_term = terms
     servo, servo_p = servo_term if servo_term is not None else (None, ())
-    (g0, g1, g2, g3), (d0, d1), (n0, n1, n2, n3) = dyn.base_constants()
+    k = tuple(kernel.base_constants(dyn).tolist())
     offset = dyn.fin_offset
-    v = dyn.model.vehicle
-    mzg, wb, wzg, wxg, gam = v.m * v.zg, v.W - v.B, v.W * v.zg, v.W * v.xg, v.Gamma
-    sin, cos = math.sin, math.cos
+    eq4 = kernel.eq4
     n_x = x0.size
     has_servo = servo is not None
 
     def f(t: float, c: float, th: float, q: float, xi: float, s: float, u: float) -> tuple[float, float, float, float, float]:
         delta = (s if has_servo else u) + offset
-        st, ct = sin(th), cos(th)
-        h1 = mzg * q * q + wb * ct
-        h2 = -mzg * c * q - wzg * st - wxg * ct
+        fz = fm = 0.0
         for force, pf in forces:
-            fz, fm = force(t, c, th, q, delta, pf)
-            h1 += fz
-            h2 += fm
-        return (g0 * c + g1 * q + d0 * delta + n0 * h1 + n1 * h2, q,
-                g2 * c + g3 * q + d1 * delta + n2 * h1 + n3 * h2, -gam * st + c * ct,
-                servo(u, s, servo_p) if has_servo else 0.0)
+            dz, dm = force(t, c, th, q, delta, pf)
+            fz += dz
+            fm += dm
+        a0, a1, a2, a3 = eq4(c, th, q, delta, fz, fm, k)
+        return a0, a1, a2, a3, servo(u, s, servo_p) if has_servo else 0.0
 
     states = np.empty((times.size, n_x))
     states[0] = x0
