@@ -18,7 +18,7 @@ setup(
         ('share/' + package_name + '/launch', glob('launch/*.py')),
         ('share/' + package_name + '/msg_defs', glob('msg_defs/vehicle_sysid_msgs/msg/*.msg')),
     ],
-    install_requires=['setuptools', 'numpy', 'scipy', 'pyyaml', 'matplotlib'],
+    install_requires=['setuptools', 'numpy', 'scipy', 'numba', 'pyyaml', 'matplotlib'],
     zip_safe=True,
     maintainer='vehicle_sysid developers',
     maintainer_email='dev@vehicle-sysid.org',

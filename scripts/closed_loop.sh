@@ -11,6 +11,8 @@ python3.11 -m venv .venv
 # (setup.cfg's ament layout), not on PATH
 .venv/bin/python -m pip install --quiet --disable-pip-version-check --use-pep517 --no-deps -e .
 bash scripts/setup_ros.sh
+# the compiled simulation kernel, into numba's cache: about 15 s the first time, then cached
+.venv/bin/python -c 'from vehicle_sysid.core import kernel; kernel.warm()'
 . scripts/ros_env.sh
 export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
 out="out/closed_loop_$(date +%Y%m%d_%H%M%S)"

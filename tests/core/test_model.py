@@ -92,3 +92,15 @@ def test_vehicle_unknown_and_missing_keys_are_named():
         vehicle_from_mapping({'m': 0.01, 'Iy': 0.001, 'xg': 0, 'zg': 0, 'W': 0.04, 'B': 0.04, 'length': 3.0})
     with pytest.raises(VehicleError, match="'Iy' must be a finite number"):
         Vehicle(0.01, float('nan'), 0, 0, 0.04, 0.04, 4.1, 3.5)
+
+
+def test_the_dynamics_at_a_parameter_vector_changed_in_place_are_recomputed():
+    model = PitchPlaneModel()
+    p = model.parameter_vector()
+    first = model.at(p)
+    assert model.at(p.copy()) is first  # the last one is kept
+    p[model.index('M_de')] *= 2
+    second = model.at(p)
+    assert second is not first
+    assert second.base_constants() == PitchPlaneModel().at(p).base_constants() != first.base_constants()
+    assert first.p[model.index('M_de')] == pytest.approx(p[model.index('M_de')] / 2)

@@ -27,7 +27,7 @@ numba caches the compiled code next to this file when that is writable, else in 
 user's cache directory (or ``NUMBA_CACHE_DIR``); :func:`warm` leaves a marker in
 ``$XDG_CACHE_HOME/vehicle_sysid`` (default ``~/.cache``) once it is there.
 
-Constants (``k``, 15 floats): G row-major (4), g (2), N row-major (4), then m z_G, W - B,
+Constants (``k``, a tuple of 15 floats): G row-major (4), g (2), N row-major (4), then m z_G, W - B,
 W z_G, W x_G (N, N m) and Gamma (1/s), as :meth:`PitchPlaneModel.at` defines them.
 """
 
@@ -64,11 +64,12 @@ def eq4(c: float, th: float, q: float, u: float, fz: float, fm: float, k) -> tup
     """d[chi, theta, q, xi]/dt of Eq. (4) at state (chi, theta, q), fin angle ``u`` (rad),
     with the effects' heave force ``fz`` and pitch moment ``fm`` added; constants ``k``
     (:func:`base_constants`).  The one scalar copy of Eq. (4)."""
+    g0, g1, g2, g3, d0, d1, n0, n1, n2, n3, mzg, wb, wzg, wxg, gam = k  # one unpacking beats 15 lookups
     st, ct = math.sin(th), math.cos(th)
-    h1 = k[10] * q * q + k[11] * ct + fz
-    h2 = -k[10] * c * q - k[12] * st - k[13] * ct + fm
-    return (k[0] * c + k[1] * q + k[4] * u + k[6] * h1 + k[7] * h2, q,
-            k[2] * c + k[3] * q + k[5] * u + k[8] * h1 + k[9] * h2, -k[14] * st + c * ct)
+    h1 = mzg * q * q + wb * ct + fz
+    h2 = -mzg * c * q - wzg * st - wxg * ct + fm
+    return (g0 * c + g1 * q + d0 * u + n0 * h1 + n1 * h2, q,
+            g2 * c + g3 * q + d1 * u + n2 * h1 + n3 * h2, -gam * st + c * ct)
 
 
 def _rk4_states_loop(k, h_step, u_stage, x0, row_end, limits, keep):
@@ -479,7 +480,7 @@ def warm(compile: bool = True) -> str:
     loops = _compile()
     if loops is None:
         return 'numpy'
-    k = np.zeros(15)
+    k = (0.0,) * 14 + (1.0,)
     row_end = np.array([1], dtype=np.int64)
     _, stages, _ = loops[0](k, np.array([0.05]), np.zeros((1, 3)), np.zeros(4), row_end, np.ones(3), True)
     loops[1](k, False, stages, np.zeros((1, 3)), 0.0, np.zeros((0, 3, 10)), np.zeros(10), np.array([0.05]), row_end,
@@ -496,21 +497,22 @@ def warm(compile: bool = True) -> str:
     return 'numba'
 
 
-def base_constants(dyn: object) -> np.ndarray:
-    """The 15 constants of the loops for a :class:`ModelAtParameters` of the base model."""
+def base_constants(dyn: object) -> tuple[float, ...]:
+    """The 15 constants ``k`` of the loops for a :class:`ModelAtParameters` (module docstring)."""
     (g0, g1, g2, g3), (d0, d1), (n0, n1, n2, n3) = dyn.base_constants()
     v = dyn.model.vehicle
-    return np.array([g0, g1, g2, g3, d0, d1, n0, n1, n2, n3, v.m * v.zg, v.W - v.B, v.W * v.zg, v.W * v.xg, v.Gamma])
+    return (g0, g1, g2, g3, d0, d1, n0, n1, n2, n3, float(v.m * v.zg), float(v.W - v.B), float(v.W * v.zg),
+            float(v.W * v.xg), float(v.Gamma))
 
 
-def rk4_states(k: np.ndarray, h_step: np.ndarray, u_stage: np.ndarray, x0: np.ndarray, row_end: np.ndarray,
+def rk4_states(k: tuple, h_step: np.ndarray, u_stage: np.ndarray, x0: np.ndarray, row_end: np.ndarray,
                limits: tuple[float, float, float], keep: bool) -> tuple[np.ndarray, np.ndarray, int]:
     """RK4 of Eq. (4) over the grid: states at the rows (n_rows, 4), stage states
     (n_steps, 4, 4) when ``keep``, and the first row beyond ``limits`` (or -1).
 
     Parameters
     ----------
-    k : ndarray (15,)
+    k : tuple of 15 floats
         :func:`base_constants`.
     h_step : ndarray (n_steps,)
         Step sizes (s).
@@ -525,13 +527,13 @@ def rk4_states(k: np.ndarray, h_step: np.ndarray, u_stage: np.ndarray, x0: np.nd
     if loops is not None:
         return loops[0](k, h_step, u_stage, x0, row_end, np.asarray(limits, dtype=float), keep)
     # plain Python: lists and tuples index faster than arrays element by element
-    states, stages, bad = _rk4_states_loop(tuple(k.tolist()), h_step.tolist(), u_stage.tolist(), x0.tolist(),
+    states, stages, bad = _rk4_states_loop(k, h_step.tolist(), u_stage.tolist(), x0.tolist(),
                                            row_end.tolist(), tuple(limits), keep)
     stage_x = np.array(stages, dtype=float).reshape(-1, 4, 4) if keep and bad < 0 else np.empty((0, 4, 4))
     return states, stage_x, bad
 
 
-def rk4_sensitivities(k: np.ndarray, eq17: bool, stage_x: np.ndarray, u_stage: np.ndarray, fin_offset: float,
+def rk4_sensitivities(k: tuple, eq17: bool, stage_x: np.ndarray, u_stage: np.ndarray, fin_offset: float,
                       du_stage: np.ndarray | None, d_fin: np.ndarray, h_step: np.ndarray, row_end: np.ndarray,
                       s0: np.ndarray, length: float) -> np.ndarray | None:
     """Compiled output sensitivities at the rows (n_rows, 2, n_cols), or None when not
@@ -539,7 +541,7 @@ def rk4_sensitivities(k: np.ndarray, eq17: bool, stage_x: np.ndarray, u_stage: n
 
     Parameters
     ----------
-    k : ndarray (15,)
+    k : tuple of 15 floats
     eq17 : bool
         The Eq. (17) parametrisation (else the coefficients).
     stage_x : ndarray (n_steps, 4, 4)
@@ -607,7 +609,7 @@ def effect_codes(dyn: object) -> tuple[np.ndarray, np.ndarray, bool, np.ndarray]
     return np.array(codes, dtype=np.int64), params, dyn._servo_effect is not None, servo_p
 
 
-def rk4_effects_states(k: np.ndarray, effects: tuple, offset: float, h_step: np.ndarray, t_step: np.ndarray,
+def rk4_effects_states(k: tuple, effects: tuple, offset: float, h_step: np.ndarray, t_step: np.ndarray,
                        u_stage: np.ndarray, x0: np.ndarray, row_end: np.ndarray,
                        limits: tuple[float, float, float], keep: bool) -> tuple[np.ndarray, np.ndarray, int] | None:
     """Compiled RK4 of a model with the library's forces and servo: states at the rows

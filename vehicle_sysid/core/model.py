@@ -224,7 +224,18 @@ class PitchPlaneModel:
         if p.shape != (self.n_parameters,):
             msg = f'parameter vector has shape {p.shape}, expected ({self.n_parameters},)'
             raise ModelError(msg)
-        return ModelAtParameters(self, p)
+        # the last one is kept: a fit simulates every segment, then their sensitivities, at one p
+        key = p.tobytes()
+        cached = self.__dict__.get('_last_at')
+        if cached is not None and cached[0] == key:
+            return cached[1]
+        dyn = ModelAtParameters(self, p.copy())
+        self._last_at = (key, dyn)
+        return dyn
+
+    def __getstate__(self) -> dict:
+        # sent to worker processes without the cached evaluation
+        return {k: v for k, v in self.__dict__.items() if k != '_last_at'}
 
     def initial_state(self, base_state: Sequence[float], first_command: float = 0.0,
                       history: tuple[np.ndarray, np.ndarray] | None = None, p: np.ndarray | None = None) -> np.ndarray:
@@ -256,9 +267,10 @@ class PitchPlaneModel:
 
     def outputs(self, states: np.ndarray, p: np.ndarray) -> np.ndarray:
         """Pitch (rad) and depth (m) for states (..., n_states); shape (..., 2)."""
-        y = np.stack([states[..., 1], states[..., 3] * self.vehicle.length], axis=-1)
-        offset, _ = self.output_offset(p)
-        return y + offset
+        y = states[..., [1, 3]] * (1.0, self.vehicle.length)
+        if any('output_offset' in hooks for hooks in self._effect_hooks):
+            y += self.output_offset(p)[0]
+        return y
 
     def output_offset(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Constant output offset (2,) and its derivative w.r.t. all parameters (2, n_p)."""
@@ -398,7 +410,7 @@ class ModelAtParameters:
         if ratio is None and self._n_x == 4 and self._command_effect is None and self.base_dynamics_with_fin_offset is not None:
             # the base model at one point: the kernel's scalar Eq. (4), no arrays (a trim calls this often)
             if self._kernel_constants is None:
-                self._kernel_constants = tuple(kernel.base_constants(self).tolist())
+                self._kernel_constants = kernel.base_constants(self)
             return np.array(kernel.eq4(float(x[0]), float(x[1]), float(x[2]), float(u) + self._fin_offset, 0.0, 0.0, self._kernel_constants))
         f = self.evaluate(np.array([t]), x[None, :], np.array([u]), signal, jacobians=False,
                           ratio=None if ratio is None else np.array([ratio]))[0]

@@ -356,7 +356,7 @@ def _integrate_states_scalar_effects(
     """
     forces, servo_term = terms
     servo, servo_p = servo_term if servo_term is not None else (None, ())
-    k = tuple(kernel.base_constants(dyn).tolist())
+    k = kernel.base_constants(dyn)
     offset = dyn.fin_offset
     eq4 = kernel.eq4
     n_x = x0.size
@@ -450,7 +450,8 @@ def _integrate(
     signal = command_history if command_history is not None else InputSignal(times, elevator, hold)
     dyn = model.at(p)
     names = model.state_names
-    _check_limits(x0, float(times[0]), lim, names)
+    if not (abs(x0[0]) <= lim['chi'] and abs(x0[1]) <= lim['theta'] and abs(x0[2]) <= lim['q'] and np.isfinite(x0).all()):
+        _check_limits(x0, float(times[0]), lim, names)  # names the culprit
     grid = _grid(times, max_step)
     u_stage = grid.held(elevator, hold == 'linear')
     du_stage = None
