@@ -115,7 +115,9 @@ def _cli_fit_times(python_path: Path, csv: Path, env: dict, repeats: int) -> lis
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter()
-        subprocess.run(command, env={**env, 'PYTHONPATH': str(python_path)}, check=True, capture_output=True)
+        # run beside the CSV: `python -c` puts the working directory first on sys.path, and
+        # from the checkout that would import this checkout's package whatever PYTHONPATH says
+        subprocess.run(command, env={**env, 'PYTHONPATH': str(python_path)}, check=True, capture_output=True, cwd=csv.parent)
         times.append(time.perf_counter() - t0)
     return times
 
@@ -125,7 +127,7 @@ def _run(python_path: Path, mode: str | None, quick: bool, env: dict) -> dict:
     child_env = {**env, 'PYTHONPATH': str(python_path)}
     if mode:
         child_env['VEHICLE_SYSID_KERNEL'] = mode
-    result = subprocess.run(command, env=child_env, check=True, capture_output=True, text=True)
+    result = subprocess.run(command, env=child_env, check=True, capture_output=True, text=True, cwd=tempfile.gettempdir())
     return json.loads(result.stdout.strip().splitlines()[-1])
 
 
@@ -134,6 +136,7 @@ def main() -> None:
     parser.add_argument('--previous', metavar='REV', help='also measure the package at this git revision')
     parser.add_argument('--quick', action='store_true', help='fewer repeats and logs (a smoke run)')
     parser.add_argument('--out', help='write the results as JSON')
+    parser.add_argument('--cli-only', action='store_true', help='only the command-line runs, into the existing --out file')
     parser.add_argument('--measure', action='store_true', help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.measure:
@@ -141,6 +144,8 @@ def main() -> None:
         return
     env = {k: v for k, v in os.environ.items() if k != 'VEHICLE_SYSID_KERNEL'}
     results = {'machine': f'{os.cpu_count()} cores', 'date': time.strftime('%Y-%m-%d')}
+    if args.cli_only:
+        results = json.loads(Path(args.out).read_text())
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         from vehicle_sysid.core.table1 import table1_record
@@ -155,8 +160,9 @@ def main() -> None:
             trees['previous'] = (tmp / 'previous', None)
         try:
             for name, (tree, mode) in trees.items():
-                print(f'measuring {name} ...', flush=True)
-                results[name] = _run(tree, mode, args.quick, env)
+                if not args.cli_only:
+                    print(f'measuring {name} ...', flush=True)
+                    results[name] = _run(tree, mode, args.quick, env)
             # the command line from process start, the implementations taking turns round by
             # round (this machine's speed drifts by tens of percent within minutes); 'auto'
             # is the default mode with the cache warm, 'first run' with empty caches

@@ -23,9 +23,10 @@ Which is used (``VEHICLE_SYSID_KERNEL`` in the environment, or :func:`set_backen
 ``numpy``
     Never compiled; also what happens without numba installed.
 
-numba caches the compiled code next to this file when that is writable, else in the
-user's cache directory (or ``NUMBA_CACHE_DIR``); :func:`warm` leaves a marker in
-``$XDG_CACHE_HOME/vehicle_sysid`` (default ``~/.cache``) once it is there.
+numba caches the compiled code in ``NUMBA_CACHE_DIR`` if set, else in ``__pycache__``
+beside this file when that is writable, else in the user's cache directory; :func:`warm`
+leaves a marker there once the loops are in it (``$XDG_CACHE_HOME/vehicle_sysid`` in the
+last case).
 
 Constants (``k``, a tuple of 15 floats): G row-major (4), g (2), N row-major (4), then m z_G, W - B,
 W z_G, W x_G (N, N m) and Gamma (1/s), as :meth:`PitchPlaneModel.at` defines them.
@@ -356,8 +357,23 @@ def _ready_marker() -> pathlib.Path | None:
     if version is None:
         return None
     digest = hashlib.sha1(pathlib.Path(__file__).read_bytes() + f'{version} {sys.version}'.encode()).hexdigest()[:16]
+    return _cache_directory() / f'vehicle_sysid-kernel-{digest}.ready'
+
+
+def _cache_directory() -> pathlib.Path:
+    """Where numba keeps this module's cache, by its own rule: ``NUMBA_CACHE_DIR`` if set,
+    else ``__pycache__`` beside this file if writable, else the user's cache directory."""
+    if os.environ.get('NUMBA_CACHE_DIR'):
+        return pathlib.Path(os.environ['NUMBA_CACHE_DIR'])
+    in_tree = pathlib.Path(__file__).parent / '__pycache__'
+    try:
+        in_tree.mkdir(exist_ok=True)
+        if os.access(in_tree, os.W_OK):
+            return in_tree
+    except OSError:
+        pass
     base = os.environ.get('XDG_CACHE_HOME') or os.path.join(os.path.expanduser('~'), '.cache')
-    return pathlib.Path(base) / 'vehicle_sysid' / f'kernel-{digest}.ready'
+    return pathlib.Path(base) / 'vehicle_sysid'
 
 
 def _compile() -> tuple[object, object, object] | None:
