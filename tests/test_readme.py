@@ -65,3 +65,14 @@ def test_the_status_lines_are_the_recorded_diagnosis_running_and_bound_results()
     low, high = (100 * min(bound[n] for n in ('Z_de', 'M_de', 'M_w', 'M_q')),
                  100 * max(bound[n] for n in ('Z_de', 'M_de', 'M_w', 'M_q')))
     assert re.search(rf'those data is {low:.0f}-{high:.0f} % of Z_de, M_de, M_w, M_q', README)
+
+
+def test_the_speed_status_line_is_the_recorded_kernel_benchmark():
+    recorded = _docs('kernel_benchmark.json')
+    compiled = recorded['numba']
+    fit_cli = sorted(recorded['cli_fit_s']['auto'])[len(recorded['cli_fit_s']['auto']) // 2]
+    text = ' '.join(README.split())
+    assert f"the Table-1 fit takes {compiled['table1_fit_ms']:.0f} ms in a process" in text
+    assert f"`vehicle-sysid fit` of the Table-1 data {fit_cli:.1f} s from process start" in text
+    assert f"`diagnose` of a 30-s log about {compiled['diagnose_30s_s']['median']:.0f} s with 2 workers" in text
+    assert f"a 2-minute log {compiled['diagnose_120s_s']['median']:.0f} s" in text
