@@ -58,6 +58,7 @@ def measure(quick: bool) -> dict:
         backend = kernel.warm()
     except ImportError:  # the previous code
         backend = 'previous'
+    from vehicle_sysid.core import estimation, simulation
     from vehicle_sysid.core.coefficients import SEED_INITIAL, SEED_TRUE
     from vehicle_sysid.core.diagnosis import diagnose
     from vehicle_sysid.core.estimation import OutputErrorEstimator
@@ -86,7 +87,16 @@ def measure(quick: bool) -> dict:
         lambda: simulate_with_sensitivities(model, next_p(), record.time, record.elevator, x0), calls)
     out['simulation_us'] = 1e6 * _median_time(lambda: simulate(model, next_p(), record.time, record.elevator, x0), calls)
     estimator = OutputErrorEstimator(model, intervals='linearised')
-    out['table1_fit_ms'] = 1e3 * _median_time(lambda: estimator.fit(record, SEED_INITIAL), 5 if quick else 25)
+
+    def single_fit():
+        # as a fit in a fresh process: nothing kept from the last repeat (the RK4 grids, the poles)
+        for cache in (getattr(simulation, '_cached_grid', None), getattr(estimation, '_poles_cached', None)):
+            if cache is not None:
+                cache.cache_clear()
+        model.__dict__.pop('_last_at', None)
+        return estimator.fit(record, SEED_INITIAL)
+
+    out['table1_fit_ms'] = 1e3 * _median_time(single_fit, 5 if quick else 25)
     fit = estimator.fit(record, SEED_INITIAL)
     out['table1_values'] = fit.values.tolist()
     out['table1_iterations'] = fit.iterations
