@@ -79,7 +79,7 @@ def _rk4_states_loop(k, h_step, u_stage, x0, row_end, limits, keep):
     at each step's start, middle and end; ``row_end``: the step count at each row."""
     n_steps = len(h_step)
     states = np.empty((len(row_end) + 1, 4))
-    stages = _new_stage_store(n_steps if keep else 0)
+    stages = _new_stage_store(n_steps if keep else 0, 4)
     c, th, q, xi = x0[0], x0[1], x0[2], x0[3]
     states[0, 0], states[0, 1], states[0, 2], states[0, 3] = c, th, q, xi
     lc, lt, lq = limits[0], limits[1], limits[2]
@@ -120,44 +120,59 @@ def _force(code, t, c, th, q, delta, p):
     return periodic_disturbance_forces(t, c, th, q, delta, p)
 
 
-def _effects_rhs(t, c, th, q, s, u, k, codes, params, servo, servo_p, offset):
-    """d[chi, theta, q, xi, servo]/dt with the library's forces ``codes`` (their parameter rows
-    ``params``) and, when ``servo``, a first-order servo between command ``u`` and fins."""
+def _effects_rhs(t, c, th, q, s, u, k, forces, params, servo, servo_p, offset):
+    """d[chi, theta, q, xi, servo]/dt with the effects' ``forces`` (their parameter rows
+    ``params``) and, when ``servo``, a servo between command ``u`` and the fins.
+
+    Compiled, ``forces`` are the library's codes (:func:`_force`) and ``servo`` a flag for
+    its first-order servo; in plain Python they are the effects' scalar twins themselves
+    (the helpers :func:`_call_force` and :func:`_call_servo` call them)."""
     delta = (s if servo else u) + offset
     fz, fm = 0.0, 0.0
-    for i in range(len(codes)):
-        dz, dm = _force(codes[i], t, c, th, q, delta, params[i])
+    for i in range(len(forces)):
+        dz, dm = _force(forces[i], t, c, th, q, delta, params[i])
         fz += dz
         fm += dm
     a0, a1, a2, a3 = eq4(c, th, q, delta, fz, fm, k)
-    return a0, a1, a2, a3, (first_order_servo(u, s, servo_p) if servo else 0.0)
+    return a0, a1, a2, a3, (_servo(servo, u, s, servo_p) if servo else 0.0)
 
 
-def _rk4_effects_loop(k, codes, params, servo, servo_p, offset, h_step, t_step, u_stage, x0, row_end, limits, keep):
-    """:func:`_rk4_states_loop` with forces and a servo (compiled only): states (n_rows, 5),
-    stage states (n_steps or 0, 4, 5), first row beyond ``limits`` or -1.  The fifth state
-    is the servo's fin angle (0 without a servo)."""
+def _call_force(force, t, c, th, q, delta, p):
+    return force(t, c, th, q, delta, p)
+
+
+def _call_servo(servo, u, s, p):
+    return servo(u, s, p)
+
+
+def _servo(servo, u, s, p):
+    """d fin/dt of the library's servo (compiled: ``servo`` is only a flag)."""
+    return first_order_servo(u, s, p)
+
+
+def _rk4_effects_loop(k, forces, params, servo, servo_p, offset, h_step, t_step, u_stage, x0, row_end, limits, keep):
+    """:func:`_rk4_states_loop` with forces and a servo: states (n_rows, 5), stage states
+    (n_steps or 0, 4, 5; a list of 20-tuples in plain Python), first row beyond ``limits``
+    or -1.  The fifth state is the servo's fin angle (0 without a servo)."""
     n_steps = len(h_step)
     states = np.zeros((len(row_end) + 1, 5))
-    stages = np.zeros((n_steps if keep else 0, 4, 5))
-    c, th, q, xi = x0[0], x0[1], x0[2], x0[3]
-    s = x0[4] if servo else 0.0
+    stages = _new_stage_store(n_steps if keep else 0, 5)
+    c, th, q, xi, s = x0[0], x0[1], x0[2], x0[3], x0[4]
     states[0, 0], states[0, 1], states[0, 2], states[0, 3], states[0, 4] = c, th, q, xi, s
     row = 0
     for j in range(n_steps):
         h, t = h_step[j], t_step[j]
         hh = h / 2
-        ua, um, ub = u_stage[j, 0], u_stage[j, 1], u_stage[j, 2]
-        a0, a1, a2, a3, a4 = _effects_rhs(t, c, th, q, s, ua, k, codes, params, servo, servo_p, offset)
+        ua, um, ub = u_stage[j][0], u_stage[j][1], u_stage[j][2]
+        a0, a1, a2, a3, a4 = _effects_rhs(t, c, th, q, s, ua, k, forces, params, servo, servo_p, offset)
         c2, t2, q2, x2, s2 = c + hh * a0, th + hh * a1, q + hh * a2, xi + hh * a3, s + hh * a4
-        b0, b1, b2, b3, b4 = _effects_rhs(t + hh, c2, t2, q2, s2, um, k, codes, params, servo, servo_p, offset)
+        b0, b1, b2, b3, b4 = _effects_rhs(t + hh, c2, t2, q2, s2, um, k, forces, params, servo, servo_p, offset)
         c3, t3, q3, x3, s3 = c + hh * b0, th + hh * b1, q + hh * b2, xi + hh * b3, s + hh * b4
-        e0, e1, e2, e3, e4 = _effects_rhs(t + hh, c3, t3, q3, s3, um, k, codes, params, servo, servo_p, offset)
+        e0, e1, e2, e3, e4 = _effects_rhs(t + hh, c3, t3, q3, s3, um, k, forces, params, servo, servo_p, offset)
         c4, t4, q4, x4, s4 = c + h * e0, th + h * e1, q + h * e2, xi + h * e3, s + h * e4
-        f0, f1, f2, f3, f4 = _effects_rhs(t + h, c4, t4, q4, s4, ub, k, codes, params, servo, servo_p, offset)
+        f0, f1, f2, f3, f4 = _effects_rhs(t + h, c4, t4, q4, s4, ub, k, forces, params, servo, servo_p, offset)
         if keep:
-            for i, value in enumerate((c, th, q, xi, s, c2, t2, q2, x2, s2, c3, t3, q3, x3, s3, c4, t4, q4, x4, s4)):
-                stages[j, i // 5, i % 5] = value
+            _put_stages(stages, j, c, th, q, xi, s, c2, t2, q2, x2, s2, c3, t3, q3, x3, s3, c4, t4, q4, x4, s4)
         w = h / 6
         c += w * (a0 + 2 * b0 + 2 * e0 + f0)
         th += w * (a1 + 2 * b1 + 2 * e1 + f1)
@@ -173,8 +188,8 @@ def _rk4_effects_loop(k, codes, params, servo, servo_p, offset, h_step, t_step, 
 
 
 # Where the stage states go: a list of tuples in plain Python (the fastest there), an
-# array (n_steps, 4, 4) when compiled (the two pairs below).
-def _new_stage_store(n_steps: int) -> list:
+# array (n_steps, 4, width) when compiled (the two pairs below).
+def _new_stage_store(n_steps: int, width: int) -> list:
     return [None] * n_steps
 
 
@@ -182,13 +197,14 @@ def _put_stages(store: list, j: int, *values: float) -> None:
     store[j] = values
 
 
-def _new_stage_array(n_steps):
-    return np.empty((n_steps, 4, 4))
+def _new_stage_array(n_steps, width):
+    return np.empty((n_steps, 4, width))
 
 
 def _put_stage_array(store, j, *values) -> None:
-    for i in range(16):
-        store[j, i // 4, i % 4] = values[i]
+    width = store.shape[2]
+    for i in range(4 * width):
+        store[j, i // width, i % width] = values[i]
 
 
 def _stage_jacobians(k, eq17, x, u, ddelta, b):
@@ -393,8 +409,9 @@ def _compile() -> tuple[object, object, object] | None:
                 _compiled['loops'] = (jit(_with_globals(_rk4_states_loop, **helpers)),
                                       jit(_with_globals(_rk4_sensitivities_loop, _stage_jacobians=inline(_stage_jacobians))),
                                       jit(_propagate_loop),
-                                      jit(_with_globals(_rk4_effects_loop, _effects_rhs=inline(_with_globals(
-                                          _effects_rhs, eq4=inline(eq4), first_order_servo=inline(first_order_servo),
+                                      jit(_with_globals(_rk4_effects_loop, **helpers, _effects_rhs=inline(_with_globals(
+                                          _effects_rhs, eq4=inline(eq4),
+                                          _servo=inline(_with_globals(_servo, first_order_servo=inline(first_order_servo))),
                                           _force=inline(_with_globals(_force, **{f.__name__: inline(f) for f in FORCE_TWINS})))))))
         return _compiled['loops']
 
@@ -625,22 +642,36 @@ def effect_codes(dyn: object) -> tuple[np.ndarray, np.ndarray, bool, np.ndarray]
     return np.array(codes, dtype=np.int64), params, dyn._servo_effect is not None, servo_p
 
 
-def rk4_effects_states(k: tuple, effects: tuple, offset: float, h_step: np.ndarray, t_step: np.ndarray,
-                       u_stage: np.ndarray, x0: np.ndarray, row_end: np.ndarray,
-                       limits: tuple[float, float, float], keep: bool) -> tuple[np.ndarray, np.ndarray, int] | None:
-    """Compiled RK4 of a model with the library's forces and servo: states at the rows
-    (n_rows, n_x), stage states (n_steps, 4, n_x) when ``keep``, first row beyond
-    ``limits`` (or -1); None when not compiled (the caller's Python loop then serves).
-    ``effects`` is what :func:`effect_codes` gave; ``t_step`` (n_steps,) the steps' start times."""
-    loops = _loops(len(h_step))
-    if loops is None:
-        return None
-    codes, params, servo, servo_p = effects
+def rk4_effects_states(k: tuple, terms: tuple, effects: tuple | None, offset: float, h_step: np.ndarray,
+                       t_step: np.ndarray, u_stage: np.ndarray, x0: np.ndarray, row_end: np.ndarray,
+                       limits: tuple[float, float, float], keep: bool) -> tuple[np.ndarray, np.ndarray, int]:
+    """RK4 of a model with forces and a servo that have scalar twins: states at the rows
+    (n_rows, n_x), stage states (n_steps, 4, n_x) when ``keep``, first row beyond ``limits``
+    (or -1).  Compiled when ``effects`` (what :func:`effect_codes` gave) is not None and
+    the loops are in use; otherwise the same loop in plain Python over ``terms`` (what
+    :meth:`ModelAtParameters.scalar_effect_terms` gave).  ``t_step`` (n_steps,): the
+    steps' start times."""
     n_x = x0.size
-    start = np.zeros(5)
-    start[:n_x] = x0
-    states, stages, bad = loops[3](k, codes, params, servo, servo_p, float(offset), h_step, t_step, u_stage, start, row_end,
-                                   np.asarray(limits, dtype=float), keep)
+    loops = _loops(len(h_step)) if effects is not None else None
+    if loops is not None:
+        codes, params, servo, servo_p = effects
+        start = np.zeros(5)
+        start[:n_x] = x0
+        states, stages, bad = loops[3](k, codes, params, servo, servo_p, float(offset), h_step, t_step, u_stage, start,
+                                       row_end, np.asarray(limits, dtype=float), keep)
+    else:
+        forces, servo_term = terms
+        servo, servo_p = servo_term if servo_term is not None else (None, ())
+        start = [*x0.tolist(), 0.0][:5]
+        states, stage_list, bad = _python_effects_loop(k, tuple(f for f, _ in forces), [p for _, p in forces], servo, servo_p,
+                                                       offset, h_step.tolist(), t_step.tolist(), u_stage.tolist(), start,
+                                                       row_end.tolist(), tuple(limits), keep)
+        stages = np.array(stage_list, dtype=float).reshape(-1, 4, 5) if keep and bad < 0 else np.empty((0, 4, 5))
     if n_x == 4:
-        states, stages = states[:, :4].copy(), np.ascontiguousarray(stages[:, :, :4])
+        return states[:, :4].copy(), np.ascontiguousarray(stages[:, :, :4]), bad
     return states, stages, bad
+
+
+#: The effects loop in plain Python: the effects' twins are called as they are.
+_python_effects_loop = _with_globals(_rk4_effects_loop, _effects_rhs=_with_globals(_effects_rhs, _force=_call_force,
+                                                                                     _servo=_call_servo))

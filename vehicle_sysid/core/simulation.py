@@ -293,16 +293,13 @@ def _integrate_states(
         return states, stage_x if keep_stages else None
 
     terms = dyn.scalar_effect_terms() if n_x <= 5 and r_stage is None else None
-    effects = kernel.effect_codes(dyn) if terms is not None else None
-    compiled = None if effects is None else kernel.rk4_effects_states(
-        kernel.base_constants(dyn), effects, dyn.fin_offset, h_step, t_step, u_stage, x0, row_end, limits, keep_stages)
-    if compiled is not None:
-        states, stage_x, bad = compiled
+    if terms is not None:
+        # effects with scalar twins: the loop of core/kernel.py, compiled for the library's
+        states, stage_x, bad = kernel.rk4_effects_states(kernel.base_constants(dyn), terms, kernel.effect_codes(dyn),
+                                                         dyn.fin_offset, h_step, t_step, u_stage, x0, row_end, limits,
+                                                         keep_stages)
         _check_loop_result(states, bad, times, lim, names)
         return states, stage_x if keep_stages else None
-    if terms is not None:
-        return _integrate_states_scalar_effects(dyn, terms, times, u_stage, x0, lim, names, keep_stages,
-                                                h_step, t_step, row_end)
     n_steps = h_step.size
     states = np.empty((times.size, n_x))
     states[0] = x0
@@ -342,72 +339,6 @@ def _check_loop_result(states: np.ndarray, bad: int, times: np.ndarray, lim: dic
         msg = f'simulation diverged between {times[0]:g} s and {times[-1]:g} s: a state overflowed (not finite at {times[bad]:g} s)'
         raise SimulationDiverged(msg, float(times[bad]), names[int(np.flatnonzero(~np.isfinite(states[bad]))[0])])
     _check_limits(states[bad], float(times[bad]), lim, names)
-
-
-def _integrate_states_scalar_effects(
-    dyn: object, terms: tuple, times: np.ndarray, u_stage: np.ndarray, x0: np.ndarray,
-    lim: dict[str, float], names: Sequence[str], keep_stages: bool,
-    h_step: np.ndarray, t_step: np.ndarray, row_end: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray | None]:
-    """The unrolled RK4 with effects' forces and servo in plain floats (their scalar twins).
-
-    Same arithmetic as the vectorised right-hand side; a fifth component is the servo
-    state when there is one (otherwise carried as a dummy).
-    """
-    forces, servo_term = terms
-    servo, servo_p = servo_term if servo_term is not None else (None, ())
-    k = kernel.base_constants(dyn)
-    offset = dyn.fin_offset
-    eq4 = kernel.eq4
-    n_x = x0.size
-    has_servo = servo is not None
-
-    def f(t: float, c: float, th: float, q: float, xi: float, s: float, u: float) -> tuple[float, float, float, float, float]:
-        delta = (s if has_servo else u) + offset
-        fz = fm = 0.0
-        for force, pf in forces:
-            dz, dm = force(t, c, th, q, delta, pf)
-            fz += dz
-            fm += dm
-        a0, a1, a2, a3 = eq4(c, th, q, delta, fz, fm, k)
-        return a0, a1, a2, a3, servo(u, s, servo_p) if has_servo else 0.0
-
-    states = np.empty((times.size, n_x))
-    states[0] = x0
-    c, th, q, xi = (float(a) for a in x0[:4])
-    s = float(x0[4]) if has_servo else 0.0
-    chi_lim, th_lim, q_lim = lim['chi'], lim['theta'], lim['q']
-    row_end_list = row_end.tolist()
-    stage_list: list = []
-    row = 0
-    hs, ts, us = h_step.tolist(), t_step.tolist(), u_stage.tolist()
-    # written out per state: zip/tuple comprehensions cost more than the arithmetic here
-    for j in range(len(hs)):
-        h, t = hs[j], ts[j]
-        h2 = h / 2
-        ua, um, ub = us[j]
-        a0, a1, a2, a3, a4 = f(t, c, th, q, xi, s, ua)
-        x2 = (c + h2 * a0, th + h2 * a1, q + h2 * a2, xi + h2 * a3, s + h2 * a4)
-        b0, b1, b2, b3, b4 = f(t + h2, *x2, um)
-        x3 = (c + h2 * b0, th + h2 * b1, q + h2 * b2, xi + h2 * b3, s + h2 * b4)
-        e0, e1, e2, e3, e4 = f(t + h2, *x3, um)
-        x4 = (c + h * e0, th + h * e1, q + h * e2, xi + h * e3, s + h * e4)
-        g0_, g1_, g2_, g3_, g4_ = f(t + h, *x4, ub)
-        if keep_stages:
-            stage_list.append(((c, th, q, xi, s)[:n_x], x2[:n_x], x3[:n_x], x4[:n_x]))
-        w = h / 6
-        c += w * (a0 + 2 * b0 + 2 * e0 + g0_)
-        th += w * (a1 + 2 * b1 + 2 * e1 + g1_)
-        q += w * (a2 + 2 * b2 + 2 * e2 + g2_)
-        xi += w * (a3 + 2 * b3 + 2 * e3 + g3_)
-        s += w * (a4 + 2 * b4 + 2 * e4 + g4_)
-        if j + 1 == row_end_list[row]:
-            row += 1
-            states[row] = (c, th, q, xi, s)[:n_x]
-            if not (abs(c) <= chi_lim and abs(th) <= th_lim and abs(q) <= q_lim and abs(xi) < math.inf):
-                _check_limits(states[row], float(times[row]), lim, names)
-    stage_x = np.array(stage_list) if keep_stages else None
-    return states, stage_x
 
 
 @dataclass
