@@ -1,13 +1,20 @@
-"""The RK4 of the base model, Eq. (4), and its forward sensitivities as compiled loops.
+"""The RK4 of Eq. (4) and its forward sensitivities as loops numba compiles.
 
-The loops below are plain Python in the subset numba compiles.  Compiled, a 5-s segment
-with its sensitivities takes tens of microseconds instead of about a millisecond
-(``benchmarks/bench_kernel.py``).  The state loop also runs uncompiled, as ordinary
-Python (the same code, so the same arithmetic: it is the only scalar copy of Eq. 4);
-uncompiled, the sensitivities take :mod:`vehicle_sysid.core.simulation`'s vectorised
-NumPy pass.  Both cover the base model with constant fin offsets and a reshaped command
-(a delay), i.e. :meth:`ModelAtParameters.base_dynamics_with_fin_offset` is not None;
-effects that add forces or a servo state take the general paths.
+Four loops, written in the subset of Python that numba compiles:
+
+- :func:`_rk4_states_loop`: the base model's states, constant fin offsets and a reshaped
+  command (a delay) included;
+- :func:`_rk4_sensitivities_loop`: their sensitivities, the exact derivative of the RK4
+  map, from the stage states;
+- :func:`_rk4_effects_loop`: the states with effects' forces and a servo (compiled for
+  the library's effects; in plain Python for any effect with scalar twins);
+- :func:`_propagate_loop`: the sensitivities of any model from its stage Jacobians.
+
+Compiled, a 5-s segment with its sensitivities takes about 0.15 ms instead of 1.5 ms
+(``benchmarks/bench_kernel.py``).  Uncompiled, the two state loops run as ordinary
+Python (the same code, so the same arithmetic; :func:`eq4` is the one scalar copy of
+Eq. 4) and the sensitivities take :mod:`vehicle_sysid.core.simulation`'s vectorised
+NumPy pass; the two agree to 1e-12 (``tests/core/test_kernel.py``).
 
 Which is used (``VEHICLE_SYSID_KERNEL`` in the environment, or :func:`set_backend`):
 
@@ -51,7 +58,7 @@ from .effects import buoyancy_offset_forces, first_order_servo, periodic_disturb
 from .errors import ModelError
 
 __all__ = ['backend', 'compiled', 'set_backend', 'warm', 'base_constants', 'eq4', 'rk4_states', 'rk4_sensitivities', 'propagate',
-           'MODES']
+           'effect_codes', 'rk4_effects_states', 'MODES', 'AUTO_STEPS', 'FORCE_TWINS']
 
 #: The library's force twins the compiled loop knows, numbered from 1 in this order (:func:`_force`).
 FORCE_TWINS = (quadratic_drag_forces, buoyancy_offset_forces, periodic_disturbance_forces)
@@ -392,8 +399,9 @@ def _cache_directory() -> pathlib.Path:
     return pathlib.Path(base) / 'vehicle_sysid'
 
 
-def _compile() -> tuple[object, object, object] | None:
-    """The compiled loops (compiled, or loaded from numba's cache); None without numba."""
+def _compile() -> tuple[object, object, object, object] | None:
+    """The compiled loops (compiled, or loaded from numba's cache) in the order states,
+    sensitivities, propagation, states with effects; None without numba."""
     with _lock:
         if 'loops' not in _compiled:
             try:
@@ -401,19 +409,22 @@ def _compile() -> tuple[object, object, object] | None:
             except ImportError:
                 _compiled['loops'] = None
             else:
-                jit = numba.njit(cache=True, nogil=True, error_model='numpy')
-                # the helpers are inlined into the loops (a call per stage costs more than its arithmetic)
-                inline = numba.njit(cache=True, inline='always', error_model='numpy')
-                helpers = {'eq4': inline(eq4), '_new_stage_store': inline(_new_stage_array),
-                           '_put_stages': jit(_put_stage_array)}
-                _compiled['loops'] = (jit(_with_globals(_rk4_states_loop, **helpers)),
-                                      jit(_with_globals(_rk4_sensitivities_loop, _stage_jacobians=inline(_stage_jacobians))),
-                                      jit(_propagate_loop),
-                                      jit(_with_globals(_rk4_effects_loop, **helpers, _effects_rhs=inline(_with_globals(
-                                          _effects_rhs, eq4=inline(eq4),
-                                          _servo=inline(_with_globals(_servo, first_order_servo=inline(first_order_servo))),
-                                          _force=inline(_with_globals(_force, **{f.__name__: inline(f) for f in FORCE_TWINS})))))))
+                _compiled['loops'] = _jit_loops(numba)
         return _compiled['loops']
+
+
+def _jit_loops(numba) -> tuple[object, object, object, object]:
+    jit = numba.njit(cache=True, nogil=True, error_model='numpy')
+    # the helpers are inlined into the loops (a call per stage costs more than its arithmetic)
+    inline = numba.njit(cache=True, inline='always', error_model='numpy')
+    stages = {'_new_stage_store': inline(_new_stage_array), '_put_stages': jit(_put_stage_array)}
+    force = inline(_with_globals(_force, **{f.__name__: inline(f) for f in FORCE_TWINS}))
+    servo = inline(_with_globals(_servo, first_order_servo=inline(first_order_servo)))
+    effects_rhs = inline(_with_globals(_effects_rhs, eq4=inline(eq4), _force=force, _servo=servo))
+    return (jit(_with_globals(_rk4_states_loop, eq4=inline(eq4), **stages)),
+            jit(_with_globals(_rk4_sensitivities_loop, _stage_jacobians=inline(_stage_jacobians))),
+            jit(_propagate_loop),
+            jit(_with_globals(_rk4_effects_loop, _effects_rhs=effects_rhs, **stages)))
 
 
 def _with_globals(function, **replacements):
@@ -429,7 +440,7 @@ def _with_globals(function, **replacements):
 AUTO_STEPS = 50_000
 
 
-def _loops(work: int = 0) -> tuple[object, object, object] | None:
+def _loops(work: int = 0) -> tuple[object, object, object, object] | None:
     """The compiled loops if a simulation of ``work`` RK4 steps should use them, else None.
 
     In the mode ``auto`` this is decided once per process, when its simulations have
@@ -625,21 +636,21 @@ def effect_codes(dyn: object) -> tuple[np.ndarray, np.ndarray, bool, np.ndarray]
     (n_forces,), their parameter rows (n_forces, 5), whether a servo sits between command
     and fins, and its parameters; None when an effect is not one it knows."""
     codes, rows = [], []
-    for effect, p, _ in dyn._force_effects:
+    for effect, p in dyn.force_effects:
         twin = getattr(effect, 'compiled_twin', None)
         if twin not in FORCE_TWINS or len(p) > 5:
             return None
         codes.append(FORCE_TWINS.index(twin) + 1)
         rows.append(np.pad(np.asarray(p, dtype=float), (0, 5 - len(p))))
     servo_p = np.ones(1)
-    if dyn._servo_effect is not None:
-        effect, p, _ = dyn._servo_effect
+    if dyn.servo_effect is not None:
+        effect, p = dyn.servo_effect
         if getattr(effect, 'compiled_twin', None) is not first_order_servo:
             return None
         effect.scalar_servo(0.0, 0.0, p)  # the parameter check (a ModelError), as the Python loop makes it
         servo_p = np.asarray(p, dtype=float)
     params = np.array(rows) if rows else np.zeros((0, 5))
-    return np.array(codes, dtype=np.int64), params, dyn._servo_effect is not None, servo_p
+    return np.array(codes, dtype=np.int64), params, dyn.servo_effect is not None, servo_p
 
 
 def rk4_effects_states(k: tuple, terms: tuple, effects: tuple | None, offset: float, h_step: np.ndarray,

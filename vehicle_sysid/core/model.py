@@ -397,6 +397,16 @@ class ModelAtParameters:
         return self._fin_offset
 
     @property
+    def force_effects(self) -> list[tuple[Effect, np.ndarray]]:
+        """The effects that add forces, each with its parameters."""
+        return [(e, pe) for e, pe, _ in self._force_effects]
+
+    @property
+    def servo_effect(self) -> tuple[Effect, np.ndarray] | None:
+        """The effect that adds a servo state, with its parameters, or None."""
+        return None if self._servo_effect is None else self._servo_effect[:2]
+
+    @property
     def fin_offset_derivative(self) -> np.ndarray:
         """d(sum of the constant fin offsets)/dp, (n_p,)."""
         return self._d_fin_offset
