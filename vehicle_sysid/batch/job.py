@@ -45,7 +45,7 @@ class FitOptions:
 def process_log(path: str, options: FitOptions) -> dict[str, Any]:
     """Fit (and with ``options.diagnose`` diagnose) one log; the log's JSON document with a ``row`` for the tables."""
     start = time.perf_counter()
-    kernel.warm()  # a worker's first log loads (or compiles, once per machine) the compiled simulation
+    kernel.warm(compile=False)  # a worker's first log loads the compiled simulation (if ever compiled here)
     try:
         doc = _fit(Path(path), options)
         status = 'ok' if doc['converged'] else 'not_converged'

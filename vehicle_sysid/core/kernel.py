@@ -23,8 +23,10 @@ Which is used (``VEHICLE_SYSID_KERNEL`` in the environment, or :func:`set_backen
     steps, if numba's cache of them is ready; otherwise it stays on NumPy and a
     detached interpreter compiles them for the next process (about 15 s, once per
     machine and version).  A small one-shot fit never loads numba (0.3 s to import, 0.3
-    s to load the cache).  :func:`warm` takes them at once: nodes, batch workers and the
-    diagnosis call it when they start.
+    s to load the cache).  :func:`warm` takes them at once: the identifier's fitting
+    process, batch workers and the diagnosis call it when they start (loading a ready
+    cache only, never waiting for a compile); ``scripts/closed_loop.sh`` and the tests
+    compile them first.
 ``numba``
     Compiled from the first simulation (compiling then and there if need be).
 ``numpy``

@@ -112,9 +112,11 @@ class IdentifierNode(Node):
             # a separate process fits, so this process's callbacks never wait for the GIL
             self.pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context('spawn'), initializer=_lower_priority,
                                             initargs=(os.getpid(),))
-            # the fitting process starts now and loads the compiled simulation (or compiles
-            # it, once per machine), so that the first window's fit does not wait for it
-            self.pool.submit(kernel.warm)
+            # the fitting process starts now and loads the compiled simulation, so that the
+            # first window's fit does not wait for it; where it was never compiled it is
+            # compiled in the background for the next start, and the fits take the NumPy
+            # paths meanwhile (a live node never waits the ~15 s of compiling)
+            self.pool.submit(kernel.warm, False)
             priors = {}
             if priors_file:
                 from ..io.yaml_file import read_priors
