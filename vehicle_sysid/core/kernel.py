@@ -162,7 +162,8 @@ def _servo(servo, u, s, p):
 def _rk4_effects_loop(k, forces, params, servo, servo_p, offset, h_step, t_step, u_stage, x0, row_end, limits, keep):
     """:func:`_rk4_states_loop` with forces and a servo: states (n_rows, 5), stage states
     (n_steps or 0, 4, 5; a list of 20-tuples in plain Python), first row beyond ``limits``
-    or -1.  The fifth state is the servo's fin angle (0 without a servo)."""
+    or -1.  The fifth state is the servo's fin angle (0 without a servo).  (A loop of its
+    own: the four-state one is every base-model fit's hot path, in Python too.)"""
     n_steps = len(h_step)
     states = np.zeros((len(row_end) + 1, 5))
     stages = _new_stage_store(n_steps if keep else 0, 5)
