@@ -52,11 +52,15 @@ def test_the_ten_free_row_is_the_recorded_coverage_run():
 
 
 def test_the_status_lines_are_the_recorded_diagnosis_running_and_bound_results():
-    sets = [_docs(f'diagnosis_heldout_{first}.json') for first in (2000, 3000)]
-    correct, wrong = (' and '.join(f"{100 * s['rates'][key]:.1f} %" for s in sets) for key in ('correct_of_visible', 'wrong_of_visible'))
+    sets = [_docs(f'diagnosis_heldout_{first}.json') for first in (2000, 3000, 5000)]
+
+    def listed(items):  # "a, b and c"
+        return ', '.join(items[:-1]) + ' and ' + items[-1]
+
+    correct, wrong = (listed([f"{100 * s['rates'][key]:.1f} %" for s in sets]) for key in ('correct_of_visible', 'wrong_of_visible'))
     assert f"visible effect {correct} named correctly or as an honest alias, {wrong} wrongly" in ' '.join(README.split())
-    named = ' and '.join(f"{s['counts']['false_alarm']} of {s['counts']['clean'] + s['counts']['unexplained_clean'] + s['counts']['false_alarm']}"
-                         for s in sets)
+    named = listed([f"{s['counts']['false_alarm']} of {s['counts']['clean'] + s['counts']['unexplained_clean'] + s['counts']['false_alarm']}"
+                    for s in sets])
     assert f"an effect was named on {named} clean logs" in ' '.join(README.split())
     runs = _docs('running_montecarlo.json')
     covered = [c for run in runs for c in run['covered'].values()]
