@@ -8,6 +8,7 @@ import time
 
 import pytest
 
+from vehicle_sysid.cli import main
 from vehicle_sysid.closed_loop import ClosedLoopOptions, read_estimates, run_closed_loop
 from vehicle_sysid.core.coefficients import COEFFICIENT_NAMES, SEED_TRUE
 
@@ -39,6 +40,24 @@ def test_noise_free_closed_loop_identifies_the_truth_and_the_bag_replay_agrees(t
     for a, b in zip(live, replay):
         for name in COEFFICIENT_NAMES:
             assert b['coefficients'][name]['value'] == pytest.approx(a['coefficients'][name]['value'], rel=1e-8)
+
+
+def test_the_main_job_finds_the_servo_lag_and_the_noise_floor_as_the_readme_says(tmp_path, domain, capsys):
+    # README, "Quick start": `vehicle-sysid closed-loop` with its defaults (30 s of PRBS with
+    # noise, a 0.15-s servo lag the identifier's model lacks), the recording diagnosed
+    assert main(['closed-loop', '--out', str(tmp_path / 'run'), '--domain-id', str(domain)]) == 0
+    text = capsys.readouterr().out
+    assert 'verdict: explained (effects: actuator_lag)' in text, text[-3000:]
+    tau, tau_std = map(float, re.search(r'tau_servo = ([-\d.e+]+) \+- ([-\d.e+]+)', text).groups())
+    assert abs(tau - 0.15) <= 3 * tau_std and tau_std < 0.005  # "tau 0.150 +- 0.002 s"
+    before, after = map(float, re.search(r'cost \(Eq\. 8\)\s+([-\d.e+]+)\s+([-\d.e+]+)', text).groups())
+    # "falling to the noise floor (about 1120; from 14 700 and from 26 466)": 1200 weighted
+    # cells less the fitted numbers, give or take sqrt(2 x 1200) = 49 each way, 5 sigma here
+    assert 950 < after < 1300 and before > 10 * after
+    table = text[text.index('coefficients before and after adding the effect'):].splitlines()[2:12]
+    base_err = [float(line.split()[3]) for line in table]
+    final_err = [float(line.split()[5]) for line in table]
+    assert len(table) == 10 and max(final_err) <= 3 and max(base_err) >= 10  # "within about one standard error (from up to 100)"
 
 
 def test_standard_messages_imu_fluid_pressure_float64(nodes, tmp_path):
