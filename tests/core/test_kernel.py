@@ -156,3 +156,14 @@ def test_without_numba_the_numpy_paths_are_chosen(monkeypatch, fresh_auto, model
     assert kernel.backend() == 'numpy'
     tr = simulate_with_sensitivities(model, p_true, np.arange(0, 2.0001, 0.05), np.full(41, 0.03), np.zeros(4))
     assert tr.output_sensitivities.shape == (41, 2, 10)
+
+
+def test_a_background_compile_is_started_once_while_another_is_young(monkeypatch, tmp_path):
+    started = []
+    monkeypatch.setattr(kernel, '_ready_marker', lambda: tmp_path / 'kernel.ready')
+    monkeypatch.setattr(kernel.subprocess, 'Popen', lambda command, **kwargs: started.append(command) or object())
+    for _ in range(2):  # two processes, one after the other
+        monkeypatch.setattr(kernel, '_background', [])
+        kernel._compile_in_background()
+    assert len(started) == 1 and (tmp_path / 'kernel.compiling').exists()
+    assert "sys.path.insert(0, " in started[0][-1] and 'kernel.warm()' in started[0][-1]

@@ -15,6 +15,7 @@ import re
 import shutil
 import signal
 import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -43,6 +44,11 @@ def workspace(tmp_path_factory):
     install = ws / 'install'
     env = dict(os.environ, AMENT_PREFIX_PATH=f"{install}:{os.environ.get('AMENT_PREFIX_PATH', '')}",
                PYTHONPATH=f"{install / 'lib' / 'python3.11' / 'site-packages'}:{os.environ.get('PYTHONPATH', '')}")
+    # the installed copy's compiled simulation, as a user's first run leaves it (else every
+    # node these tests start would compile it in the background on this 2-core machine)
+    warm = subprocess.run([sys.executable, '-c', 'from vehicle_sysid.core import kernel; print(kernel.__file__, kernel.warm())'],
+                          cwd=ws, env=env, capture_output=True, text=True, timeout=300)
+    assert warm.returncode == 0 and str(install) in warm.stdout, warm.stdout + warm.stderr[-2000:]
     return str(ros2), env
 
 

@@ -52,6 +52,7 @@ import pathlib
 import subprocess
 import sys
 import threading
+import time
 import types
 
 import numpy as np
@@ -482,13 +483,34 @@ def compiled(work: int = 0) -> bool:
     return _loops(work) is not None
 
 
+#: A background compile younger than this (s) is taken to be still running.
+COMPILING_FOR = 600.0
+
+
 def _compile_in_background() -> None:
     """Once per process: a detached interpreter compiles the loops into numba's cache, so
-    that this one (a one-shot command, say) is not held up by compiling."""
+    that this one (a one-shot command, say) is not held up by compiling.  Not when another
+    process started one in the last :data:`COMPILING_FOR` seconds (several nodes starting
+    at once would otherwise each compile)."""
     with _lock:
         if _background:
             return
-        code = 'from vehicle_sysid.core import kernel; kernel.warm()'
+        busy = _ready_marker().with_suffix('.compiling')
+        try:
+            if time.time() - busy.stat().st_mtime < COMPILING_FOR:
+                _background.append(None)
+                return
+        except OSError:
+            pass  # none running
+        try:
+            busy.parent.mkdir(parents=True, exist_ok=True)
+            busy.touch()
+        except OSError:
+            pass
+        # the interpreter imports this very copy of the package (not one its working
+        # directory or PYTHONPATH would find first)
+        root = str(pathlib.Path(__file__).resolve().parents[2])
+        code = f'import sys; sys.path.insert(0, {root!r}); from vehicle_sysid.core import kernel; kernel.warm()'
         try:
             _background.append(subprocess.Popen([sys.executable, '-c', code], stdin=subprocess.DEVNULL,
                                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
