@@ -164,7 +164,9 @@ def _rk4_effects_loop(k, forces, params, servo, servo_p, offset, h_step, t_step,
     """:func:`_rk4_states_loop` with forces and a servo: states (n_rows, 5), stage states
     (n_steps or 0, 4, 5; a list of 20-tuples in plain Python), first row beyond ``limits``
     or -1.  The fifth state is the servo's fin angle (0 without a servo).  (A loop of its
-    own: the four-state one is every base-model fit's hot path, in Python too.)"""
+    own: fed the base model, it gives the four-state loop's numbers to the bit but takes
+    43 % longer in plain Python and 9 us more compiled per 5-s segment, measured, and the
+    four-state loop is every base-model fit's hot path.)"""
     n_steps = len(h_step)
     states = np.zeros((len(row_end) + 1, 5))
     stages = _new_stage_store(n_steps if keep else 0, 5)

@@ -23,6 +23,7 @@ parametrisations differ only in how ``G, g, N`` follow from the parameters:
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Iterable, Mapping, Sequence
 
@@ -358,7 +359,6 @@ class ModelAtParameters:
         self._force_effects = [(e, pe, sl) for e, pe, sl, h in self._effects if 'forces' in h]
         self._command_effect = next(((e, pe, sl) for e, pe, sl, h in self._effects if 'command' in h), None)
         self._servo_effect = next(((e, pe, sl) for e, pe, sl, h in self._effects if 'servo' in h), None)
-        self._kernel_constants: tuple[float, ...] | None = None  # for derivative(), made on first use
 
     @property
     def base_dynamics_with_fin_offset(self) -> float | None:
@@ -396,6 +396,11 @@ class ModelAtParameters:
         """Sum of the effects' constant fin offsets (rad)."""
         return self._fin_offset
 
+    @functools.cached_property
+    def kernel_constants(self) -> tuple[float, ...]:
+        """The 15 constants of the loops of core/kernel.py (:func:`kernel.base_constants`)."""
+        return kernel.base_constants(self)
+
     @property
     def force_effects(self) -> list[tuple[Effect, np.ndarray]]:
         """The effects that add forces, each with its parameters."""
@@ -419,9 +424,7 @@ class ModelAtParameters:
         """dx/dt (n_x,) at time ``t`` (s), state ``x``, fin command ``u`` (rad), speed ``ratio`` U(t) / U."""
         if ratio is None and self._n_x == 4 and self._command_effect is None and self.base_dynamics_with_fin_offset is not None:
             # the base model at one point: the kernel's scalar Eq. (4), no arrays (a trim calls this often)
-            if self._kernel_constants is None:
-                self._kernel_constants = kernel.base_constants(self)
-            return np.array(kernel.eq4(float(x[0]), float(x[1]), float(x[2]), float(u) + self._fin_offset, 0.0, 0.0, self._kernel_constants))
+            return np.array(kernel.eq4(float(x[0]), float(x[1]), float(x[2]), float(u) + self._fin_offset, 0.0, 0.0, self.kernel_constants))
         f = self.evaluate(np.array([t]), x[None, :], np.array([u]), signal, jacobians=False,
                           ratio=None if ratio is None else np.array([ratio]))[0]
         return f[0]

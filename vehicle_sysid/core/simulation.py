@@ -132,7 +132,9 @@ def _check_inputs(model: PitchPlaneModel, times: np.ndarray, elevator: np.ndarra
 
 
 def _check_limits(x: np.ndarray, t: float, limits: dict[str, float], names: Sequence[str]) -> None:
-    # chi, theta, q are x[0..2]; only non-finite values are checked elsewhere.
+    # chi, theta, q are x[0..2]; the other states are only checked to be finite.
+    if abs(x[0]) <= limits['chi'] and abs(x[1]) <= limits['theta'] and abs(x[2]) <= limits['q'] and np.isfinite(x).all():
+        return  # the usual case, in one test; the checks below name the culprit
     for i, key in enumerate(('chi', 'theta', 'q')):
         if not abs(x[i]) <= limits[key]:  # also catches NaN
             msg = f'simulation diverged at t = {t:.3f} s: {names[i]} = {x[i]:.4g} beyond {limits[key]:.4g}'
@@ -287,7 +289,7 @@ def _integrate_states(
     limits = (lim['chi'], lim['theta'], lim['q'])
     if fin_offset is not None and n_x == 4 and r_stage is None:
         # the base model's loop (core/kernel.py): compiled with numba, else plain Python
-        states, stage_x, bad = kernel.rk4_states(kernel.base_constants(dyn), h_step, u_stage + fin_offset, x0,
+        states, stage_x, bad = kernel.rk4_states(dyn.kernel_constants, h_step, u_stage + fin_offset, x0,
                                                  row_end, limits, keep_stages)
         _check_loop_result(states, bad, times, lim, names)
         return states, stage_x if keep_stages else None
@@ -295,7 +297,7 @@ def _integrate_states(
     terms = dyn.scalar_effect_terms() if n_x <= 5 and r_stage is None else None
     if terms is not None:
         # effects with scalar twins: the loop of core/kernel.py, compiled for the library's
-        states, stage_x, bad = kernel.rk4_effects_states(kernel.base_constants(dyn), terms, kernel.effect_codes(dyn),
+        states, stage_x, bad = kernel.rk4_effects_states(dyn.kernel_constants, terms, kernel.effect_codes(dyn),
                                                          dyn.fin_offset, h_step, t_step, u_stage, x0, row_end, limits,
                                                          keep_stages)
         _check_loop_result(states, bad, times, lim, names)
@@ -381,8 +383,7 @@ def _integrate(
     signal = command_history if command_history is not None else InputSignal(times, elevator, hold)
     dyn = model.at(p)
     names = model.state_names
-    if not (abs(x0[0]) <= lim['chi'] and abs(x0[1]) <= lim['theta'] and abs(x0[2]) <= lim['q'] and np.isfinite(x0).all()):
-        _check_limits(x0, float(times[0]), lim, names)  # names the culprit
+    _check_limits(x0, float(times[0]), lim, names)
     grid = _grid(times, max_step)
     u_stage = grid.held(elevator, hold == 'linear')
     du_stage = None
@@ -517,14 +518,21 @@ def _propagated(model: PitchPlaneModel, paths: Sequence[_Path], a: np.ndarray, b
     result, first = [], 0
     for path, columns, start in zip(paths, initial_state_columns, initial_sensitivities):
         n = path.grid.h_step.size
-        s0 = np.zeros((n_x, n_p + (4 if columns else 0)))
-        if start is not None:
-            s0[:, :n_p] = start
-        if columns:
-            s0[:4, n_p:] = np.eye(4)
+        s0 = _initial_sensitivity(n_x, n_p, columns, start)
         result.append(kernel.propagate(a[first:first + n], b[first:first + n], path.grid.h_step, path.grid.row_end, s0))
         first += n
     return result
+
+
+def _initial_sensitivity(n_x: int, n_p: int, columns: bool, start: np.ndarray | None) -> np.ndarray:
+    """d x0 / d columns (n_x, n_p [+ 4]): ``start`` (d x0 / dp, zero if None), then with
+    ``columns`` the four base initial states' own columns."""
+    s0 = np.zeros((n_x, n_p + (4 if columns else 0)))
+    if start is not None:
+        s0[:, :n_p] = start
+    if columns:
+        s0[:4, n_p:] = np.eye(4)
+    return s0
 
 
 def _composed(model: PitchPlaneModel, paths: Sequence[_Path], n_rows: Sequence[int], a: np.ndarray, b: np.ndarray,
@@ -591,16 +599,12 @@ def _compiled_sensitivities(model: PitchPlaneModel, paths: Sequence[_Path], init
     if not kernel.compiled(sum(path.grid.h_step.size for path in paths)):
         return None
     n_p = model.n_parameters
-    k = kernel.base_constants(dyn)
+    k = dyn.kernel_constants
     eq17 = model.parametrisation == 'eq17'
     _, d_offset = model.output_offset(paths[0].p)
     result = []
     for path, columns, start in zip(paths, initial_state_columns, initial_sensitivities):
-        s0 = np.zeros((4, n_p + 4 if columns else n_p))
-        if start is not None:
-            s0[:, :n_p] = start
-        if columns:
-            s0[:, n_p:] = np.eye(4)
+        s0 = _initial_sensitivity(4, n_p, columns, start)
         sens = kernel.rk4_sensitivities(k, eq17, path.stage_x, path.u_stage, fin_offset, path.du_stage,
                                         dyn.fin_offset_derivative, path.grid.h_step, path.grid.row_end, s0,
                                         model.vehicle.length)
