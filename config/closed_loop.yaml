@@ -3,6 +3,7 @@
 simulator:
   ros__parameters:
     rate_hz: 20.0
+    truth_step: 0.005          # s: the truth's RK4 step, ten times finer than the identifier's model
     publish_clock: true
     real_time_factor: 1.0
     duration: 0.0              # run until stopped

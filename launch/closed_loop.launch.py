@@ -27,6 +27,7 @@ ARGUMENTS = (
     ('excitation', '3-2-1-1', 'autopilot excitation: none, doublet, 3-2-1-1 or prbs', 'autopilot', str),
     ('pitch_noise', '0.0', 'simulated pitch noise, 1 sigma (rad)', 'simulator', float),
     ('depth_noise', '0.0', 'simulated depth noise, 1 sigma (m)', 'simulator', float),
+    ('truth_step', '0.005', "the simulated truth's largest RK4 step (s), at most the 0.05-s sample period", 'simulator', float),
     ('duration', '0.0', 'simulated seconds to run (0: until stopped)', 'simulator', float),
     ('seed', '0', 'noise seed of the simulator', 'simulator', int),
     ('window', '5.0', 'identifier window length (s)', 'identifier', float),

@@ -121,6 +121,8 @@ def test_reproduce_table1_prints_the_table(tmp_path):
     (None, ['closed-loop', '--real-time-factor', '0'], 'ERROR: --real-time-factor must be a positive number, got 0'),
     (None, ['closed-loop', '--duration', '0'], 'ERROR: --duration must be a positive number, got 0'),
     (None, ['closed-loop', '--window', '-1'], 'ERROR: --window must be a positive number, got -1'),
+    (None, ['closed-loop', '--truth-step', '0'], 'ERROR: --truth-step must be a positive number, got 0'),
+    (None, ['closed-loop', '--truth-step', '0.1'], 'ERROR: --truth-step must be at most the 20-Hz sample period 0.05 s, got 0.1'),
     (None, ['closed-loop', '--window', '40'], 'ERROR: --window 40 s is longer than --duration 30 s'),
     (None, ['closed-loop', '--out', '/proc/no/such'], 'ERROR: /proc/no: No such file or directory'),
     ('time,elevator,pitch,depth\n0,0,0,0\n0.1,0,0,0\n', ['fit', 'bad.csv', '--estimate-initial', 'chi0,q0,chi0'],

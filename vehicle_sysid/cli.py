@@ -421,7 +421,7 @@ def cmd_closed_loop(args: argparse.Namespace) -> int:
 
     given = args.truth_effect if args.truth_effect is not None else [DEFAULT_TRUTH_EFFECT]
     effects = tuple(e for e in given if e and e != 'none')
-    for option in ('duration', 'real_time_factor', 'window', 'step'):
+    for option in ('duration', 'real_time_factor', 'window', 'step', 'truth_step'):
         value = getattr(args, option)
         if not (math.isfinite(value) and value > 0):
             raise SysidError(f'--{option.replace("_", "-")} must be a positive number, got {value:g}')
@@ -429,6 +429,8 @@ def cmd_closed_loop(args: argparse.Namespace) -> int:
         value = getattr(args, option)
         if not (math.isfinite(value) and value >= 0):
             raise SysidError(f'--{option.replace("_", "-")} must be a finite number >= 0, got {value:g}')
+    if args.truth_step > 0.05:
+        raise SysidError(f'--truth-step must be at most the 20-Hz sample period 0.05 s, got {args.truth_step:g}')
     if args.window > args.duration:
         raise SysidError(f'--window {args.window:g} s is longer than --duration {args.duration:g} s: no window would be fitted')
     out = Path(args.out)
@@ -436,7 +438,8 @@ def cmd_closed_loop(args: argparse.Namespace) -> int:
     priors = _main_job_priors(args.priors, out)
     options = ClosedLoopOptions(out, duration=args.duration, real_time_factor=args.real_time_factor,
                                 window=args.window, step=args.step, excitation=args.excitation,
-                                pitch_noise=args.pitch_noise, depth_noise=args.depth_noise, domain_id=args.domain_id,
+                                pitch_noise=args.pitch_noise, depth_noise=args.depth_noise, truth_step=args.truth_step,
+                                domain_id=args.domain_id,
                                 truth_effects=effects, seed=args.seed, priors_file=priors[0], diagnose=args.live_diagnosis)
     print(f'closed loop: {args.duration:g} s simulated at {args.real_time_factor:g}x, {args.excitation} excitation, noise '
           f'{args.pitch_noise:g} rad / {args.depth_noise:g} m; the simulated vehicle has {", ".join(effects) or "no effect"} '
@@ -674,6 +677,8 @@ def build_parser() -> argparse.ArgumentParser:
     loop.add_argument('--excitation', default='prbs', choices=('none', 'doublet', '3-2-1-1', 'prbs'))
     loop.add_argument('--pitch-noise', type=float, default=0.0005, help='rad, 1 sigma')
     loop.add_argument('--depth-noise', type=float, default=0.005, help='m, 1 sigma')
+    loop.add_argument('--truth-step', type=float, default=0.005,
+                      help="the simulated truth's largest RK4 step (s; the identifier's model integrates at 0.05 s)")
     loop.add_argument('--truth-effect', action='append',
                       help="an effect the simulated vehicle has and the identifier's model lacks, NAME=P:V "
                            "(default actuator_lag=tau_servo:0.15; 'none' for none); repeatable")

@@ -37,6 +37,8 @@ class ClosedLoopOptions:
     excitation: str = '3-2-1-1'
     pitch_noise: float = 0.0
     depth_noise: float = 0.0
+    #: the simulator's largest RK4 step (s); the identifier integrates at 0.05 s
+    truth_step: float = 0.005
     domain_id: int | None = None
     truth_effects: tuple[str, ...] = ()
     seed: int = 0
@@ -155,6 +157,7 @@ def run_closed_loop(options: ClosedLoopOptions) -> tuple[list[dict], list[dict]]
                                   # recorder; /clock: autopilot, identifier
                                   'wait_for_subscribers': 7,
                                   'pitch_noise': options.pitch_noise, 'depth_noise': options.depth_noise, 'seed': options.seed,
+                                  'truth_step': options.truth_step,
                                   **({'truth_effects': '[' + ','.join(f"'{e}'" for e in options.truth_effects) + ']'}
                                      if options.truth_effects else {})},
                     out / 'simulator.log', env)

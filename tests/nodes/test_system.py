@@ -9,7 +9,7 @@ import time
 import pytest
 
 from vehicle_sysid.cli import main
-from vehicle_sysid.closed_loop import ClosedLoopOptions, read_estimates, run_closed_loop
+from vehicle_sysid.closed_loop import ClosedLoopOptions, read_estimates, run_closed_loop, running_history
 from vehicle_sysid.core.coefficients import COEFFICIENT_NAMES, SEED_TRUE
 
 
@@ -28,8 +28,11 @@ def _within_errors(estimate: dict) -> list[str]:
     return bad
 
 
-def test_noise_free_closed_loop_identifies_the_truth_and_the_bag_replay_agrees(tmp_path, domain):
-    live, replay = run_closed_loop(ClosedLoopOptions(tmp_path / 'run', duration=12.0, real_time_factor=2.0, step=2.5, domain_id=domain))
+def test_noise_free_closed_loop_at_the_identifiers_own_step_identifies_the_truth_and_the_bag_replay_agrees(tmp_path, domain):
+    # the plumbing, exactly: the truth integrated as the identifier integrates (one 0.05-s step
+    # per sample), so every window must give the truth back to round-off
+    live, replay = run_closed_loop(ClosedLoopOptions(tmp_path / 'run', duration=12.0, real_time_factor=2.0, step=2.5, domain_id=domain,
+                                                     truth_step=0.05))
     assert len(live) >= 3, (tmp_path / 'run' / 'identifier.log').read_text()[-2000:]
     converged = [e for e in live if e['converged']]
     assert len(converged) == len(live)
@@ -60,6 +63,39 @@ def test_the_main_job_finds_the_servo_lag_and_the_noise_floor_as_the_readme_says
     assert len(table) == 10 and max(final_err) <= 3 and max(base_err) >= 10  # "within about one standard error (from up to 100)"
 
 
+def _z_scores(estimate: dict, names: tuple[str, ...]) -> list[float]:
+    return [(estimate['coefficients'][n]['value'] - SEED_TRUE[n]) / estimate['coefficients'][n]['std'] for n in names]
+
+
+def test_with_a_finer_truth_and_noise_every_window_is_within_its_standard_errors(tmp_path, domain):
+    # The data the identifier has never made: the truth integrated at 0.005 s (ten times finer
+    # than its model), 30 s of PRBS with noise, the added mass given as priors 10 % off the
+    # truth with 20 % standard deviations (the README's main job without its servo lag).
+    priors = tmp_path / 'priors.yaml'
+    priors.write_text(''.join(f'{n}: {{value: {1.1 * SEED_TRUE[n]!r}, std: {0.2 * abs(SEED_TRUE[n])!r}}}\n'
+                              for n in ('Z_wdot', 'Z_qdot', 'M_wdot', 'M_qdot')))
+    options = ClosedLoopOptions(tmp_path / 'run', duration=30.0, real_time_factor=2.0, step=2.5, excitation='prbs', pitch_noise=5e-4,
+                                depth_noise=5e-3, seed=11, truth_step=0.005, priors_file=str(priors), domain_id=domain, replay=False)
+    live, _ = run_closed_loop(options)
+    windows = [e for e in live if e['converged']]
+    assert len(windows) >= 8 and len(windows) == len(live), [e['message'] for e in live]
+    z = [_z_scores(e, COEFFICIENT_NAMES) for e in windows]
+    # Honest standard errors make each z standard normal: |z| > 4 has probability 6e-5, so
+    # over these ~100 numbers a false failure 0.6 % of the time.
+    assert max(abs(v) for row in z for v in row) <= 4.0, z
+    # The mean square is 1 only where the data, not the priors, set the error: the priors'
+    # error is a fixed 0.5 of their standard deviation, not a draw, so the added mass and
+    # the Z coefficients tied to it come out at z^2 0.1-0.4 (offline, 19 windows).  M_w, M_q,
+    # M_de: 1.37 on this seed, max |z| 2.7 (seed 1: 0.6; 1.0-1.6 offline); standard errors three times too large give about
+    # 0.1, half as large 3-4; the windows overlap, so this is fewer than 30 independent numbers.
+    moment = [row[COEFFICIENT_NAMES.index(n)] for row in z for n in ('M_w', 'M_q', 'M_de')]
+    mean_square = sum(v * v for v in moment) / len(moment)
+    assert 0.2 <= mean_square <= 3.0, (mean_square, z)
+    # the running estimate of all 30 s too
+    last = running_history(tmp_path / 'run' / 'live_estimates.jsonl')[-1]
+    assert max(abs(v) for v in _z_scores(last, COEFFICIENT_NAMES)) <= 4.0, last
+
+
 def test_standard_messages_imu_fluid_pressure_float64(nodes, tmp_path):
     exact, arrival = tmp_path / 'imu_pressure.jsonl', tmp_path / 'float64.jsonl'
     # Imu pitch (FLU/ENU quaternion) and FluidPressure depth, with the stamped elevator
@@ -71,8 +107,9 @@ def test_standard_messages_imu_fluid_pressure_float64(nodes, tmp_path):
                 window=5.0, step=2.5, estimates_file=str(arrival))
     nodes.start('autopilot', use_sim_time=True, excitation='3-2-1-1')
     # subscriptions: pitch_depth 2, imu 1, pressure 1, elevator_applied 1, elevator_f64 1, /clock 3
+    # the truth integrated as the identifier integrates, so that the conversions are checked exactly
     sim = nodes.start('simulator', publish_clock=True, real_time_factor=2.0, duration=12.6, imu_topic='imu', pressure_topic='pressure',
-                      applied_float64_topic='elevator_f64', wait_for_subscribers=9)
+                      applied_float64_topic='elevator_f64', wait_for_subscribers=9, truth_step=0.05)
     sim.wait(90)
     deadline = time.monotonic() + 30
     while min(len(read_estimates(exact)), len(read_estimates(arrival))) < 3 and time.monotonic() < deadline:
@@ -100,6 +137,13 @@ def test_identifier_rejects_a_bad_parameter_with_one_line(nodes):
     assert proc.wait(30) == 2
     lines = [line for line in nodes.log(proc).splitlines() if line.startswith('ERROR')]
     assert lines == ['ERROR: parameter window = -1.0 must be a positive number']
+
+
+def test_a_truth_step_longer_than_the_sample_period_is_refused_by_name(nodes):
+    proc = nodes.start('simulator', rate_hz=20.0, truth_step=0.1)
+    assert proc.wait(30) == 2
+    lines = [line for line in nodes.log(proc).splitlines() if line.startswith('ERROR')]
+    assert lines == ['ERROR: parameter truth_step = 0.1 must be at most the sample period 1/rate_hz = 0.05 s']
 
 
 def test_wrong_parameter_type_is_one_line(nodes):

@@ -1,5 +1,9 @@
 """Simulator node: integrates the pitch-plane model driven by the latest elevator command.
 
+The truth is integrated with RK4 steps of at most ``truth_step`` (default 0.005 s, ten
+times finer than the identifier's model), so that the identifier never fits data made by
+its own integrator; ``truth_step`` = 1/rate_hz gives the identifier's integration exactly.
+
 Publishes, every 1/rate_hz seconds of simulated time:
 - ``pitch_depth`` (vehicle_sysid_msgs/PitchDepth): pitch (rad, nose-up +), depth (m, down +),
   pitch rate, with optional Gaussian noise;
@@ -32,11 +36,17 @@ from ..core.simulation import simulate
 from ..io import conversions
 from .common import ParameterError, declare, from_time_msg, load_model, non_negative, positive, reject_runtime_changes, run_node, to_time_msg
 
+#: the truth's default RK4 step (s): ten steps per 20-Hz sample, ten times finer than the identifier's model
+DEFAULT_TRUTH_STEP = 0.005
+
 
 class SimulatorNode(Node):
     def __init__(self) -> None:
         super().__init__('simulator')
-        self.rate = declare(self, 'rate_hz', 20.0, 'measurement and integration rate (Hz)', positive)
+        self.rate = declare(self, 'rate_hz', 20.0, 'measurement rate (Hz); the command is held over each sample period', positive)
+        self.truth_step = declare(self, 'truth_step', DEFAULT_TRUTH_STEP, 'largest RK4 step of the truth (s), at most 1/rate_hz; '
+                                  'finer than the identifier\'s 0.05 s by default, so that its model is not the truth to the bit',
+                                  positive)
         self.rtf = declare(self, 'real_time_factor', 1.0, 'simulated seconds per wall second', positive)
         self.publish_clock = declare(self, 'publish_clock', False, 'publish /clock (simulated time)')
         self.duration = declare(self, 'duration', 0.0, 'stop after this many simulated seconds (0: run forever)', non_negative)
@@ -60,6 +70,8 @@ class SimulatorNode(Node):
                   (('elevator', 'elevator'), ('measurement', 'pitch_depth'), ('applied', 'elevator_applied'),
                    ('imu', ''), ('pressure', ''), ('applied_float64', ''))}
         reject_runtime_changes(self)
+        if self.truth_step > 1.0 / self.rate + 1e-12:
+            raise ParameterError(f'parameter truth_step = {self.truth_step!r} must be at most the sample period 1/rate_hz = {1.0 / self.rate:g} s')
         truth_effects, values = _parse_effects(effects)
         self.model, self.p = load_model(vehicle_file, coefficients, truth_effects)
         for name, value in values.items():
@@ -88,7 +100,8 @@ class SimulatorNode(Node):
         self.pub_clock = self.create_publisher(Clock, '/clock', 10) if self.publish_clock else None
         # the wall timer paces simulated time; simulated time itself advances by exact dt steps
         self.timer = self.create_timer(self.dt / self.rtf, self.tick, clock=rclpy.clock.Clock())
-        self.get_logger().info(f'simulating {self.model} at {self.rate:g} Hz, real-time factor {self.rtf:g}')
+        self.get_logger().info(f'simulating {self.model} at {self.rate:g} Hz (RK4 steps of at most {self.truth_step:g} s), '
+                               f'real-time factor {self.rtf:g}')
 
     def subscriptions_to_outputs(self) -> int:
         # /clock counts too: a node on simulated time stamps header-less messages with it
@@ -171,7 +184,7 @@ class SimulatorNode(Node):
             self.get_logger().warning(f'truth changed at {t:.2f} s: ' + ', '.join(f'{n} = {v:g}' for n, v in self.change.items()))
             self.change = {}
         try:
-            seg = simulate(self.model, self.p, np.array([t, t + self.dt]), np.array([u, u]), self.x, max_step=self.dt)
+            seg = simulate(self.model, self.p, np.array([t, t + self.dt]), np.array([u, u]), self.x, max_step=self.truth_step)
             self.x = seg.states[-1]
         except SysidError as err:
             self.get_logger().error(f'truth simulation stopped: {err}')
