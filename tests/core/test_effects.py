@@ -96,6 +96,28 @@ def test_actuator_delay_of_whole_intervals_is_the_command_shifted_by_rows():
     np.testing.assert_allclose(y_delay, y_base, rtol=0, atol=1e-12)
 
 
+@pytest.mark.parametrize('delay, bound', [(0.05, 1e-5), (0.171, 3e-4)])
+def test_a_delay_off_the_rows_is_close_to_the_independent_truths_exact_transport_delay(delay, bound):
+    # 0.1-s rows, two 0.05-s RK4 steps each, 3 s of +-0.02-rad square wave (pitch to -0.3
+    # rad): a delay of whole steps is exact (measured 3.9e-7 rad: the RK4 error), one that
+    # switches inside a step is off by where in the step the switch falls (measured 1.7e-4
+    # rad).  Averaged over the row interval instead of the step, the same delays were off by
+    # 7.4e-4 and 5.8e-4 rad.
+    from vehicle_sysid.core.coefficients import SEED_TRUE
+    from vehicle_sysid.core.vehicle import SEED_TORPEDO
+    from vehicle_sysid.testing import integrate
+
+    base = PitchPlaneModel()
+    op = trim(base, base.parameter_vector())
+    ts = np.round(np.arange(0.0, 3.0001, 0.1), 10)
+    u = op.elevator + 0.02 * np.sign(np.sin(2 * np.pi * (ts + 0.05)))
+    truth = integrate(SEED_TORPEDO, SEED_TRUE, op.state, ts, u, effects=[('actuator_delay', {'delay': delay})], step=0.0005)
+    model = PitchPlaneModel(effects=[make_effect('actuator_delay')])
+    y = simulate(model, model.parameter_vector(delay=delay), ts, u, op.state).outputs
+    assert np.max(np.abs(y[:, 0] - truth.outputs[:, 0])) <= bound
+    assert np.ptp(truth.outputs[:, 0]) > 0.2  # a response the delay shapes
+
+
 @pytest.mark.parametrize('name', ['quadratic_drag', 'actuator_lag', 'buoyancy_offset', 'periodic_disturbance'])
 def test_scalar_twins_integrate_like_the_vectorised_hooks(name):
     model, p = _model_with(name)

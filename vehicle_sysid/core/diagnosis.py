@@ -596,8 +596,8 @@ def _absorbed(ctx: _Context, state: _Selection) -> list[Absorption]:
 
 # ---------------------------------------------------------------------------- steps' helpers
 #: Effects that shape the fin's response in time: below the log's row interval the
-#: product represents both only approximately (the delay as an interval average, the
-#: servo by RK4), so the likelihood difference between them there is the models'.
+#: product represents both only approximately (the delay as an average over each RK4
+#: step, the servo by RK4), so the likelihood difference between them there is the models'.
 TIMING_EFFECTS = {'actuator_lag': 'tau_servo', 'actuator_delay': 'delay'}
 
 

@@ -74,9 +74,10 @@ class Effect:
     def command(self, t: np.ndarray, interval: np.ndarray, signal: Any, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Command the fins receive at times ``t`` (K,): values (K,) and derivatives w.r.t. ``p`` (K, k).
 
-        ``interval`` (K, 2) is the [start, end] time of the log interval each point lies
-        in (with a zero-order hold the command is one value over a whole interval, its
-        end included); ``signal`` is the logged command history
+        ``interval`` (K, 2) is the [start, end] time of the RK4 step each point lies in
+        (a step's end stage belongs to the step it ends; with a zero-order hold the logged
+        command is one value over each log interval, which the steps subdivide);
+        ``signal`` is the logged command history
         (:class:`~vehicle_sysid.core.simulation.InputSignal`: ``times``, ``values``, ``hold``).
         Called once per simulation, before integrating.
         """

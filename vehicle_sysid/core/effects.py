@@ -18,7 +18,7 @@ name                      physics                                             pa
 ========================  ==================================================  =============================
 
 ``actuator_delay`` with a zero-order hold averages the held command over each delayed
-log interval (exact at whole intervals, differentiable in between, the base model at 0).
+RK4 step (exact at whole steps, differentiable in between, the base model at 0).
 """
 
 from __future__ import annotations
@@ -134,11 +134,12 @@ class ActuatorLag(Effect):
 class ActuatorDelay(Effect):
     """The fins act on the command issued ``delay`` seconds earlier.
 
-    With a zero-order hold the fins see, over each log interval [t_i, t_i+1], the held
-    command averaged over the delayed interval [t_i - delay, t_i+1 - delay].  That is an
-    exact transport delay when the delay is a whole number of intervals, blends the two
-    neighbouring commands in between (so the fit has a derivative to follow), and is the
-    base model itself at delay 0.  With a linear hold the fins read the interpolated
+    With a zero-order hold the fins see, over each RK4 step [t_j, t_j + h], the held
+    command averaged over the delayed step [t_j - delay, t_j + h - delay].  That is an
+    exact transport delay when the delay is a whole number of steps, blends the two
+    neighbouring commands in between (so the fit has a derivative to follow; the command's
+    integral over every step stays exact, so only where in the step the switch falls is
+    lost), and is the base model itself at delay 0.  With a linear hold the fins read the interpolated
     command at t - delay.  Before the first logged row the first command is assumed.
     """
 

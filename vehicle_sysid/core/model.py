@@ -437,8 +437,8 @@ class ModelAtParameters:
     def fin_command(self, t: np.ndarray, interval: np.ndarray, signal: object) -> tuple[np.ndarray, np.ndarray]:
         """The command the fins receive at times ``t`` (K,) and its derivative (K, n_p).
 
-        ``interval`` (K, 2) holds the start and end time of the log interval each point
-        belongs to (an RK4 step's end stage belongs to the interval it ends);
+        ``interval`` (K, 2) holds the start and end time of the RK4 step each point
+        belongs to (a step's end stage belongs to the step it ends);
         ``signal`` is the logged command history (an InputSignal with its hold).
         """
         e, pe, sl = self._command_effect

@@ -389,9 +389,12 @@ def _integrate(
     du_stage = None
     if dyn.reshapes_command:
         # The fins' command (a delay) is known before integrating: compute it at every
-        # stage once; the states then integrate like the base model's.
+        # stage once; the states then integrate like the base model's.  Each stage gets its
+        # RK4 step's interval: a held command averaged over the delayed step keeps the
+        # step's integral of the command exact (3.4x closer to an exact transport delay of
+        # 0.171 s on 0.1-s rows than the row interval's average; tests/core/test_effects.py).
         t3 = grid.stage_t[:, [0, 1, 3]]
-        interval = np.repeat(np.stack([times[grid.rows], times[grid.rows + 1]], axis=1), 3, axis=0)
+        interval = np.repeat(np.stack([grid.t_step, grid.t_step + grid.h_step], axis=1), 3, axis=0)
         u_flat, du_flat = dyn.fin_command(t3.ravel(), interval, signal)
         u_stage = u_flat.reshape(-1, 3)
         du_stage = du_flat.reshape(-1, 3, model.n_parameters)
