@@ -21,7 +21,7 @@ import pytest
 
 from vehicle_sysid.core.autopilot import simulate_closed_loop
 from vehicle_sysid.core.coefficients import COEFFICIENT_NAMES, INERTIA_NAMES, SEED_TRUE
-from vehicle_sysid.core.diagnosis import Candidate, Summary, _best_significant, _degenerate, diagnose, diagnosis_summary
+from vehicle_sysid.core.diagnosis import Candidate, Summary, _best_significant, _better_refit, _degenerate, diagnose, diagnosis_summary
 from vehicle_sysid.core.effect_base import Effect
 from vehicle_sysid.core.effects import EFFECT_LIBRARY, VISIBLE_EXAMPLES, ElevatorBias
 from vehicle_sysid.core.errors import DataError, ModelError, SimulationDiverged, SysidError
@@ -241,10 +241,56 @@ class _Ctx:
     ('actuator_lag', {'tau_servo': 0.02}, True),             # below half the 0.05-s RK4 step: a delay
     ('actuator_lag', {'tau_servo': 0.03}, False),
     ('actuator_delay', {'delay': 0.001}, False),
+    ('actuator_delay', {'delay': -0.005}, True),             # the fins acting on a command not yet issued
 ])
 def test_degenerate_parameter_values_make_an_effect_another_one(name, values, degenerate):
     candidate = Candidate(name, tuple(values), 0.0, 10.0, 1e-6, 1.0, 1.0, 1, fit=_Fit(**values))
     assert _degenerate(candidate, _Ctx()) is degenerate
+
+
+def test_a_rebased_fit_is_screened_again_even_when_its_residual_looks_white(monkeypatch):
+    import vehicle_sysid.core.diagnosis as diagnosis
+
+    record = _log_with('elevator_bias')
+    screens, rebases = [], []
+    screen_round, summary = diagnosis._screen_round, diagnosis._Context.summary
+
+    def counting_screen(ctx, state):
+        screens.append(state.rounds)
+        return screen_round(ctx, state)
+
+    def rebase_once(ctx, state, best, n):
+        if rebases:
+            return False
+        # a rebased fit whose residual the whiteness test calls white
+        rebases.append(best.name)
+        white = summary(ctx, state.current)
+        state.summary = Summary(white.cost, white.rms, white.fit_percent, white.aic, white.bic, {'pitch': 1.0, 'depth': 1.0},
+                                white.residuals, white.alpha)
+        return True
+
+    monkeypatch.setattr(diagnosis, '_screen_round', counting_screen)
+    monkeypatch.setattr(diagnosis, '_rebase', rebase_once)
+    found = diagnose(record, initial=dict(SEED_TRUE), estimator_options=OPTIONS, candidates=['elevator_bias'])
+    assert rebases == ['elevator_bias'] and screens == [1, 2]
+    assert found.effect == 'elevator_bias'
+
+
+class _CostFit(_Fit):
+    def __init__(self, cost, **values):
+        super().__init__(**values)
+        self.cost = cost
+
+
+def test_a_retried_screen_prefers_a_possible_delay_to_a_cheaper_negative_one():
+    def delay_candidate(delay, cost):
+        return Candidate('actuator_delay', ('delay',), 0.0, 10.0, 1e-6, cost, 1.0, 1, fit=_CostFit(cost, delay=delay))
+
+    negative, positive = delay_candidate(-0.02, 100.0), delay_candidate(0.08, 120.0)
+    assert _better_refit(negative, positive.fit)          # possible, though 20 dearer
+    assert not _better_refit(positive, negative.fit)      # impossible, though 20 cheaper
+    assert _better_refit(positive, _CostFit(110.0, delay=0.1))   # both possible: the cheaper
+    assert not _better_refit(positive, _CostFit(130.0, delay=0.1))
 
 
 def test_an_effect_the_free_added_mass_absorbs_is_named_with_the_coefficients_it_would_bias():

@@ -27,7 +27,7 @@
    largest of T / (2 dt) chi^2(4) tries), and by BIC.  The best is *accepted* when its
    p-value is below alpha / (number of candidates) (Bonferroni; the test alone decides)
    and its parameters are not degenerate (a "wave" longer than the record is a bias; a
-   servo faster than the integrator step is a delay); a refit of the current model from
+   servo faster than the integrator step is a delay; a negative delay is none); a refit of the current model from
    the candidate's values guards against crediting the effect with what was only a
    better optimum (then the current fit is *rebased* and the round repeated without
    using up an effect).  The other significant candidates that the data cannot tell
@@ -309,8 +309,12 @@ def diagnose(
     try:
         ctx, state = _fit_base_on_segments(template, recs, segment, estimator_options, initial)
         # the base model is screened even when its residual looks white (a likelihood-ratio
-        # test sees effects that a whiteness test misses); then while the residual is coloured
-        while state.more(ctx) and (state.rounds == 0 or not state.summary.white):
+        # test sees effects that a whiteness test misses), and so is a rebased fit (it is a
+        # new starting point: tuning case 123's rebased base was white, and the delay beside
+        # it at LR 20 was never screened); then while the residual is coloured
+        repeat = True
+        while state.more(ctx) and (repeat or not state.summary.white):
+            repeat = False
             state.rounds += 1
             screened = _screen_round(ctx, state)
             judged = _finish_contenders(ctx, state, screened)
@@ -319,6 +323,7 @@ def diagnose(
             if best is None:
                 break
             if _rebase(ctx, state, best, len(judged)):
+                repeat = True
                 continue
             _accept(ctx, state, best, significant)
         _eliminate(ctx, state)
@@ -433,13 +438,14 @@ def _screen_round(ctx: _Context, state: _Selection) -> list[Candidate]:
 
 
 def _retry_failed(ctx: _Context, state: _Selection, screened: list[Candidate], frees: dict[str, list[str]]) -> list[Candidate]:
-    """Screens that failed or did not move, refitted from the effect's other starting points
-    with a longer screen: from the current fit, and where that fails (a fit bent to mimic
-    the effect can diverge with it) from the user's start; the best refit of each effect
-    stands for it."""
+    """Screens that failed, did not move or ended at an impossible value (a negative delay),
+    refitted from the effect's other starting points with a longer screen: from the current
+    fit, and where that fails (a fit bent to mimic the effect can diverge with it) from the
+    user's start; the best refit of each effect stands for it, a possible value before an
+    impossible one."""
     longer = ctx.with_iterations(RETRY_LENGTH * ctx.screen_iterations)
     jobs = [(cand, dict(zip(cand.effect.parameter_names, start))) for cand in screened
-            if cand.effect is not None and (cand.fit is None or cand.statistic < RETRY_BELOW)
+            if cand.effect is not None and (cand.fit is None or cand.statistic < RETRY_BELOW or _impossible(cand.name, cand.fit))
             for start in cand.effect.starting_points]
     warm = ctx.submit(_warm_refit, [(c.effect, state.current, state.model, ctx.records, longer, frees[c.name], ctx.weights, start)
                                     for c, start in jobs])
@@ -448,7 +454,7 @@ def _retry_failed(ctx: _Context, state: _Selection, screened: list[Candidate], f
         fit = _result(outcome)[1]
         cand.retried = True
         if isinstance(fit, FitResult):
-            if cand.fit is None or fit.cost < cand.cost:
+            if _better_refit(cand, fit):
                 _judge(cand, fit, state.current, ctx.records)
         elif ctx.cold_start is not None:
             failed.append((cand, start))
@@ -456,9 +462,20 @@ def _retry_failed(ctx: _Context, state: _Selection, screened: list[Candidate], f
                                      ctx.cold_start) for c, start in failed])
     for (cand, _), outcome in zip(failed, cold):
         fit = _result(outcome)
-        if isinstance(fit, FitResult) and (cand.fit is None or fit.cost < cand.cost):
+        if isinstance(fit, FitResult) and _better_refit(cand, fit):
             _judge(cand, fit, state.current, ctx.records)
     return screened
+
+
+def _better_refit(cand: Candidate, fit: FitResult) -> bool:
+    """Does ``fit`` stand for ``cand`` better than its own fit: possible where that is not,
+    else at a lower cost?"""
+    if cand.fit is None:
+        return True
+    impossible_now, impossible_new = _impossible(cand.name, cand.fit), _impossible(cand.name, fit)
+    if impossible_now != impossible_new:
+        return impossible_now
+    return fit.cost < cand.cost
 
 
 def _finish_contenders(ctx: _Context, state: _Selection, screened: list[Candidate]) -> list[Candidate]:
@@ -485,8 +502,8 @@ def _best_significant(ctx: _Context, state: _Selection, judged: list[Candidate])
         return None, []
     best = min(significant, key=lambda c: (c.p_value, c.bic))
     # a servo fitted too fast for the integrator is refused, but it still says that the
-    # fins' timing is off: it stays among the aliases of a delay
-    return best, [c for c in passing if c.name in TIMING_EFFECTS or not _degenerate(c, ctx)]
+    # fins' timing is off: it stays among the aliases of a delay (a negative delay does not)
+    return best, [c for c in passing if c.name == 'actuator_lag' or not _degenerate(c, ctx)]
 
 
 def _rebase(ctx: _Context, state: _Selection, best: Candidate, n_candidates: int) -> bool:
@@ -610,17 +627,27 @@ def _below_resolution(ctx: _Context, chosen: Candidate, other: Candidate) -> boo
 
 
 def _degenerate(candidate: Candidate, ctx: _Context) -> bool:
-    """A parameter value that makes the effect another one: a 'wave' longer than the record
-    is a bias or trend; a servo much faster than the integrator step is a delay."""
-    fit = candidate.fit
-    if fit is None:
-        return False
-    if candidate.name == 'periodic_disturbance':
+    """A parameter value that makes the effect another one, or none: a 'wave' longer than
+    the record is a bias or trend; a servo much faster than the integrator step is a delay;
+    a negative delay has the fins act on a command not yet issued."""
+    return candidate.fit is not None and _degenerate_fit(candidate.name, candidate.fit, ctx)
+
+
+def _degenerate_fit(name: str, fit: FitResult, ctx: _Context) -> bool:
+    """:func:`_degenerate` for the effect ``name`` fitted as ``fit``."""
+    if name == 'periodic_disturbance':
         omega = abs(fit.value('omega_wave'))
         return omega == 0.0 or 2 * math.pi / omega > ctx.duration
-    if candidate.name == 'actuator_lag':
+    if name == 'actuator_lag':
         return fit.value('tau_servo') < LAG_BELOW_STEP * float(ctx.options.get('max_step', 0.05))
-    return False
+    return _impossible(name, fit)
+
+
+def _impossible(name: str, fit: FitResult) -> bool:
+    """A value no vehicle has: a negative delay (the fins acting on a command not yet
+    issued; tuning cases 87 and 186, one more round after a whitening effect: -0.038 and
+    -0.005 s at LR 33 and 14 beside the right effect, where the truth had no delay)."""
+    return name == 'actuator_delay' and fit.value('delay') < 0.0
 
 
 def _result(outcome):
