@@ -86,8 +86,9 @@ def test_with_a_finer_truth_and_noise_every_window_is_within_its_standard_errors
     # The mean square is 1 only where the data, not the priors, set the error: the priors'
     # error is a fixed 0.5 of their standard deviation, not a draw, so the added mass and
     # the Z coefficients tied to it come out at z^2 0.1-0.4 (offline, 19 windows).  M_w, M_q,
-    # M_de: 1.37 on this seed, max |z| 2.7 (seed 1: 0.6; 1.0-1.6 offline); standard errors three times too large give about
-    # 0.1, half as large 3-4; the windows overlap, so this is fewer than 30 independent numbers.
+    # M_de: 1.37 on this seed, max |z| 2.7 (seed 1: 0.6; 1.0-1.6 offline); standard errors
+    # three times too large give about 0.1, half as large 3-4; the windows overlap, so this
+    # is fewer than 30 independent numbers.
     moment = [row[COEFFICIENT_NAMES.index(n)] for row in z for n in ('M_w', 'M_q', 'M_de')]
     mean_square = sum(v * v for v in moment) / len(moment)
     assert 0.2 <= mean_square <= 3.0, (mean_square, z)

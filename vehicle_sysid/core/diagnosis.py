@@ -27,10 +27,10 @@
    largest of T / (2 dt) chi^2(4) tries), and by BIC.  The best is *accepted* when its
    p-value is below alpha / (number of candidates) (Bonferroni; the test alone decides)
    and its parameters are not degenerate (a "wave" longer than the record is a bias; a
-   servo faster than the integrator step is a delay; a negative delay is none); a refit of the current model from
-   the candidate's values guards against crediting the effect with what was only a
-   better optimum (then the current fit is *rebased* and the round repeated without
-   using up an effect).  The other significant candidates that the data cannot tell
+   servo faster than the integrator step is a delay; a negative delay is none); a refit
+   of the current model from the candidate's values guards against crediting the effect
+   with what was only a better optimum (then the current fit is *rebased* and the round
+   repeated, even when the rebased residual looks white, without using up an effect).  The other significant candidates that the data cannot tell
    from it -- converged refits whose BIC is within 6 of its own (no "strong" evidence
    either way), and a servo lag and a delay both shorter than the log's row interval --
    are its ``alternatives``.

@@ -139,8 +139,8 @@ class ActuatorDelay(Effect):
     exact transport delay when the delay is a whole number of steps, blends the two
     neighbouring commands in between (so the fit has a derivative to follow; the command's
     integral over every step stays exact, so only where in the step the switch falls is
-    lost), and is the base model itself at delay 0.  With a linear hold the fins read the interpolated
-    command at t - delay.  Before the first logged row the first command is assumed.
+    lost), and is the base model itself at delay 0.  With a linear hold the fins read the
+    interpolated command at t - delay.  Before the first logged row the first command is assumed.
     """
 
     name = 'actuator_delay'

@@ -391,7 +391,7 @@ def _integrate(
         # The fins' command (a delay) is known before integrating: compute it at every
         # stage once; the states then integrate like the base model's.  Each stage gets its
         # RK4 step's interval: a held command averaged over the delayed step keeps the
-        # step's integral of the command exact (3.4x closer to an exact transport delay of
+        # step's integral of the command exact (3.3x closer to an exact transport delay of
         # 0.171 s on 0.1-s rows than the row interval's average; tests/core/test_effects.py).
         t3 = grid.stage_t[:, [0, 1, 3]]
         interval = np.repeat(np.stack([grid.t_step, grid.t_step + grid.h_step], axis=1), 3, axis=0)
