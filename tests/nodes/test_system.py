@@ -108,8 +108,10 @@ def test_standard_messages_imu_fluid_pressure_float64(nodes, tmp_path):
                 window=5.0, step=2.5, estimates_file=str(arrival))
     nodes.start('autopilot', use_sim_time=True, excitation='3-2-1-1')
     # subscriptions: pitch_depth 2, imu 1, pressure 1, elevator_applied 1, elevator_f64 1, /clock 3
-    # the truth integrated as the identifier integrates, so that the conversions are checked exactly
-    sim = nodes.start('simulator', publish_clock=True, real_time_factor=2.0, duration=12.6, imu_topic='imu', pressure_topic='pressure',
+    # the truth integrated as the identifier integrates, so that the conversions are checked
+    # exactly; 17.6 s, six windows: in two loaded CI runs (ninth and tenth sessions) no window
+    # of the arrival-stamped path converged in 12.6 s (four windows; each passed on its rerun)
+    sim = nodes.start('simulator', publish_clock=True, real_time_factor=2.0, duration=17.6, imu_topic='imu', pressure_topic='pressure',
                       applied_float64_topic='elevator_f64', wait_for_subscribers=9, truth_step=0.05)
     sim.wait(90)
     deadline = time.monotonic() + 30
