@@ -630,17 +630,15 @@ def _degenerate(candidate: Candidate, ctx: _Context) -> bool:
     """A parameter value that makes the effect another one, or none: a 'wave' longer than
     the record is a bias or trend; a servo much faster than the integrator step is a delay;
     a negative delay has the fins act on a command not yet issued."""
-    return candidate.fit is not None and _degenerate_fit(candidate.name, candidate.fit, ctx)
-
-
-def _degenerate_fit(name: str, fit: FitResult, ctx: _Context) -> bool:
-    """:func:`_degenerate` for the effect ``name`` fitted as ``fit``."""
-    if name == 'periodic_disturbance':
+    fit = candidate.fit
+    if fit is None:
+        return False
+    if candidate.name == 'periodic_disturbance':
         omega = abs(fit.value('omega_wave'))
         return omega == 0.0 or 2 * math.pi / omega > ctx.duration
-    if name == 'actuator_lag':
+    if candidate.name == 'actuator_lag':
         return fit.value('tau_servo') < LAG_BELOW_STEP * float(ctx.options.get('max_step', 0.05))
-    return _impossible(name, fit)
+    return _impossible(candidate.name, fit)
 
 
 def _impossible(name: str, fit: FitResult) -> bool:
