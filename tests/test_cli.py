@@ -106,6 +106,8 @@ def test_reproduce_table1_prints_the_table(tmp_path):
     (None, ['simulate', 'out.csv', '--decimals', '-3'], 'ERROR: --decimals must be >= 0, got -3'),
     (None, ['simulate', 'out.csv', '--pitch-noise', 'nan'], 'ERROR: --pitch-noise must be a finite standard deviation >= 0, got nan'),
     (None, ['simulate', 'out.csv', '--seed', '-1'], 'ERROR: --seed must be >= 0, got -1'),
+    (None, ['simulate', 'out.csv', '--truth-step', '0.1'],
+     'ERROR: --truth-step must be positive and at most the 20-Hz control period 0.05 s, got 0.1'),
     ('time,elevator,pitch,depth\n0,0,0,0\n0.1,1e200,0,0\n0.2,0,0,0\n', ['fit', 'bad.csv'],
      'ERROR: bad.csv: elevator 1e+200 rad at row 2 (t = 0.1 s) is beyond +-3.142 rad; angles must be in radians'),
     ('time,elevator,pitch,depth\n0,0,45,0\n0.1,0,45,0\n', ['fit', 'bad.csv'],

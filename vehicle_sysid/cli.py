@@ -290,7 +290,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     _check_simulate_options(args)
     run = simulate_closed_loop(model, p, autopilot, args.duration, depth_change=args.depth_change,
                                noise_std=(args.pitch_noise, args.depth_noise), sample_every=args.sample_every,
-                               decimals=args.decimals, seed=args.seed)
+                               decimals=args.decimals, seed=args.seed, truth_step=args.truth_step)
     write_csv_log(args.out, run.record)
     print(f'wrote {args.out}: {len(run.record)} rows, {run.record.n_measurements} measurements')
     return EXIT_OK
@@ -307,6 +307,8 @@ def _check_simulate_options(args: argparse.Namespace) -> None:
         raise SysidError(f'--decimals must be >= 0, got {args.decimals}')
     if args.seed < 0:
         raise SysidError(f'--seed must be >= 0, got {args.seed}')
+    if not 0 < args.truth_step <= 0.05:
+        raise SysidError(f'--truth-step must be positive and at most the 20-Hz control period 0.05 s, got {args.truth_step:g}')
 
 
 #: Most worker processes of diagnose and batch (each starts a copy of this process).
@@ -646,6 +648,8 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument('--sample-every', type=int, default=4)
     sim.add_argument('--decimals', type=int, default=4)
     sim.add_argument('--seed', type=int, default=0)
+    sim.add_argument('--truth-step', type=float, default=0.005,
+                     help="the simulated truth's largest RK4 step (s; the fits integrate at 0.05 s)")
     sim.set_defaults(func=cmd_simulate)
 
     diag = sub.add_parser('diagnose', help='fit, test the residual, trace it to a missing effect, report before and after')

@@ -104,6 +104,7 @@ def simulate_closed_loop(
     decimals: int | None = None,
     seed: int = 0,
     name: str = 'closed loop',
+    truth_step: float | None = None,
 ) -> ClosedLoopRun:
     """Fly ``autopilot`` on ``truth`` from trim, commanding ``depth_change`` (m) at ``depth_change_at`` (s).
 
@@ -121,8 +122,14 @@ def simulate_closed_loop(
         elevator on every row.
     decimals : int, optional
         Round recorded measurements (the seed kept four decimals).
+    truth_step : float, optional
+        Largest RK4 step (s) of the truth between control updates; default the control
+        period (the identifier's own integration: finer steps make a truth it did not make).
     """
     dt = autopilot.period
+    step = dt if truth_step is None else float(truth_step)
+    if not (0 < step <= dt):
+        raise ModelError(f'truth_step must be positive and at most the control period {dt:g} s, got {truth_step!r}')
     n = int(round(duration / dt)) + 1
     times = np.arange(n) * dt
     op = trim(truth, p_true)
@@ -139,7 +146,8 @@ def simulate_closed_loop(
         if i + 1 < n:
             # effects that look back (a delay) read the whole command history, held after now
             history = InputSignal(np.append(times[: i + 1], times[i + 1]), np.append(elevator[: i + 1], u)) if looks_back else None
-            seg = simulate(truth, p_true, np.array([times[i], times[i + 1]]), np.array([u, u]), x, max_step=dt, command_history=history)
+            seg = simulate(truth, p_true, np.array([times[i], times[i + 1]]), np.array([u, u]), x, max_step=step,
+                           command_history=history)
             x = seg.states[-1]
     true_outputs = truth.outputs(states, p_true)
     rng = np.random.default_rng(seed)
