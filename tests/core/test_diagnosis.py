@@ -446,3 +446,27 @@ def test_segments_across_a_gap_hold_each_row_once_and_skip_the_empty_spans():
     np.testing.assert_array_equal(np.concatenate([p.time for p in parts]), t)  # every row once, in order
     assert all(len(p) >= 2 for p in parts) and len(parts) <= 6  # no segment per empty 5 s of the gap
     assert not any(p.time[0] < 10 < 1e4 <= p.time[-1] for p in parts)  # none straddles the gap
+
+
+def test_on_a_coarsely_sampled_log_an_estimated_weight_is_raised_to_the_base_residual_precision():
+    # 5-Hz rows of a 3-2-1-1 manoeuvre: the pitch trajectory's curvature inflates its third
+    # differences several-fold, which left nested fits' likelihood-ratio statistics far
+    # from chi-square (tuning case 186: LR > 10.8 on 10 % of noise draws, not 0.1 %)
+    scenario = Scenario(duration=30.0, sample_period=0.2, excitation='3-2-1-1', amplitude=0.08, unit=0.6,
+                        depth_change_at=8.0, pitch_noise=3e-4, depth_noise=1e-2, seed=5)
+    record = make_log(scenario).record
+    from vehicle_sysid.core.noise import noise_weights
+
+    third_differences = noise_weights(split_record(record, 5.0))
+    d = diagnose(record, initial=dict(SEED_TRUE), estimator_options={'free': OPTIONS['free']}, max_effects=1)
+    true_weights = (1 / scenario.pitch_noise ** 2, 1 / scenario.depth_noise ** 2)
+    assert third_differences[0] < 0.5 * true_weights[0]  # the curvature's share
+    for used, true in zip(d.weights, true_weights):
+        assert 0.8 < used / true < 1.25  # the base residual's precision (150 rows an output, 6 + 24 free)
+    assert d.verdict == 'adequate', d.note
+
+
+def test_given_weights_are_never_changed():
+    record = _truth_log(CLEAN_SEED)
+    d = diagnose(record, initial=dict(SEED_TRUE), estimator_options=OPTIONS, max_effects=1)
+    assert d.weights == OPTIONS['weights']

@@ -3,7 +3,11 @@
 1. Fit the base model and analyse each output's residual (whiteness, input
    cross-correlation, spectrum; :mod:`vehicle_sysid.core.residuals`).  Without given
    weights each output is weighted by 1 / its noise variance, estimated from the third
-   differences of its measurements.
+   differences of its measurements, and raised to the base fit's residual precision
+   (SS over its degrees of freedom) where that is higher (on coarsely sampled logs the trajectory's curvature
+   inflates the third differences; with a pitch weight ten times too low the
+   likelihood-ratio statistics of nested fits were no longer chi-square), then the base
+   is refitted with the raised weights.
 2. Whiteness: Ljung-Box per output, judged against white noise projected off the fit's
    own parameter directions (:func:`~vehicle_sysid.core.residuals.fitted_white_noise_p_values`;
    white when p >= alpha/2 for both).  The base model is always screened (step 3) once;
@@ -67,7 +71,7 @@ from .effect_directions import Absorption, absorption, periodic_frequency, resid
 from .effects import EFFECT_LIBRARY, make_effect
 from .errors import DataError, ModelError, SimulationDiverged, SysidError
 from .estimation import FitResult, OutputErrorEstimator, paper_weights
-from .evidence import BIC_INDISTINGUISHABLE, bic, likelihood_ratio, minus_two_log_likelihood
+from .evidence import BIC_INDISTINGUISHABLE, bic, likelihood_ratio, minus_two_log_likelihood, output_sums
 from .model import PitchPlaneModel
 from .noise import noise_weights
 from .record import Record, split_record
@@ -90,6 +94,10 @@ RETRY_BELOW = 0.01
 RETRY_LENGTH = 3
 #: Rounds that may be repeated because a refit found a better optimum of the current model.
 MAX_REBASES = 2
+#: An estimated weight is raised to the base fit's residual precision when that is
+#: more than this factor above it (below, the fits hardly change; the third-difference
+#: estimate's own spread is about 10 % in variance on a 20-s log at 20 Hz).
+REWEIGHT_ABOVE = 1.2
 #: Times the segments are halved when the base model diverges on them.
 MAX_HALVINGS = 2
 #: A servo time constant below this fraction of the integrator step is a delay in disguise
@@ -153,6 +161,8 @@ class Diagnosis:
     note : what went wrong or what to beware of, in words ('' when nothing)
     absorbed : library effects that the final fit's free coefficients can mimic: a size
         too small to detect would move the coefficients named by > 2 standard errors
+    weights : the output weights every fit used (pitch rad^-2, depth m^-2): given, or
+        1 / the noise variances estimated
     """
 
     verdict: str
@@ -167,6 +177,7 @@ class Diagnosis:
     alternatives: dict[str, list[str]] = field(default_factory=dict)
     note: str = ''
     absorbed: list[Absorption] = field(default_factory=list)
+    weights: tuple[float, float] = (1.0, 1.0)
 
     @property
     def effect(self) -> str | None:
@@ -381,6 +392,8 @@ def _fit_base_on_segments(template: _Context, recs: list[Record], segment: float
         ctx = replace(template, records=parts, options=_estimator_options(estimator_options, parts))
         try:
             state = _fit_base(ctx, initial)
+            if (estimator_options or {}).get('weights', 'noise') == 'noise':
+                ctx = _reweighted(ctx, state)
         except SimulationDiverged as err:
             if segment is None or halving == MAX_HALVINGS:
                 raise
@@ -409,6 +422,37 @@ def _fit_base(ctx: _Context, initial: Mapping[str, float] | None) -> _Selection:
         base = future.result()
     before = ctx.summary(base)
     return _Selection(base, before, base, ctx.base_model, before, early_cold=early)
+
+
+def _reweighted(ctx: _Context, state: _Selection) -> _Context:
+    """The context with each estimated weight raised to the base fit's residual precision
+    (N - n_free N / N_all) / SS where that is more than :data:`REWEIGHT_ABOVE` times higher, and the base refitted
+    with them (``state`` updated); unchanged otherwise.
+
+    Both are upper bounds of the noise variance (the third differences hold the
+    trajectory's curvature, the residual what the model misses): the smaller is kept.
+    """
+    sums = output_sums(state.base, ctx.records)
+    # the residual's variance is SS / (N - free parameters), each output taking its share
+    kept = 1.0 - len(state.base.free) / max(sum(n for _, n in sums), 1)
+    precision = [n * kept / ss if ss > 0 and kept > 0 else 0.0 for ss, n in sums]
+    raised = tuple(p if p > REWEIGHT_ABOVE * w else w for w, p in zip(ctx.options['weights'], precision))
+    if raised == tuple(ctx.options['weights']):
+        return ctx
+    ctx = replace(ctx, options={**ctx.options, 'weights': raised})
+    try:
+        base = _refit_within(ctx.base_model, state.base, ctx.records, ctx.options, max_iterations=ctx.candidate_iterations)
+    except SysidError:
+        base = state.base  # kept: the raised weights still judge every candidate alike
+    before = ctx.summary(base)
+    # the refits from the user's start run beside the base fit used the old weights
+    for outcome in state.early_cold.values():
+        if isinstance(outcome, Future):
+            outcome.cancel()
+    state.early_cold.clear()
+    state.base = state.current = base
+    state.before = state.summary = before
+    return ctx
 
 
 def _screen_round(ctx: _Context, state: _Selection) -> list[Candidate]:
@@ -590,7 +634,7 @@ def _verdict(ctx: _Context, state: _Selection) -> Diagnosis:
         notes.append(f'absorbed effects (a size too small to detect would move these by the standard errors given): {listed}'
                      ' - hold them at known values, or give priors, to test for it')
     return Diagnosis(verdict, state.chosen, state.base, state.current, state.before, state.summary, state.evidence,
-                     state.model, ctx.records, state.alternatives, '; '.join(notes), absorbed)
+                     state.model, ctx.records, state.alternatives, '; '.join(notes), absorbed, ctx.weights)
 
 
 def _absorbed(ctx: _Context, state: _Selection) -> list[Absorption]:

@@ -29,7 +29,7 @@ from scipy.special import chdtrc  # chi-square survival function (scipy.stats ta
 from .estimation import FitResult
 from .record import Record
 
-__all__ = ['minus_two_log_likelihood', 'measurement_count', 'bic', 'LikelihoodRatio', 'likelihood_ratio',
+__all__ = ['minus_two_log_likelihood', 'output_sums', 'measurement_count', 'bic', 'LikelihoodRatio', 'likelihood_ratio',
            'frequency_trials', 'scanned_p_value',
            'WaldDifference', 'wald_difference', 'BIC_INDISTINGUISHABLE']
 
@@ -52,14 +52,14 @@ def _output_residuals(result: FitResult, records: Sequence[Record]) -> list[np.n
     return out
 
 
-def _output_sums(result: FitResult, records: Sequence[Record]) -> list[tuple[float, int]]:
+def output_sums(result: FitResult, records: Sequence[Record]) -> list[tuple[float, int]]:
     """Per output (pitch, depth): sum of squared residuals and number of measurements."""
     return [(float(r @ r), r.size) for r in _output_residuals(result, records)]
 
 
 def minus_two_log_likelihood(result: FitResult, records: Sequence[Record]) -> float:
     """-2 log L of ``result`` on ``records`` (constants dropped), a variance per output."""
-    return sum(n * math.log(max(ss / n, 1e-300)) for ss, n in _output_sums(result, records) if n)
+    return sum(n * math.log(max(ss / n, 1e-300)) for ss, n in output_sums(result, records) if n)
 
 
 def measurement_count(records: Sequence[Record]) -> int:

@@ -42,7 +42,6 @@ from ..core.errors import SysidError
 from ..core.estimation import OutputErrorEstimator
 from ..core.evidence import minus_two_log_likelihood
 from ..core.model import PitchPlaneModel
-from ..core.noise import noise_weights
 from ..core.vehicle import SEED_TORPEDO
 from .logs import GeneratedLog, Scenario, make_log, random_effect, random_scenario
 from .vehicles import NPS_AUV_II, NPS_AUV_II_COEFFICIENTS
@@ -172,7 +171,7 @@ def _truth_statistic(case: DiagnosisCase, d: Diagnosis, name: str) -> float:
     effect = make_effect(name, **kwargs)
     model = PitchPlaneModel(case.scenario.vehicle, effects=[effect])
     fitted = dict(zip(d.base.parameter_names, d.base.values))
-    options = {'free': [*case.free, *effect.parameter_names], 'weights': noise_weights(d.records), 'segments': None,
+    options = {'free': [*case.free, *effect.parameter_names], 'weights': d.weights, 'segments': None,
                'intervals': 'none', 'input_check': False, 'horizons': None,
                'estimate_initial_state': ('chi0', 'theta0', 'q0', 'xi0')}
     # from the base fit's starting states of the segments (the truth's are not the segments'),
