@@ -470,3 +470,13 @@ def test_given_weights_are_never_changed():
     record = _truth_log(CLEAN_SEED)
     d = diagnose(record, initial=dict(SEED_TRUE), estimator_options=OPTIONS, max_effects=1)
     assert d.weights == OPTIONS['weights']
+
+
+def test_the_chosen_effects_fit_stopped_by_its_iteration_cap_is_finished_before_the_verdict():
+    # a 5-iteration cap on the contenders' refits stops the bias's fit short (measured:
+    # "maximum of 5 iterations reached", verdict unexplained); continued, it converges
+    d = diagnose(_log_with('pitch_sensor_bias'), initial=dict(SEED_TRUE), estimator_options=OPTIONS, screen_iterations=1,
+                 candidate_iterations=5)
+    assert d.effect == 'pitch_sensor_bias'
+    assert d.final.converged, d.final.message
+    assert d.verdict == 'explained', d.note

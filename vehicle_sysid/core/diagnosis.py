@@ -92,6 +92,10 @@ CONTENTION_FRACTION = 0.5
 RETRY_BELOW = 0.01
 #: A retried screen runs this many times ``screen_iterations``.
 RETRY_LENGTH = 3
+#: The effect chosen, when its finishing refit stopped at ``candidate_iterations``, is
+#: refitted from there with this many times as many more (a fit that did not converge is
+#: no answer: "explained" needs a converged final fit).
+FINISH_CHOSEN = 3
 #: Rounds that may be repeated because a refit found a better optimum of the current model.
 MAX_REBASES = 2
 #: An estimated weight is raised to the base fit's residual precision when that is
@@ -336,6 +340,7 @@ def diagnose(
             if _rebase(ctx, state, best, len(judged)):
                 repeat = True
                 continue
+            _finish_chosen(ctx, state, best)
             _accept(ctx, state, best, significant)
         _eliminate(ctx, state)
         return _verdict(ctx, state)
@@ -567,6 +572,20 @@ def _rebase(ctx: _Context, state: _Selection, best: Candidate, n_candidates: int
     if not state.chosen:
         state.base, state.before = state.current, state.summary
     return True
+
+
+def _finish_chosen(ctx: _Context, state: _Selection, best: Candidate) -> None:
+    """The chosen effect's fit, stopped by its iteration cap, continued with
+    :data:`FINISH_CHOSEN` times as many iterations (kept where it lowers the cost)."""
+    if best.fit is None or best.fit.converged or not best.fit.message.startswith('maximum of'):
+        return
+    try:
+        fit = _refit_within(state.model.with_effects([best.effect]), best.fit, ctx.records, ctx.options,
+                            max_iterations=FINISH_CHOSEN * ctx.candidate_iterations)
+    except SysidError:
+        return
+    if fit.cost <= best.cost:
+        _judge(best, fit, state.current, ctx.records)
 
 
 def _accept(ctx: _Context, state: _Selection, best: Candidate, significant: list[Candidate]) -> None:

@@ -24,8 +24,10 @@ def noise_weights(records: Sequence[Record]) -> tuple[float, float]:
     deviation) is sqrt(1.155 / N) for N differences, 5.4 % for a 20-s log at 20 Hz
     (``tests/core/test_noise.py`` checks both on logs of the independent truth).  On
     coarsely sampled logs the trajectory's own curvature adds to it (the weights come
-    out low, never high); the estimator's standard errors use the residual variance of
-    each output, not these weights.  A quantised sensor (``Record.resolution``, or values
+    out low, never high: ten times too low for the pitch of a 3-2-1-1 manoeuvre at
+    6.7 Hz); the estimator's standard errors use the residual variance of each output,
+    not these weights, and :func:`~vehicle_sysid.core.diagnosis.diagnose` raises them to
+    its base fit's residual precision.  A quantised sensor (``Record.resolution``, or values
     that sit on a grid of few levels) gets at least the uniform quantisation variance
     step^2 / 12: a slow signal that stays on one level has vanishing differences.
 
