@@ -480,3 +480,18 @@ def test_the_chosen_effects_fit_stopped_by_its_iteration_cap_is_finished_before_
     assert d.effect == 'pitch_sensor_bias'
     assert d.final.converged, d.final.message
     assert d.verdict == 'explained', d.note
+
+
+def test_a_servo_lag_whose_own_screen_ends_in_the_delays_valley_is_refitted_from_the_delays_fit():
+    # held-out case 7056 (read after it was run): a 0.074-s servo lag on 10-Hz rows, 14 s of
+    # steps; the lag's screens ended at tau 0.018 s and the delay (0.064 s) was named alone
+    from vehicle_sysid.testing.diagnosis_cases import random_case
+
+    case = random_case(7056)
+    assert case.effect_names == ('actuator_lag',)
+    d = diagnose(make_log(case.scenario).record, PitchPlaneModel(case.scenario.vehicle), dict(case.initial),
+                 estimator_options={'free': list(case.free)})
+    assert d.effect == 'actuator_lag', [(c.name, c.statistic) for c in d.candidates]
+    k = d.final.parameter_names.index('tau_servo')
+    true_tau = dict(case.scenario.effects)['actuator_lag']['tau_servo']
+    assert abs(d.final.values[k] - true_tau) <= 3 * d.final.std[k], (d.final.values[k], d.final.std[k], true_tau)

@@ -24,7 +24,8 @@
    effect's other ``starting_points`` with a longer screen, so a valley the default
    start does not see is not lost.  The *contenders* -- candidates whose screened BIC is
    within a margin of the best one's -- are then refitted to convergence, so that the
-   effect chosen and the effects it is compared with are judged converged.
+   effect chosen and the effects it is compared with are judged converged; a servo lag
+   and a delay, when either is significant, are each also refitted from the other's fit.
 4. Each candidate is judged by the likelihood-ratio statistic for Gaussian errors with
    an unknown variance per output (:mod:`vehicle_sysid.core.evidence`),
    LR ~ chi^2(k) (for a periodic disturbance, whose frequency is searched for, the
@@ -333,6 +334,7 @@ def diagnose(
             state.rounds += 1
             screened = _screen_round(ctx, state)
             judged = _finish_contenders(ctx, state, screened)
+            _cross_start_timing(ctx, state, judged)
             state.evidence.extend(judged)
             best, significant = _best_significant(ctx, state, judged)
             if best is None:
@@ -536,6 +538,37 @@ def _finish_contenders(ctx: _Context, state: _Selection, screened: list[Candidat
     jobs = [(c, state.current, state.model, ctx.records, finish) for c in contenders]
     finished = {id(c): _result(f) for c, f in zip(contenders, ctx.submit(_finish_candidate, jobs))}
     return [finished.get(id(c), c) for c in screened]
+
+
+def _cross_start_timing(ctx: _Context, state: _Selection, judged: list[Candidate]) -> None:
+    """A servo lag and a delay, when either is significant, each refitted to convergence
+    from the other's fit with its own time set to the other's (kept where that lowers its cost).
+
+    The two shape the fin's response alike, and the valley one screen finds is often the
+    other's start: on held-out 6037 and 7056 (0.064- and 0.074-s servo lags) the lag's screens
+    ended at tau 0.018 s, far below the delay's 0.064 s, and the delay was named alone."""
+    by_name = {c.name: c for c in judged if c.name in TIMING_EFFECTS and c.fit is not None and c.effect is not None}
+    if len(by_name) != 2:
+        return
+    threshold = ctx.alpha / max(len(judged), 1)
+    if not any(c.p_value < threshold and not _degenerate(c, ctx) for c in by_name.values()):
+        return
+    finish = ctx.with_iterations(ctx.candidate_iterations)
+    jobs, targets = [], []
+    for name, other in (('actuator_lag', 'actuator_delay'), ('actuator_delay', 'actuator_lag')):
+        source, target = by_name[other], by_name[name]
+        if _degenerate(source, ctx):
+            continue
+        model = state.model.with_effects([target.effect])
+        values = {n: v for n, v in zip(source.fit.parameter_names, source.fit.values) if n in model.parameter_names}
+        start = model.parameter_vector({**values, TIMING_EFFECTS[name]: abs(source.fit.value(TIMING_EFFECTS[other]))})
+        free = [n for n in target.fit.free if n in model.parameter_names]
+        jobs.append((model, ctx.records, start, source.fit.initial_states, finish, free))
+        targets.append(target)
+    for target, outcome in zip(targets, ctx.submit(_refit_or_why, jobs)):
+        fit = _result(outcome)
+        if isinstance(fit, FitResult) and _better_refit(target, fit):
+            _judge(target, fit, state.current, ctx.records)
 
 
 def _best_significant(ctx: _Context, state: _Selection, judged: list[Candidate]) -> tuple[Candidate | None, list[Candidate]]:
@@ -808,6 +841,15 @@ def _refit_without(cand: Candidate, current: FitResult, current_model: PitchPlan
         return _refit_from(current_model, recs, screened.values, screened.initial_states, options, max_iterations=candidate_iterations)
     except SysidError:
         return None
+
+
+def _refit_or_why(model: PitchPlaneModel, recs: Sequence[Record], values: np.ndarray, initial_states: Sequence[np.ndarray],
+                  options: Mapping[str, object], free: Sequence[str]) -> FitResult | str:
+    """:func:`_refit_from` with ``free``, or why it failed (for the worker processes)."""
+    try:
+        return _refit_from(model, recs, values, initial_states, options, free=list(free))
+    except SysidError as err:
+        return str(err)
 
 
 def _refit_from(model: PitchPlaneModel, recs: Sequence[Record], values: np.ndarray, initial_states: Sequence[np.ndarray],
