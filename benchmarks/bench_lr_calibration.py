@@ -32,11 +32,11 @@ import time
 
 import numpy as np
 
-from vehicle_sysid.core.diagnosis import REWEIGHT_ABOVE
+from vehicle_sysid.core.diagnosis import raised_weights
 from vehicle_sysid.core.effects import make_effect
 from vehicle_sysid.core.errors import SysidError
 from vehicle_sysid.core.estimation import OutputErrorEstimator
-from vehicle_sysid.core.evidence import minus_two_log_likelihood, output_sums
+from vehicle_sysid.core.evidence import minus_two_log_likelihood
 from vehicle_sysid.core.model import PitchPlaneModel
 from vehicle_sysid.core.noise import noise_weights
 from vehicle_sysid.core.record import split_record
@@ -59,13 +59,6 @@ def _fit(case, names: list[str], records, weights):
     return OutputErrorEstimator(model, **options).fit(records, model.parameter_vector(start))
 
 
-def _raised(weights, fit, records):
-    sums = output_sums(fit, records)
-    kept = 1.0 - len(fit.free) / sum(n for _, n in sums)
-    precision = [n * kept / ss for ss, n in sums]
-    return tuple(p if p > REWEIGHT_ABOVE * w else w for w, p in zip(weights, precision))
-
-
 def draw(case, extra: str, k: int) -> dict:
     """One noise draw of ``case``: LR of ``extra`` under both weightings."""
     scenario = Scenario(**{**case.scenario.__dict__, 'seed': case.scenario.seed + 1000 * k})
@@ -74,7 +67,7 @@ def draw(case, extra: str, k: int) -> dict:
     third = noise_weights(records)
     small = _fit(case, names, records, third)
     out = {'case': case.seed, 'noise_seed': scenario.seed}
-    for label, weights in (('third_differences', third), ('raised', _raised(third, small, records))):
+    for label, weights in (('third_differences', third), ('raised', raised_weights(third, small, records))):
         small_w = small if weights == third else _fit(case, names, records, weights)
         big = _fit(case, [*names, extra], records, weights)
         out[label] = minus_two_log_likelihood(small_w, records) - minus_two_log_likelihood(big, records)

@@ -78,7 +78,7 @@ from .noise import noise_weights
 from .record import Record, split_record
 from .residuals import ResidualAnalysis, analyse_residual, fitted_white_noise_p_values
 
-__all__ = ['Candidate', 'Diagnosis', 'diagnose', 'diagnosis_summary', 'VERDICTS']
+__all__ = ['Candidate', 'Diagnosis', 'diagnose', 'diagnosis_summary', 'raised_weights', 'VERDICTS']
 
 VERDICTS = ('adequate', 'explained', 'unexplained')
 OUTPUTS = ('pitch', 'depth')
@@ -431,6 +431,18 @@ def _fit_base(ctx: _Context, initial: Mapping[str, float] | None) -> _Selection:
     return _Selection(base, before, base, ctx.base_model, before, early_cold=early)
 
 
+def raised_weights(weights: Sequence[float], fit: FitResult, records: Sequence[Record]) -> tuple[float, float]:
+    """``weights`` (pitch, depth), each raised to ``fit``'s residual precision where that
+    is more than :data:`REWEIGHT_ABOVE` times higher.
+
+    The precision is 1 / (SS / (N - the output's share of the fit's free parameters)).
+    """
+    sums = output_sums(fit, records)
+    kept = 1.0 - len(fit.free) / max(sum(n for _, n in sums), 1)
+    precision = [n * kept / ss if ss > 0 and kept > 0 else 0.0 for ss, n in sums]
+    return tuple(p if p > REWEIGHT_ABOVE * w else float(w) for w, p in zip(weights, precision))
+
+
 def _reweighted(ctx: _Context, state: _Selection) -> _Context:
     """The context with each estimated weight raised to the base fit's residual precision
     (N - n_free N / N_all) / SS where that is more than :data:`REWEIGHT_ABOVE` times higher, and the base refitted
@@ -439,11 +451,7 @@ def _reweighted(ctx: _Context, state: _Selection) -> _Context:
     Both are upper bounds of the noise variance (the third differences hold the
     trajectory's curvature, the residual what the model misses): the smaller is kept.
     """
-    sums = output_sums(state.base, ctx.records)
-    # the residual's variance is SS / (N - free parameters), each output taking its share
-    kept = 1.0 - len(state.base.free) / max(sum(n for _, n in sums), 1)
-    precision = [n * kept / ss if ss > 0 and kept > 0 else 0.0 for ss, n in sums]
-    raised = tuple(p if p > REWEIGHT_ABOVE * w else w for w, p in zip(ctx.options['weights'], precision))
+    raised = raised_weights(ctx.options['weights'], state.base, ctx.records)
     if raised == tuple(ctx.options['weights']):
         return ctx
     ctx = replace(ctx, options={**ctx.options, 'weights': raised})
