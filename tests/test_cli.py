@@ -189,6 +189,10 @@ def test_diagnose_writes_the_documented_json_and_plot(tmp_path):
     assert set(doc) >= {'verdict', 'effect', 'effects', 'cost_before', 'cost_after', 'candidates', 'coefficients_base', 'coefficients'}
     assert doc['verdict'] == 'adequate' and doc['effect'] is None and doc['effects'] == []
     assert doc['cost_after'] == doc['cost_before']
+    # the noise the fits were weighted by, estimated (the scenario's: 5e-4 rad, 5e-3 m)
+    assert 'weighted as noise of pitch' in proc.stdout
+    for output, true_sigma in (('pitch', 5e-4), ('depth', 5e-3)):
+        assert 0.85 < doc['noise_sigma'][output] / true_sigma < 1.15, doc['noise_sigma']
     assert png.stat().st_size > 20_000
 
 

@@ -369,6 +369,7 @@ def _format_diagnosis(d) -> str:
     for name, others in d.alternatives.items():
         if others:
             lines.append(f'  {name}: these data cannot tell it from {", ".join(others)} (BIC within 6: no strong evidence either way)')
+    lines.append(f'weighted as noise of pitch {d.weights[0] ** -0.5:.3g} rad, depth {d.weights[1] ** -0.5:.3g} m (1 sigma)')
     lines.append(f'{"":<22}{"before":>14}{"after":>14}')
     lines.append(f'{"cost (Eq. 8)":<22}{b.cost:>14.5g}{a.cost:>14.5g}')
     for name, unit, scale in (('pitch', 'deg', 57.29577951308232), ('depth', 'm', 1.0)):
@@ -403,6 +404,7 @@ def _diagnosis_json(d, model: PitchPlaneModel, elapsed: float) -> dict[str, Any]
         'effect': d.effect,
         'effects': [e.name for e in d.effects],
         'alternatives': d.alternatives,
+        'noise_sigma': {'pitch': json_number(d.weights[0] ** -0.5), 'depth': json_number(d.weights[1] ** -0.5)},
         'absorbed': {a.effect: {'r2': json_number(a.r2), 'shift_in_std': dict(zip(a.coefficients, a.shift))} for a in d.absorbed},
         'cost_before': json_number(d.before.cost),
         'cost_after': json_number(d.after.cost),

@@ -4,10 +4,10 @@
    cross-correlation, spectrum; :mod:`vehicle_sysid.core.residuals`).  Without given
    weights each output is weighted by 1 / its noise variance, estimated from the third
    differences of its measurements, and raised to the base fit's residual precision
-   (SS over its degrees of freedom) where that is higher (on coarsely sampled logs the trajectory's curvature
-   inflates the third differences; with a pitch weight ten times too low the
-   likelihood-ratio statistics of nested fits were no longer chi-square), then the base
-   is refitted with the raised weights.
+   (1 / (SS over its degrees of freedom)) where that is higher, the base then refitted
+   with them: on coarsely sampled logs the trajectory's curvature inflates the third
+   differences, and with a pitch weight ten times too low the likelihood-ratio
+   statistics of nested fits were no longer chi-square.
 2. Whiteness: Ljung-Box per output, judged against white noise projected off the fit's
    own parameter directions (:func:`~vehicle_sysid.core.residuals.fitted_white_noise_p_values`;
    white when p >= alpha/2 for both).  The base model is always screened (step 3) once;
@@ -444,9 +444,9 @@ def raised_weights(weights: Sequence[float], fit: FitResult, records: Sequence[R
 
 
 def _reweighted(ctx: _Context, state: _Selection) -> _Context:
-    """The context with each estimated weight raised to the base fit's residual precision
-    (N - n_free N / N_all) / SS where that is more than :data:`REWEIGHT_ABOVE` times higher, and the base refitted
-    with them (``state`` updated); unchanged otherwise.
+    """The context with the weights raised by :func:`raised_weights` to the base fit's
+    residual precision, and the base refitted with them (``state`` updated); unchanged
+    where no weight was raised.
 
     Both are upper bounds of the noise variance (the third differences hold the
     trajectory's curvature, the residual what the model misses): the smaller is kept.
@@ -618,6 +618,7 @@ def _rebase(ctx: _Context, state: _Selection, best: Candidate, n_candidates: int
 def _finish_chosen(ctx: _Context, state: _Selection, best: Candidate) -> None:
     """The chosen effect's fit, stopped by its iteration cap, continued with
     :data:`FINISH_CHOSEN` times as many iterations (kept where it lowers the cost)."""
+    # only a fit cut off by its cap: a stalled one would not move further
     if best.fit is None or best.fit.converged or not best.fit.message.startswith('maximum of'):
         return
     try:
