@@ -65,10 +65,6 @@ __all__ = ['backend', 'compiled', 'set_backend', 'warm', 'base_constants', 'eq4'
 
 #: The library's force twins the compiled loop knows, numbered from 1 in this order (:func:`_force`).
 FORCE_TWINS = (quadratic_drag_forces, buoyancy_offset_forces, periodic_disturbance_forces)
-#: The 10 coefficients' columns acting on the heave and on the pitch equation (their
-#: generalised forces: accelerations /2, Gamma chi /2, Gamma q /2, Gamma^2 delta /2).
-_Z_COLUMNS = (0, 1, 4, 5, 8)
-_M_COLUMNS = (2, 3, 6, 7, 9)
 
 
 def eq4(c: float, th: float, q: float, u: float, fz: float, fm: float, k) -> tuple[float, float, float, float]:
@@ -220,36 +216,43 @@ def _put_stage_array(store, j, *values) -> None:
         store[j, i // width, i % width] = values[i]
 
 
-def _stage_jacobians(k, eq17, x, u, ddelta, b):
+def _stage_jacobians(k, eq17, c, th, q, u, ddelta, b):
     """df/dp into ``b`` (2, >= n_p: the chi and q rows) and the eight entries of df/dx that
-    are not 0 or 1, at state ``x`` and fin angle ``u``; ``ddelta`` (n_p,) is d(fin angle)/dp.
+    are not 0 or 1, at state (``c``, ``th``, ``q``) and fin angle ``u``; ``ddelta`` (n_p,)
+    is d(fin angle)/dp.  Columns of ``b`` beyond n_p are left as they are (zero).
 
     df/dx has no xi column; its theta row is d(q) and its xi row [cos theta, -Gamma cos
     theta - chi sin theta, 0, 0]."""
-    c, th, q = x[0], x[1], x[2]
     st, ct = math.sin(th), math.cos(th)
     mzg, wb, wzg, wxg, gam = k[10], k[11], k[12], k[13], k[14]
     # d(h)/d(chi, theta, q): the restoring and Coriolis terms of Eq. (4)
     h0t, h0q = -wb * st, 2 * mzg * q
     h1c, h1t, h1q = -mzg * q, -wzg * ct + wxg * st, -mzg * c
-    b[:, :] = 0.0
     fz = mzg * q * q + wb * ct
     fm = -mzg * c * q - wzg * st - wxg * ct
+    n_p = ddelta.shape[0]
     if eq17:
+        for i in range(n_p):
+            b[0, i], b[1, i] = 0.0, 0.0
         b[0, 0], b[0, 1], b[1, 2], b[1, 3] = c, q, c, q
         b[0, 4], b[1, 5] = u, u
         b[0, 6], b[0, 7], b[1, 8], b[1, 9] = fz, fm, fz, fm
     else:
+        for i in range(10, n_p):
+            b[0, i], b[1, i] = 0.0, 0.0
         acc1 = k[0] * c + k[1] * q + k[4] * u + k[6] * fz + k[7] * fm
         acc2 = k[2] * c + k[3] * q + k[5] * u + k[8] * fz + k[9] * fm
-        # da/dp = N (dr/dp - dM/dp a): N's columns times each coefficient's generalised force
-        forces = (acc1 / 2, acc2 / 2, gam * c / 2, gam * q / 2, gam * gam * u / 2)
-        for i in range(5):
-            b[0, _Z_COLUMNS[i]] = k[6] * forces[i]
-            b[1, _Z_COLUMNS[i]] = k[8] * forces[i]
-            b[0, _M_COLUMNS[i]] = k[7] * forces[i]
-            b[1, _M_COLUMNS[i]] = k[9] * forces[i]
-    for i in range(ddelta.shape[0]):
+        # da/dp = N (dr/dp - dM/dp a): N's columns times each coefficient's generalised
+        # force (accelerations /2, Gamma chi /2, Gamma q /2, Gamma^2 delta /2); the heave
+        # equation's coefficients are columns 0, 1, 4, 5, 8, the pitch equation's 2, 3, 6, 7, 9
+        # (written out: a loop over index tuples costs a third of the loop's time, measured)
+        f0, f1, f2, f3, f4 = acc1 / 2, acc2 / 2, gam * c / 2, gam * q / 2, gam * gam * u / 2
+        n0, n1, n2, n3 = k[6], k[7], k[8], k[9]
+        b[0, 0], b[0, 1], b[0, 4], b[0, 5], b[0, 8] = n0 * f0, n0 * f1, n0 * f2, n0 * f3, n0 * f4
+        b[1, 0], b[1, 1], b[1, 4], b[1, 5], b[1, 8] = n2 * f0, n2 * f1, n2 * f2, n2 * f3, n2 * f4
+        b[0, 2], b[0, 3], b[0, 6], b[0, 7], b[0, 9] = n1 * f0, n1 * f1, n1 * f2, n1 * f3, n1 * f4
+        b[1, 2], b[1, 3], b[1, 6], b[1, 7], b[1, 9] = n3 * f0, n3 * f1, n3 * f2, n3 * f3, n3 * f4
+    for i in range(n_p):
         b[0, i] += k[4] * ddelta[i]
         b[1, i] += k[5] * ddelta[i]
     return (k[0] + k[7] * h1c, k[6] * h0t + k[7] * h1t, k[1] + k[6] * h0q + k[7] * h1q,
@@ -257,8 +260,7 @@ def _stage_jacobians(k, eq17, x, u, ddelta, b):
             ct, -gam * ct - c * st)
 
 
-#: The RK4 stages' places among a step's start, middle and end commands, and their weights.
-_STAGE_COMMAND = (0, 1, 1, 2)
+#: The RK4 stages' weights.
 _STAGE_WEIGHT = (1.0, 2.0, 2.0, 1.0)
 
 
@@ -275,19 +277,19 @@ def _rk4_sensitivities_loop(k, eq17, stage_x, u_stage, fin_offset, du_stage, d_f
         out[0, 0, col], out[0, 1, col] = s[1, col], length * s[3, col]
     k_stage = np.zeros((4, n_cols))  # the last stage's K = dS/dt
     k_sum = np.empty((4, n_cols))
-    b = np.empty((2, n_cols))
+    b = np.zeros((2, n_cols))
     ddelta = np.empty(n_p)
     has_du = du_stage.shape[0] > 0
     row = 0
     for j in range(len(h_step)):
         h = h_step[j]
-        k_sum[:, :] = 0.0
         for stage in range(4):
-            m = _STAGE_COMMAND[stage]
+            m = 0 if stage == 0 else (1 if stage < 3 else 2)  # the step's start, middle or end command
             for i in range(n_p):
                 ddelta[i] = d_fin[i] + (du_stage[j, m, i] if has_du else 0.0)
+            x = stage_x[j, stage]
             a00, a01, a02, a20, a21, a22, a30, a31 = _stage_jacobians(
-                k, eq17, stage_x[j, stage], u_stage[j, m] + fin_offset, ddelta, b)
+                k, eq17, x[0], x[1], x[2], u_stage[j, m] + fin_offset, ddelta, b)
             # the stage's S: S, S + h/2 K1, S + h/2 K2, S + h K3; then K = A S_stage + B
             w = 0.0 if stage == 0 else (h if stage == 3 else h / 2)
             weight = _STAGE_WEIGHT[stage]
@@ -299,10 +301,13 @@ def _rk4_sensitivities_loop(k, eq17, stage_x, u_stage, fin_offset, du_stage, d_f
                 k2 = a20 * s0c + a21 * s1c + a22 * s2c + b[1, col]
                 k3 = a30 * s0c + a31 * s1c
                 k_stage[0, col], k_stage[1, col], k_stage[2, col], k_stage[3, col] = k0, s2c, k2, k3
-                k_sum[0, col] += weight * k0
-                k_sum[1, col] += weight * s2c
-                k_sum[2, col] += weight * k2
-                k_sum[3, col] += weight * k3
+                if stage == 0:
+                    k_sum[0, col], k_sum[1, col], k_sum[2, col], k_sum[3, col] = k0, s2c, k2, k3
+                else:
+                    k_sum[0, col] += weight * k0
+                    k_sum[1, col] += weight * s2c
+                    k_sum[2, col] += weight * k2
+                    k_sum[3, col] += weight * k3
         w = h / 6
         for r in range(4):
             for col in range(n_cols):
@@ -428,6 +433,8 @@ def _jit_loops(numba) -> tuple[object, object, object, object]:
     servo = inline(_with_globals(_servo, first_order_servo=inline(first_order_servo)))
     effects_rhs = inline(_with_globals(_effects_rhs, eq4=inline(eq4), _force=force, _servo=servo))
     return (jit(_with_globals(_rk4_states_loop, eq4=inline(eq4), **stages)),
+            # (no fastmath: fused multiply-adds would take 10 % more off, but move the results in
+            # the 16th digit, and with them where the paper rule's gradient test stops)
             jit(_with_globals(_rk4_sensitivities_loop, _stage_jacobians=inline(_stage_jacobians))),
             jit(_propagate_loop),
             jit(_with_globals(_rk4_effects_loop, _effects_rhs=effects_rhs, **stages)))
@@ -454,6 +461,9 @@ def _loops(work: int = 0) -> tuple[object, object, object, object] | None:
     compiled in the background for the next process while this one stays on NumPy.
     The decision depends on the work done, not on time, so a run is reproducible.
     """
+    loops = _compiled.get('loops')
+    if loops is not None and (_mode == 'numba' or _mode == 'auto'):
+        return loops  # the common case, without the lock (a fit asks twice per trial point)
     if _mode not in MODES:
         msg = f'VEHICLE_SYSID_KERNEL must be one of {", ".join(MODES)}, got {_mode!r}'
         raise ModelError(msg)

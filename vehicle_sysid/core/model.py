@@ -109,6 +109,7 @@ class PitchPlaneModel:
         self.state_names: tuple[str, ...] = tuple(states)
         self.output_names = OUTPUT_NAMES
         self.n_base_parameters = len(base_names)
+        self._offsets_outputs = any('output_offset' in hooks for hooks in self._effect_hooks)
 
     # ------------------------------------------------------------------ parameters
     @property
@@ -268,8 +269,10 @@ class PitchPlaneModel:
 
     def outputs(self, states: np.ndarray, p: np.ndarray) -> np.ndarray:
         """Pitch (rad) and depth (m) for states (..., n_states); shape (..., 2)."""
-        y = states[..., [1, 3]] * (1.0, self.vehicle.length)
-        if any('output_offset' in hooks for hooks in self._effect_hooks):
+        y = np.empty((*states.shape[:-1], 2))
+        y[..., 0] = states[..., 1]
+        np.multiply(states[..., 3], self.vehicle.length, out=y[..., 1])
+        if self._offsets_outputs:
             y += self.output_offset(p)[0]
         return y
 
@@ -277,6 +280,8 @@ class PitchPlaneModel:
         """Constant output offset (2,) and its derivative w.r.t. all parameters (2, n_p)."""
         offset = np.zeros(2)
         d_offset = np.zeros((2, self.n_parameters))
+        if not self._offsets_outputs:
+            return offset, d_offset
         for effect, sl, hooks in zip(self.effects, self._effect_slices, self._effect_hooks):
             if 'output_offset' in hooks:
                 o, do = effect.output_offset(p[sl])
@@ -305,6 +310,35 @@ def _inverse_2x2(a: np.ndarray, what: str) -> np.ndarray:
     return np.array([[a[1, 1], -a[0, 1]], [-a[1, 0], a[0, 0]]]) / det
 
 
+def _coefficient_constants(model: PitchPlaneModel, base: list[float]) -> tuple[tuple[float, ...], tuple[float, float],
+                                                                           tuple[float, ...]]:
+    """(G row-major, g, N row-major) of Eq. (4) from the 10 coefficients (COEFFICIENT_NAMES
+    order): N = M^-1, G = N D, g = N d with M from
+    :meth:`PitchPlaneModel.mass_matrix`, the damping D and control d as in
+    :meth:`PitchPlaneModel.eq17_from_coefficients` (the same numbers; singular M refused
+    by :func:`_inverse_2x2`'s rule and message)."""
+    z_wdot, z_qdot, m_wdot, m_qdot, z_w, z_q, m_w, m_q, z_de, m_de = base
+    v = model.vehicle
+    m11, m12 = v.m - z_wdot / 2, -(v.m * v.xg + z_qdot / 2)
+    m21, m22 = -(v.m * v.xg + m_wdot / 2), v.Iy - m_qdot / 2
+    det = m11 * m22 - m12 * m21
+    scale = abs(m11 * m22) + abs(m12 * m21)
+    if not math.isfinite(det) or scale == 0 or abs(det) <= SINGULAR_MASS_TOLERANCE * scale:
+        c = dict(zip(COEFFICIENT_NAMES, base))
+        # the message names the values only when needed (formatting them costs more than the rest)
+        _inverse_2x2(model.mass_matrix(c), 'coefficients (' + ', '.join(f'{k}={c[k]:.6g}' for k in INERTIA_NAMES) + ')')
+    n0, n1, n2, n3 = m22 / det, -m12 / det, -m21 / det, m11 / det
+    gam = v.Gamma
+    d00, d01 = z_w * gam / 2, (v.m + z_q / 2) * gam
+    d10, d11 = m_w * gam / 2, (-v.m * v.xg + m_q / 2) * gam
+    c0, c1 = gam**2 / 2 * z_de, gam**2 / 2 * m_de
+    # the products by NumPy's matmul (BLAS rounds them its own way): the same bits as
+    # before this was written in floats, so that every fit's path is unchanged
+    n = np.array([[n0, n1], [n2, n3]])
+    g_mat, g_vec = n @ np.array([[d00, d01], [d10, d11]]), n @ np.array([c0, c1])
+    return tuple(g_mat.ravel().tolist()), tuple(g_vec.tolist()), (n0, n1, n2, n3)
+
+
 class ModelAtParameters:
     """The model's dynamics at one parameter vector; built by :meth:`PitchPlaneModel.at`.
 
@@ -319,29 +353,13 @@ class ModelAtParameters:
         v = model.vehicle
         self._v = v
         self._gamma = v.Gamma
-        base = p[: model.n_base_parameters]
+        base = p[: model.n_base_parameters].tolist()
+        # Scalars: Python float arithmetic beats NumPy on 2x2 data (here, a fit builds this
+        # at every trial point; and inside the RK4 loop).
         if model.parametrisation == 'coefficients':
-            c = dict(zip(COEFFICIENT_NAMES, base.tolist()))
-            try:
-                n = _inverse_2x2(model.mass_matrix(c), 'coefficients')
-            except ModelError:
-                # the message names the values only when needed (formatting them costs more than the rest)
-                n = _inverse_2x2(model.mass_matrix(c), 'coefficients (' + ', '.join(f'{k}={c[k]:.6g}' for k in INERTIA_NAMES) + ')')
-            damping = np.array([
-                [c['Z_w'] * v.Gamma / 2, (v.m + c['Z_q'] / 2) * v.Gamma],
-                [c['M_w'] * v.Gamma / 2, (-v.m * v.xg + c['M_q'] / 2) * v.Gamma],
-            ])
-            control = v.Gamma**2 / 2 * np.array([c['Z_de'], c['M_de']])
-            g_mat, g_vec = n @ damping, n @ control
+            self._g, self._gd, self._n = _coefficient_constants(model, base)
         else:
-            g_mat = np.array([[base[0], base[1]], [base[2], base[3]]])
-            g_vec = np.array([base[4], base[5]])
-            n = np.array([[base[6], base[7]], [base[8], base[9]]])
-        # Scalars: Python float arithmetic beats NumPy on 2x2 data inside the RK4 loop.
-        self._g = tuple(float(a) for a in g_mat.ravel())
-        self._gd = (float(g_vec[0]), float(g_vec[1]))
-        self._n = tuple(float(a) for a in n.ravel())
-        self._n_matrix = n
+            self._g, self._gd, self._n = tuple(base[0:4]), tuple(base[4:6]), tuple(base[6:10])
         self._n_x = model.n_states
         self._n_p = model.n_parameters
         self._effects = [

@@ -140,7 +140,8 @@ def levenberg_marquardt(evaluate: Evaluate, theta: np.ndarray, ev: Evaluation, l
 
     ``D = sqrt(max diag J^T J)`` (Marquardt/More scaling); the step solves
     ``[J; sqrt(lambda) D] d = [-r; 0]`` (no normal equations: the information matrix has
-    condition numbers near 1e8, whose square would lose every digit).
+    condition numbers near 1e8, whose square would lose every digit), through one SVD of
+    ``J D^-1`` per iteration that serves every damping tried (:class:`_ScaledSVD`).
     """
     s = settings
     history = [ev.cost]
@@ -156,8 +157,9 @@ def levenberg_marquardt(evaluate: Evaluate, theta: np.ndarray, ev: Evaluation, l
             return done(iteration - 1, True, 'exact fit (cost is zero)')
         if np.max(np.abs(jac.T @ r) / scale) <= s.gtol * math.sqrt(cost):
             return done(iteration - 1, True, 'scaled gradient below gtol')
+        svd = _ScaledSVD(jac, scale, r)
         while True:
-            step = _damped_step(evaluate, theta, r, jac, lam, scale, s.geodesic)
+            step = _damped_step(evaluate, theta, r, jac, svd, lam, scale, s.geodesic)
             trial = np.clip(theta + step, lo, hi)
             step = trial - theta
             predicted = cost - float(np.sum((r + jac @ step) ** 2))
@@ -216,11 +218,44 @@ def levenberg_marquardt(evaluate: Evaluate, theta: np.ndarray, ev: Evaluation, l
     return out
 
 
-def _damped_step(evaluate: Evaluate, theta: np.ndarray, r: np.ndarray, jac: np.ndarray, lam: float, scale: np.ndarray,
-                 geodesic: bool) -> np.ndarray:
-    n = theta.size
-    aug = np.vstack([jac, np.diag(math.sqrt(lam) * scale)])
-    step = np.linalg.lstsq(aug, np.concatenate([-r, np.zeros(n)]), rcond=None)[0]
+#: A parameter's scale (root of its Jacobian column's sum of squares) at or below this is
+#: a column of zeros (the scale's floor is 1e-150).
+DEAD_SCALE = 1e-140
+
+
+class _ScaledSVD:
+    """``J D^-1 = U S V^T`` of one iteration, so that the damped least-squares step of any
+    ``lambda`` costs two small products: with ``z = D d``, ``[J D^-1; sqrt(lambda) I] z =
+    [-r; 0]`` has the solution ``z = -V S / (S^2 + lambda) U^T r`` (the same as the
+    augmented system's least squares, without refactorising it for every damping tried).
+
+    Directions whose singular value is round-off (below ``eps max(m, n) s_max``, as
+    ``lstsq`` cuts them) take no step, and neither do parameters the residuals do not
+    depend on at all (their scale at its floor): ``z / D`` would turn round-off into a
+    jump to the bounds there.
+    """
+
+    def __init__(self, jac: np.ndarray, scale: np.ndarray, r: np.ndarray) -> None:
+        u, sv, self.vt = np.linalg.svd(jac / scale, full_matrices=False)
+        self.u = u
+        cutoff = np.finfo(float).eps * max(jac.shape) * (sv[0] if sv.size else 0.0)
+        self.sv = np.where(sv > cutoff, sv, 0.0)
+        self.scale = scale
+        self.dead = scale <= DEAD_SCALE
+        self.ur = u.T @ r
+
+    def step(self, lam: float, ur: np.ndarray | None = None) -> np.ndarray:
+        """The step ``d`` for damping ``lam``; ``ur``: U^T of another right-hand side."""
+        sv = self.sv
+        filt = np.divide(sv, sv * sv + lam, out=np.zeros_like(sv), where=sv > 0)
+        d = -(self.vt.T @ (filt * (self.ur if ur is None else ur))) / self.scale
+        d[self.dead] = 0.0
+        return d
+
+
+def _damped_step(evaluate: Evaluate, theta: np.ndarray, r: np.ndarray, jac: np.ndarray, svd: _ScaledSVD, lam: float,
+                 scale: np.ndarray, geodesic: bool) -> np.ndarray:
+    step = svd.step(lam)
     if geodesic:
         # Transtrum's geodesic acceleration: second-order correction along the valley,
         # from one extra simulation at a short probe along the step
@@ -228,7 +263,7 @@ def _damped_step(evaluate: Evaluate, theta: np.ndarray, r: np.ndarray, jac: np.n
         try:
             r_probe = evaluate(theta + probe * step, False).residuals
             r_vv = (2 / probe) * ((r_probe - r) / probe - jac @ step)
-            accel = np.linalg.lstsq(aug, np.concatenate([-r_vv, np.zeros(n)]), rcond=None)[0]
+            accel = svd.step(lam, svd.u.T @ r_vv)
             if 2 * np.linalg.norm(scale * accel) <= 0.75 * np.linalg.norm(scale * step):
                 step = step + 0.5 * accel
         except _REJECTED:
