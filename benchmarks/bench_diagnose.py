@@ -140,6 +140,7 @@ def randomised(seeds: range, jobs: int, out: str | None, verbose: bool) -> None:
         for c in pool.map(_judge, seeds):
             outcomes.append(c)
             shown = ', '.join(f'{n}{"" if c.visible.get(n) else "(invisible)"} LR {c.statistic.get(n, float("nan")):.3g}'
+                              + (f' ({c.statistic_given.get(n, float("nan")):.3g} given the other)' if len(c.truth) > 1 else '')
                               for n in c.truth) or 'clean'
             alts = '; '.join(f'{k}~{"/".join(v)}' for k, v in c.alternatives.items() if v)
             print(f'{c.seed:>6} {c.outcome:<17} truth {shown:<52} said {c.verdict:<11} {"+".join(c.named) or "-":<30}'
@@ -152,8 +153,14 @@ def randomised(seeds: range, jobs: int, out: str | None, verbose: bool) -> None:
     print(f'correct or honest alias {100 * r["correct_of_visible"]:.1f} % of visible-effect logs, wrongly named '
           f'{100 * r["wrong_of_visible"]:.1f} %, false alarms {100 * r["false_alarm_of_clean"]:.1f} % of clean logs '
           f'(not adequate {100 * r["not_adequate_of_clean"]:.1f} %); {len(outcomes)} cases in {wall:.0f} s')
+    # two-effect logs judged with each effect's visibility given the other truth effect
+    counts_given, r_given = tally(outcomes, given=True), rates(outcomes, given=True)
+    changed = [f'{c.seed} {c.outcome}->{c.outcome_given}' for c in outcomes if c.outcome_given and c.outcome_given != c.outcome]
+    print(f'visibility given the other effect: correct {100 * r_given["correct_of_visible"]:.1f} %, wrong '
+          f'{100 * r_given["wrong_of_visible"]:.1f} % ({", ".join(changed) or "no outcome changed"})')
     if out:
         doc = {'seeds': [seeds.start, seeds.stop], 'counts': counts, 'rates': r, 'wall_s': wall,
+               'counts_given_other': counts_given, 'rates_given_other': r_given,
                'cases': [asdict(c) for c in outcomes]}
         with open(out, 'w') as fh:
             json.dump(doc, fh, indent=1, default=float)

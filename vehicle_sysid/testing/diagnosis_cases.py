@@ -88,6 +88,11 @@ class CaseOutcome:
     duration_s: float
     message: str = ''
     statistic: dict[str, float] = field(default_factory=dict)
+    #: On two-effect logs: each effect's statistic given the other (the truth's model with
+    #: both against the truth's model with the other alone), and the outcome judged with
+    #: visibility by it (:func:`judge_case`); elsewhere the same as ``statistic``, ``outcome``.
+    statistic_given: dict[str, float] = field(default_factory=dict)
+    outcome_given: str = ''
 
 
 def random_case(seed: int, *, clean_probability: float = 0.25, two_probability: float = 0.15) -> DiagnosisCase:
@@ -126,14 +131,25 @@ def judge_case(case: DiagnosisCase, alpha: float = 0.05, workers: int = 1, log: 
         return CaseOutcome(case.seed, 'error', case.effect_names, {}, 'error', (), {}, time.perf_counter() - t0,
                            case.scenario.duration, str(err))
     elapsed = time.perf_counter() - t0
-    statistic = {name: _truth_statistic(case, d, name) for name in case.effect_names}
+    fits: dict[tuple[str, ...], float] = {}  # -2 log L of each set of truth effects, fitted once
+    statistic = {name: _truth_statistic(case, d, name, fits=fits) for name in case.effect_names}
+    # with two effects, each also given the other: what the diagnosis's second round can
+    # see once the first is named (an effect the other one explains away is not there to find)
+    given = {name: _truth_statistic(case, d, name, tuple(n for n in case.effect_names if n != name), fits)
+             for name in case.effect_names} if len(case.effect_names) > 1 else statistic
     level = alpha / len(EFFECT_LIBRARY)  # the diagnosis's own Bonferroni level
-    visible = {name: statistic[name] > chdtri(len(EFFECT_LIBRARY[name].parameter_names), level) for name in case.effect_names}
+
+    def visible_by(stat: Mapping[str, float]) -> dict[str, bool]:
+        return {name: stat[name] > chdtri(len(EFFECT_LIBRARY[name].parameter_names), level) for name in case.effect_names}
+
+    visible = visible_by(statistic)
     named = tuple(e.name for e in d.effects)
     lag = dict(case.scenario.effects).get('actuator_lag', {}).get('tau_servo')
     outcome = _score(case.effect_names, visible, d, lag)
+    outcome_given = _score(case.effect_names, visible_by(given), d, lag) if given is not statistic else outcome
     return CaseOutcome(case.seed, outcome, case.effect_names, visible, d.verdict, named,
-                       {k: list(v) for k, v in d.alternatives.items()}, elapsed, case.scenario.duration, d.note, statistic)
+                       {k: list(v) for k, v in d.alternatives.items()}, elapsed, case.scenario.duration, d.note, statistic,
+                       dict(given), outcome_given)
 
 
 #: A servo faster than half the product's 0.05-s RK4 step is a delay to the product (see
@@ -162,17 +178,40 @@ def _score(truth: tuple[str, ...], visible: Mapping[str, bool], d: Diagnosis, la
     return 'correct' if all(t in covered for t in shown) else 'missed'
 
 
-def _truth_statistic(case: DiagnosisCase, d: Diagnosis, name: str) -> float:
+def _truth_statistic(case: DiagnosisCase, d: Diagnosis, name: str, given: tuple[str, ...] = (),
+                     fits: dict[tuple[str, ...], float] | None = None) -> float:
     """-2 log L of the base fit minus that of the base model with the truth's effect ``name``
     added, fitted from the truth's effect with the truth's coefficients and with the base fit's
-    (the better of the two), on the diagnosis's segments."""
-    params = dict(case.scenario.effects)[name]
-    kwargs = {'omega': params['omega_wave']} if name == 'periodic_disturbance' else {}
-    effect = make_effect(name, **kwargs)
-    model = PitchPlaneModel(case.scenario.vehicle, effects=[effect])
+    (the better of the two), on the diagnosis's segments.  With ``given`` (the truth's other
+    effects), both models carry those too, fitted the same way.  ``fits`` keeps each set's
+    -2 log L for the next call."""
+    fits = {} if fits is None else fits
+
+    def fitted(names: tuple[str, ...]) -> float:
+        key = tuple(sorted(names))
+        if key not in fits:
+            fits[key] = _truth_fit_statistic(case, d, names)
+        return fits[key]
+
+    with_name = fitted((*given, name))
+    if not given:
+        return max(minus_two_log_likelihood(d.base, d.records) - with_name, 0.0) if math.isfinite(with_name) else float('nan')
+    without = fitted(given)
+    if not (math.isfinite(with_name) and math.isfinite(without)):
+        return float('nan')
+    return max(without - with_name, 0.0)
+
+
+def _truth_fit_statistic(case: DiagnosisCase, d: Diagnosis, names: tuple[str, ...]) -> float:
+    """The lowest -2 log L of the base model with the truth's effects ``names``, fitted from
+    the truth's values of them with the truth's coefficients and with the base fit's."""
+    truth = dict(case.scenario.effects)
+    effects = [make_effect(n, **({'omega': truth[n]['omega_wave']} if n == 'periodic_disturbance' else {})) for n in names]
+    params = {k: v for n in names for k, v in truth[n].items()}
+    model = PitchPlaneModel(case.scenario.vehicle, effects=effects)
     fitted = dict(zip(d.base.parameter_names, d.base.values))
-    options = {'free': [*case.free, *effect.parameter_names], 'weights': d.weights, 'segments': None,
-               'intervals': 'none', 'input_check': False, 'horizons': None,
+    options = {'free': [*case.free, *(p for e in effects for p in e.parameter_names)], 'weights': d.weights,
+               'segments': None, 'intervals': 'none', 'input_check': False, 'horizons': None,
                'estimate_initial_state': ('chi0', 'theta0', 'q0', 'xi0')}
     # from the base fit's starting states of the segments (the truth's are not the segments'),
     # with the truth's coefficients, and (where that diverges: the truth's other effect is
@@ -185,21 +224,20 @@ def _truth_statistic(case: DiagnosisCase, d: Diagnosis, name: str) -> float:
         except SysidError:
             continue
         best = min(best, minus_two_log_likelihood(fit, d.records))
-    if not math.isfinite(best):
-        return float('nan')
-    return max(minus_two_log_likelihood(d.base, d.records) - best, 0.0)
+    return best
 
 
-def tally(outcomes: list[CaseOutcome]) -> dict[str, int]:
-    """Count of each outcome."""
-    return {o: sum(c.outcome == o for c in outcomes) for o in OUTCOMES}
+def tally(outcomes: list[CaseOutcome], given: bool = False) -> dict[str, int]:
+    """Count of each outcome (``given``: of each ``outcome_given``)."""
+    return {o: sum((c.outcome_given or c.outcome if given else c.outcome) == o for c in outcomes) for o in OUTCOMES}
 
 
-def rates(outcomes: list[CaseOutcome]) -> dict[str, float]:
+def rates(outcomes: list[CaseOutcome], given: bool = False) -> dict[str, float]:
     """The issue's figures: correct (or honest alias) among visible-effect logs, wrong
     among them, false alarms among clean logs.  A diagnosis that raised counts against
-    the visible-effect logs (as neither correct nor wrong)."""
-    counts = tally(outcomes)
+    the visible-effect logs (as neither correct nor wrong).  ``given``: with each effect
+    of a two-effect log judged visible by its statistic given the other (``outcome_given``)."""
+    counts = tally(outcomes, given)
     visible = counts['correct'] + counts['wrong'] + counts['missed'] + counts['error']
     clean = counts['clean'] + counts['false_alarm'] + counts['unexplained_clean']
     return {
