@@ -90,10 +90,16 @@ def main() -> None:
     parser.add_argument('--first', type=int, default=0, help='first seed of --random')
     parser.add_argument('--jobs', type=int, default=1, help='cases diagnosed at once (--random)')
     parser.add_argument('--out', help='JSON of every --random case and the rates')
+    parser.add_argument('--two-effects', action='store_true', help='of the --random seeds, only the cases with two effects')
     parser.add_argument('-v', '--verbose', action='store_true', help='describe every --random case')
     args = parser.parse_args()
     if args.random:
-        randomised(range(args.first, args.first + args.random), args.jobs, args.out, args.verbose)
+        seeds = range(args.first, args.first + args.random)
+        if args.two_effects:
+            from vehicle_sysid.testing.diagnosis_cases import random_case
+
+            seeds = [s for s in seeds if len(random_case(s).effect_names) == 2]
+        randomised(seeds, args.jobs, args.out, args.verbose)
         return
     if args.power:
         power(args.power, args.workers, [args.effect] if args.effect else sorted(TRUTH))
@@ -130,7 +136,7 @@ def _judge(seed: int):
     return judge_case(random_case(seed))
 
 
-def randomised(seeds: range, jobs: int, out: str | None, verbose: bool) -> None:
+def randomised(seeds: range | list[int], jobs: int, out: str | None, verbose: bool) -> None:
     """Diagnose randomised cases; print one line each and the issue's rates."""
     from vehicle_sysid.testing.diagnosis_cases import random_case, rates, tally
 
@@ -159,7 +165,7 @@ def randomised(seeds: range, jobs: int, out: str | None, verbose: bool) -> None:
     print(f'visibility given the other effect: correct {100 * r_given["correct_of_visible"]:.1f} %, wrong '
           f'{100 * r_given["wrong_of_visible"]:.1f} % ({", ".join(changed) or "no outcome changed"})')
     if out:
-        doc = {'seeds': [seeds.start, seeds.stop], 'counts': counts, 'rates': r, 'wall_s': wall,
+        doc = {'seeds': [seeds.start, seeds.stop] if isinstance(seeds, range) else list(seeds), 'counts': counts, 'rates': r, 'wall_s': wall,
                'counts_given_other': counts_given, 'rates_given_other': r_given,
                'cases': [asdict(c) for c in outcomes]}
         with open(out, 'w') as fh:

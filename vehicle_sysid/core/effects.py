@@ -116,6 +116,11 @@ class ActuatorLag(Effect):
         tau = float(p[0])
         if times.size < 2 or not tau > 0:
             return float(values[-1]), np.zeros(1)
+        # what happened more than SETTLED_AFTER time constants before has decayed below
+        # round-off (e^-60 = 9e-27): start there at rest, not at the log's first row (a
+        # late segment of a 2-minute log would replay thousands of rows at every evaluation)
+        first = max(int(np.searchsorted(times, times[-1] - SETTLED_AFTER * tau)) - 1, 0)
+        times, values = times[first:], values[first:]
         spans = np.diff(times)
         decay = np.exp(-spans / tau)
         s, ds = float(values[0]), 0.0
@@ -130,6 +135,10 @@ class ActuatorLag(Effect):
         return first_order_servo(u, s, p)
 
     compiled_twin = staticmethod(first_order_servo)
+
+#: Time constants after which a first-order servo has forgotten where it started.
+SETTLED_AFTER = 60.0
+
 
 class ActuatorDelay(Effect):
     """The fins act on the command issued ``delay`` seconds earlier.

@@ -210,6 +210,17 @@ class OutputErrorProblem:
         self._last_theta: np.ndarray | None = None
         self._last_trajectories: list[Trajectory] = []
 
+    def column_blocks(self) -> list[tuple[int, int, int, int]]:
+        """Per record with estimated starting states: its residual rows and those states'
+        columns, ``(row_start, row_stop, col_start, col_stop)`` (they touch no other rows)."""
+        blocks, row, col = [], 0, self.layout.n_model
+        for mask, slots in zip(self.masks, self.layout.state_slots):
+            rows = int(mask.sum())
+            if slots:
+                blocks.append((row, row + rows, col, col + len(slots)))
+            row, col = row + rows, col + len(slots)
+        return blocks
+
     @property
     def dof(self) -> int:
         """Measured cells plus prior rows, minus estimated numbers."""

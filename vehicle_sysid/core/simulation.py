@@ -247,7 +247,7 @@ def _grid(times: np.ndarray, max_step: float) -> _Grid:
     return _cached_grid(times.tobytes(), float(max_step))
 
 
-@functools.lru_cache(maxsize=16)
+@functools.lru_cache(maxsize=256)  # a 2-minute log's fit has 24 segments, its diagnosis more
 def _cached_grid(times_bytes: bytes, max_step: float) -> _Grid:
     times = np.frombuffer(times_bytes, dtype=float)
     if not np.all(np.isfinite(times)):

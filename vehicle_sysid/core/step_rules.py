@@ -21,11 +21,12 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
+import scipy.linalg
 
 from .errors import ModelError, SimulationDiverged
 from .problem import Evaluation
 
-__all__ = ['StepOutcome', 'LMSettings', 'levenberg_marquardt', 'paper_rule', 'gauss_newton_gap']
+__all__ = ['StepOutcome', 'LMSettings', 'ColumnBlocks', 'levenberg_marquardt', 'paper_rule', 'gauss_newton_gap']
 
 Evaluate = Callable[[np.ndarray, bool], Evaluation]
 Progress = Callable[[int, float, float], None]
@@ -135,13 +136,14 @@ def _at_working_precision(ev: Evaluation, dof: int, data_energy: float) -> bool:
 
 
 def levenberg_marquardt(evaluate: Evaluate, theta: np.ndarray, ev: Evaluation, lo: np.ndarray, hi: np.ndarray,
-                        settings: LMSettings, dof: int, data_energy: float, progress: Progress | None = None) -> StepOutcome:
+                        settings: LMSettings, dof: int, data_energy: float, progress: Progress | None = None,
+                        blocks: ColumnBlocks | None = None) -> StepOutcome:
     """Scaled LM with Nielsen's damping update, steps from the augmented least-squares system.
 
     ``D = sqrt(max diag J^T J)`` (Marquardt/More scaling); the step solves
     ``[J; sqrt(lambda) D] d = [-r; 0]`` (no normal equations: the information matrix has
-    condition numbers near 1e8, whose square would lose every digit), through one SVD of
-    ``J D^-1`` per iteration that serves every damping tried (:class:`_ScaledSVD`).
+    condition numbers near 1e8, whose square would lose every digit; :class:`_AugmentedSolver`),
+    or, given the Jacobian's ``blocks``, by eliminating them (:class:`_BlockSolver`).
     """
     s = settings
     history = [ev.cost]
@@ -157,9 +159,9 @@ def levenberg_marquardt(evaluate: Evaluate, theta: np.ndarray, ev: Evaluation, l
             return done(iteration - 1, True, 'exact fit (cost is zero)')
         if np.max(np.abs(jac.T @ r) / scale) <= s.gtol * math.sqrt(cost):
             return done(iteration - 1, True, 'scaled gradient below gtol')
-        svd = _ScaledSVD(jac, scale, r)
+        solver = _AugmentedSolver(jac, scale, r) if blocks is None else _BlockSolver(jac, scale, r, blocks)
         while True:
-            step = _damped_step(evaluate, theta, r, jac, svd, lam, scale, s.geodesic)
+            step = _damped_step(evaluate, theta, r, jac, solver, lam, scale, s.geodesic)
             trial = np.clip(theta + step, lo, hi)
             step = trial - theta
             predicted = cost - float(np.sum((r + jac @ step) ** 2))
@@ -223,39 +225,97 @@ def levenberg_marquardt(evaluate: Evaluate, theta: np.ndarray, ev: Evaluation, l
 DEAD_SCALE = 1e-140
 
 
-class _ScaledSVD:
-    """``J D^-1 = U S V^T`` of one iteration, so that the damped least-squares step of any
-    ``lambda`` costs two small products: with ``z = D d``, ``[J D^-1; sqrt(lambda) I] z =
-    [-r; 0]`` has the solution ``z = -V S / (S^2 + lambda) U^T r`` (the same as the
-    augmented system's least squares, without refactorising it for every damping tried).
+@dataclass(frozen=True)
+class ColumnBlocks:
+    """Where a Jacobian is block-sparse: each ``(row_start, row_stop, col_start, col_stop)``
+    names columns (a segment's starting states) that are zero outside those rows; the
+    other columns (the model's parameters) may touch every row.  Blocks do not overlap."""
 
-    Directions whose singular value is round-off (below ``eps max(m, n) s_max``, as
-    ``lstsq`` cuts them) take no step, and neither do parameters the residuals do not
-    depend on at all (their scale at its floor): ``z / D`` would turn round-off into a
-    jump to the bounds there.
-    """
+    blocks: tuple[tuple[int, int, int, int], ...]
+    n_columns: int
+
+    @property
+    def shared(self) -> np.ndarray:
+        """The columns in no block."""
+        local = np.zeros(self.n_columns, dtype=bool)
+        for _, _, c0, c1 in self.blocks:
+            local[c0:c1] = True
+        return np.flatnonzero(~local)
+
+
+class _AugmentedSolver:
+    """The damped step of one iteration: with ``D`` the column scale, the least squares of
+    ``[J; sqrt(lambda) D] d = [-r; 0]`` (the augmented matrix kept for a second right-hand
+    side at the same damping, the geodesic acceleration's).  Measured against one SVD of
+    ``J D^-1`` per iteration serving every damping: as fast on the Table-1 fit, twice as
+    slow on tall Jacobians (a 30-s log's 6 segments: 1.0 ms against 0.58 per solve), and
+    LM tries 1-2 dampings per iteration."""
 
     def __init__(self, jac: np.ndarray, scale: np.ndarray, r: np.ndarray) -> None:
-        u, sv, self.vt = np.linalg.svd(jac / scale, full_matrices=False)
-        self.u = u
-        cutoff = np.finfo(float).eps * max(jac.shape) * (sv[0] if sv.size else 0.0)
-        self.sv = np.where(sv > cutoff, sv, 0.0)
-        self.scale = scale
-        self.dead = scale <= DEAD_SCALE
-        self.ur = u.T @ r
+        self.jac, self.scale, self.r = jac, scale, r
+        self._aug: tuple[float, np.ndarray] | None = None
 
-    def step(self, lam: float, ur: np.ndarray | None = None) -> np.ndarray:
-        """The step ``d`` for damping ``lam``; ``ur``: U^T of another right-hand side."""
-        sv = self.sv
-        filt = np.divide(sv, sv * sv + lam, out=np.zeros_like(sv), where=sv > 0)
-        d = -(self.vt.T @ (filt * (self.ur if ur is None else ur))) / self.scale
+    def step(self, lam: float, r: np.ndarray | None = None) -> np.ndarray:
+        """The step ``d`` for damping ``lam`` (right-hand side ``-r``; default this iteration's)."""
+        r = self.r if r is None else r
+        if self._aug is None or self._aug[0] != lam:
+            self._aug = (lam, np.vstack([self.jac, np.diag(math.sqrt(lam) * self.scale)]))
+        return np.linalg.lstsq(self._aug[1], np.concatenate([-r, np.zeros(self.scale.size)]), rcond=None)[0]
+
+
+class _BlockSolver:
+    """The same damped step for a block-sparse ``J`` (:class:`ColumnBlocks`: many segments,
+    each with its own starting states), by eliminating each block's columns with a QR of
+    its own rows and damping, then solving the shared columns' least squares (in the
+    scaled variables ``z = D d``).  A multiple-shooting fit of a 2-minute log (24 segments
+    of 200 rows, 106 columns) factorises 24 matrices of 4 columns and one of 10: 2.8 ms
+    per solve against 19.8 ms for the augmented least squares (measured on a random
+    Jacobian of that shape; tests/core/test_step_rules.py checks that the two agree).
+
+    Parameters the residuals do not depend on at all (their scale at its floor) take no
+    step: ``z / D`` would turn round-off into a jump to the bounds there."""
+
+    def __init__(self, jac: np.ndarray, scale: np.ndarray, r: np.ndarray, blocks: ColumnBlocks) -> None:
+        self.js = jac / scale
+        self.scale, self.r, self.blocks = scale, r, blocks
+        self.shared = blocks.shared
+        in_block = np.zeros(jac.shape[0], dtype=bool)
+        for r0, r1, _, _ in blocks.blocks:
+            in_block[r0:r1] = True
+        self.other_rows = np.flatnonzero(~in_block)
+        self.dead = scale <= DEAD_SCALE
+
+    def step(self, lam: float, r: np.ndarray | None = None) -> np.ndarray:
+        """The step ``d`` for damping ``lam`` (right-hand side ``-r``; default this iteration's)."""
+        r = self.r if r is None else r
+        js, shared, root = self.js, self.shared, math.sqrt(lam)
+        n_shared = shared.size
+        reduced_rows, reduced_rhs, back = [], [], []
+        for r0, r1, c0, c1 in self.blocks.blocks:
+            m = c1 - c0
+            local = np.vstack([js[r0:r1, c0:c1], root * np.eye(m)])
+            q, tri = np.linalg.qr(local)
+            a = np.vstack([js[r0:r1][:, shared], np.zeros((m, n_shared))])
+            rhs = np.concatenate([-r[r0:r1], np.zeros(m)])
+            qa, qr_ = q.T @ a, q.T @ rhs
+            # what the block's own columns cannot absorb is left for the shared columns
+            reduced_rows.append(a - q @ qa)
+            reduced_rhs.append(rhs - q @ qr_)
+            back.append((c0, c1, tri, qa, qr_))
+        reduced_rows += [js[self.other_rows][:, shared], root * np.eye(n_shared)]
+        reduced_rhs += [-r[self.other_rows], np.zeros(n_shared)]
+        z = np.zeros(js.shape[1])
+        z[shared] = np.linalg.lstsq(np.vstack(reduced_rows), np.concatenate(reduced_rhs), rcond=None)[0]
+        for c0, c1, tri, qa, qr_ in back:
+            z[c0:c1] = scipy.linalg.solve_triangular(tri, qr_ - qa @ z[shared])
+        d = z / self.scale
         d[self.dead] = 0.0
         return d
 
 
-def _damped_step(evaluate: Evaluate, theta: np.ndarray, r: np.ndarray, jac: np.ndarray, svd: _ScaledSVD, lam: float,
-                 scale: np.ndarray, geodesic: bool) -> np.ndarray:
-    step = svd.step(lam)
+def _damped_step(evaluate: Evaluate, theta: np.ndarray, r: np.ndarray, jac: np.ndarray,
+                 solver: _AugmentedSolver | _BlockSolver, lam: float, scale: np.ndarray, geodesic: bool) -> np.ndarray:
+    step = solver.step(lam)
     if geodesic:
         # Transtrum's geodesic acceleration: second-order correction along the valley,
         # from one extra simulation at a short probe along the step
@@ -263,7 +323,7 @@ def _damped_step(evaluate: Evaluate, theta: np.ndarray, r: np.ndarray, jac: np.n
         try:
             r_probe = evaluate(theta + probe * step, False).residuals
             r_vv = (2 / probe) * ((r_probe - r) / probe - jac @ step)
-            accel = svd.step(lam, svd.u.T @ r_vv)
+            accel = solver.step(lam, r_vv)
             if 2 * np.linalg.norm(scale * accel) <= 0.75 * np.linalg.norm(scale * step):
                 step = step + 0.5 * accel
         except _REJECTED:

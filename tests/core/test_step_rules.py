@@ -1,0 +1,65 @@
+import numpy as np
+import pytest
+
+from vehicle_sysid.core import estimation
+from vehicle_sysid.core.autopilot import DepthAutopilot, simulate_closed_loop
+from vehicle_sysid.core.coefficients import SEED_TRUE
+from vehicle_sysid.core.estimation import OutputErrorEstimator
+from vehicle_sysid.core.excitation import make_excitation
+from vehicle_sysid.core.model import PitchPlaneModel
+from vehicle_sysid.core.step_rules import ColumnBlocks, _AugmentedSolver, _BlockSolver
+
+DEAD = 3  # a parameter the residuals do not depend on
+
+
+def _block_sparse(n_blocks: int = 6, rows: int = 40, shared: int = 10, seed: int = 1):
+    """A multiple-shooting Jacobian: shared columns on every row (scaled over six decades),
+    four starting-state columns per segment on its own rows, three prior-like rows."""
+    rng = np.random.default_rng(seed)
+    n = n_blocks * rows + 3
+    jac = np.zeros((n, shared + 4 * n_blocks))
+    jac[:, :shared] = rng.normal(size=(n, shared)) * np.logspace(-4, 2, shared)
+    jac[:, DEAD] = 0.0
+    blocks = []
+    for k in range(n_blocks):
+        r0, c0 = k * rows, shared + 4 * k
+        jac[r0:r0 + rows, c0:c0 + 4] = rng.normal(size=(rows, 4)) * np.array([1e-3, 1.0, 10.0, 100.0])
+        blocks.append((r0, r0 + rows, c0, c0 + 4))
+    scale = np.sqrt(np.maximum(np.sum(jac**2, axis=0), 1e-300))
+    return jac, rng.normal(size=n), scale, ColumnBlocks(tuple(blocks), jac.shape[1])
+
+
+@pytest.mark.parametrize('lam', [1e-8, 1e-3, 1.0, 1e4])
+def test_both_damped_steps_solve_the_augmented_least_squares_and_leave_a_dead_parameter_alone(lam):
+    jac, r, scale, blocks = _block_sparse()
+    aug = np.vstack([jac, np.diag(np.sqrt(lam) * scale)])
+    expected = np.linalg.lstsq(aug, np.concatenate([-r, np.zeros(jac.shape[1])]), rcond=None)[0]
+    size = np.max(np.abs(scale * expected))
+    for solver in (_AugmentedSolver(jac, scale, r), _BlockSolver(jac, scale, r, blocks)):
+        step = solver.step(lam)
+        assert abs(step[DEAD]) < 1e-9  # not a jump to the bounds (the block solver: exactly 0)
+        assert np.max(np.abs(scale * (step - expected))) <= 1e-9 * size
+        other = np.linspace(-1.0, 1.0, r.size)  # another right-hand side (the geodesic's)
+        reference = np.linalg.lstsq(aug, np.concatenate([-other, np.zeros(jac.shape[1])]), rcond=None)[0]
+        assert np.max(np.abs(scale * (solver.step(lam, other) - reference))) <= 1e-9 * np.max(np.abs(scale * reference))
+
+
+def test_the_shared_columns_are_those_in_no_block():
+    _, _, _, blocks = _block_sparse(n_blocks=2, shared=10)
+    assert blocks.shared.tolist() == list(range(10))
+
+
+def test_a_segmented_fit_ends_where_it_does_without_the_block_elimination(monkeypatch):
+    model = PitchPlaneModel()
+    p = model.parameter_vector()
+    run = simulate_closed_loop(model, p, DepthAutopilot(model, p), 48.0, excitation=make_excitation('prbs', 0.05, 0.5, 1.0, seed=2),
+                               noise_std=(5e-4, 5e-3), seed=2, truth_step=0.005)
+    start = {n: v * 1.1 for n, v in SEED_TRUE.items()}
+    estimator = OutputErrorEstimator(model, segments=4.0, intervals='none')
+    blocked = estimator.fit(run.record, start)
+    assert len(blocked.initial_states) >= estimation.BLOCKS_FROM  # the blocks were used
+    monkeypatch.setattr(estimation, 'BLOCKS_FROM', 10**6)
+    plain = estimator.fit(run.record, start)
+    assert blocked.converged and plain.converged
+    assert np.max(np.abs(blocked.values / plain.values - 1)) < 1e-6
+    assert blocked.cost == pytest.approx(plain.cost, rel=1e-9)
