@@ -85,6 +85,10 @@ class QuadraticDrag(Effect):
 
     scalar_forces = compiled_twin = staticmethod(quadratic_drag_forces)
 
+#: Time constants after which a first-order servo has forgotten where it started.
+SETTLED_AFTER = 60.0
+
+
 class ActuatorLag(Effect):
     """First-order servo.  Its time constant must be well above the RK4 step (``max_step``,
     0.05 s by default): at tau = 0.019 s (|h / tau| = 2.7, near RK4's stability edge) the
@@ -135,10 +139,6 @@ class ActuatorLag(Effect):
         return first_order_servo(u, s, p)
 
     compiled_twin = staticmethod(first_order_servo)
-
-#: Time constants after which a first-order servo has forgotten where it started.
-SETTLED_AFTER = 60.0
-
 
 class ActuatorDelay(Effect):
     """The fins act on the command issued ``delay`` seconds earlier.

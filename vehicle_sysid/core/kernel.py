@@ -10,7 +10,7 @@ Four loops, written in the subset of Python that numba compiles:
   the library's effects; in plain Python for any effect with scalar twins);
 - :func:`_propagate_loop`: the sensitivities of any model from its stage Jacobians.
 
-Compiled, a 5-s segment with its sensitivities takes about 0.15 ms instead of 1.5 ms
+Compiled, a 5-s segment with its sensitivities takes about 0.1 ms instead of 1 ms
 (``benchmarks/bench_kernel.py``).  Uncompiled, the two state loops run as ordinary
 Python (the same code, so the same arithmetic; :func:`eq4` is the one scalar copy of
 Eq. 4) and the sensitivities take :mod:`vehicle_sysid.core.simulation`'s vectorised
@@ -245,7 +245,8 @@ def _stage_jacobians(k, eq17, c, th, q, u, ddelta, b):
         # da/dp = N (dr/dp - dM/dp a): N's columns times each coefficient's generalised
         # force (accelerations /2, Gamma chi /2, Gamma q /2, Gamma^2 delta /2); the heave
         # equation's coefficients are columns 0, 1, 4, 5, 8, the pitch equation's 2, 3, 6, 7, 9
-        # (written out: a loop over index tuples costs a third of the loop's time, measured)
+        # (written out, as the stage's command index and the first stage's sum below: with
+        # index tuples the loop took 53 us per 5-s call, 37 us so, measured in one process)
         f0, f1, f2, f3, f4 = acc1 / 2, acc2 / 2, gam * c / 2, gam * q / 2, gam * gam * u / 2
         n0, n1, n2, n3 = k[6], k[7], k[8], k[9]
         b[0, 0], b[0, 1], b[0, 4], b[0, 5], b[0, 8] = n0 * f0, n0 * f1, n0 * f2, n0 * f3, n0 * f4
