@@ -190,7 +190,7 @@ def _truth_statistic(case: DiagnosisCase, d: Diagnosis, name: str, given: tuple[
     def fitted(names: tuple[str, ...]) -> float:
         key = tuple(sorted(names))
         if key not in fits:
-            fits[key] = _truth_fit_statistic(case, d, names)
+            fits[key] = _truth_minus_two_log_likelihood(case, d, names)
         return fits[key]
 
     with_name = fitted((*given, name))
@@ -202,7 +202,7 @@ def _truth_statistic(case: DiagnosisCase, d: Diagnosis, name: str, given: tuple[
     return max(without - with_name, 0.0)
 
 
-def _truth_fit_statistic(case: DiagnosisCase, d: Diagnosis, names: tuple[str, ...]) -> float:
+def _truth_minus_two_log_likelihood(case: DiagnosisCase, d: Diagnosis, names: tuple[str, ...]) -> float:
     """The lowest -2 log L of the base model with the truth's effects ``names``, fitted from
     the truth's values of them with the truth's coefficients and with the base fit's."""
     truth = dict(case.scenario.effects)
@@ -229,7 +229,7 @@ def _truth_fit_statistic(case: DiagnosisCase, d: Diagnosis, names: tuple[str, ..
 
 def tally(outcomes: list[CaseOutcome], given: bool = False) -> dict[str, int]:
     """Count of each outcome (``given``: of each ``outcome_given``)."""
-    return {o: sum((c.outcome_given or c.outcome if given else c.outcome) == o for c in outcomes) for o in OUTCOMES}
+    return {o: sum(((c.outcome_given or c.outcome) if given else c.outcome) == o for c in outcomes) for o in OUTCOMES}
 
 
 def rates(outcomes: list[CaseOutcome], given: bool = False) -> dict[str, float]:
