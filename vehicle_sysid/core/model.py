@@ -163,18 +163,8 @@ class PitchPlaneModel:
 
     def eq17_from_coefficients(self, coefficients: Mapping[str, float]) -> np.ndarray:
         """Map the 10 coefficients to (C11, C13, C31, C33, D11, D33, M11, M13, M31, M33)."""
-        v = self.vehicle
-        c = coefficients
-        mass = self.mass_matrix(c)
-        n = _inverse_2x2(mass, 'coefficients')
-        damping = np.array([
-            [c['Z_w'] * v.Gamma / 2, (v.m + c['Z_q'] / 2) * v.Gamma],
-            [c['M_w'] * v.Gamma / 2, (-v.m * v.xg + c['M_q'] / 2) * v.Gamma],
-        ])
-        control = v.Gamma**2 / 2 * np.array([c['Z_de'], c['M_de']])
-        g_mat = n @ damping
-        g_vec = n @ control
-        return np.array([g_mat[0, 0], g_mat[0, 1], g_mat[1, 0], g_mat[1, 1], g_vec[0], g_vec[1], n[0, 0], n[0, 1], n[1, 0], n[1, 1]])
+        g, gd, n = _coefficient_constants(self, [float(coefficients[k]) for k in COEFFICIENT_NAMES])
+        return np.array([*g, *gd, *n])
 
     def physical_violation(self, p: np.ndarray) -> str | None:
         """Why ``p`` cannot describe a real vehicle, or None.
@@ -313,10 +303,10 @@ def _inverse_2x2(a: np.ndarray, what: str) -> np.ndarray:
 def _coefficient_constants(model: PitchPlaneModel, base: list[float]) -> tuple[tuple[float, ...], tuple[float, float],
                                                                            tuple[float, ...]]:
     """(G row-major, g, N row-major) of Eq. (4) from the 10 coefficients (COEFFICIENT_NAMES
-    order): N = M^-1, G = N D, g = N d with M from
-    :meth:`PitchPlaneModel.mass_matrix`, the damping D and control d as in
-    :meth:`PitchPlaneModel.eq17_from_coefficients` (the same numbers; singular M refused
-    by :func:`_inverse_2x2`'s rule and message)."""
+    order): N = M^-1 with M as :meth:`PitchPlaneModel.mass_matrix` gives it, G = N D and
+    g = N d with the damping D and control d of Eq. (4a-b), in float arithmetic (a
+    singular M refused by :func:`_inverse_2x2`'s rule and message); the Eq. (17) values
+    of :meth:`PitchPlaneModel.eq17_from_coefficients` too."""
     z_wdot, z_qdot, m_wdot, m_qdot, z_w, z_q, m_w, m_q, z_de, m_de = base
     v = model.vehicle
     m11, m12 = v.m - z_wdot / 2, -(v.m * v.xg + z_qdot / 2)

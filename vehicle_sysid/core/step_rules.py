@@ -276,35 +276,39 @@ class _BlockSolver:
     step: ``z / D`` would turn round-off into a jump to the bounds there."""
 
     def __init__(self, jac: np.ndarray, scale: np.ndarray, r: np.ndarray, blocks: ColumnBlocks) -> None:
-        self.js = jac / scale
+        js = jac / scale
         self.scale, self.r, self.blocks = scale, r, blocks
         self.shared = blocks.shared
+        self.n_columns = jac.shape[1]
         in_block = np.zeros(jac.shape[0], dtype=bool)
         for r0, r1, _, _ in blocks.blocks:
             in_block[r0:r1] = True
         self.other_rows = np.flatnonzero(~in_block)
+        # what every damping tried reuses: each block's own and shared columns, the rest's rows
+        self.own = [js[r0:r1, c0:c1] for r0, r1, c0, c1 in blocks.blocks]
+        self.shared_part = [js[r0:r1][:, self.shared] for r0, r1, _, _ in blocks.blocks]
+        self.other_part = js[self.other_rows][:, self.shared]
         self.dead = scale <= DEAD_SCALE
 
     def step(self, lam: float, r: np.ndarray | None = None) -> np.ndarray:
         """The step ``d`` for damping ``lam`` (right-hand side ``-r``; default this iteration's)."""
         r = self.r if r is None else r
-        js, shared, root = self.js, self.shared, math.sqrt(lam)
+        shared, root = self.shared, math.sqrt(lam)
         n_shared = shared.size
         reduced_rows, reduced_rhs, back = [], [], []
-        for r0, r1, c0, c1 in self.blocks.blocks:
+        for (r0, r1, c0, c1), own, shared_part in zip(self.blocks.blocks, self.own, self.shared_part):
             m = c1 - c0
-            local = np.vstack([js[r0:r1, c0:c1], root * np.eye(m)])
-            q, tri = np.linalg.qr(local)
-            a = np.vstack([js[r0:r1][:, shared], np.zeros((m, n_shared))])
+            q, tri = np.linalg.qr(np.vstack([own, root * np.eye(m)]))
+            a = np.vstack([shared_part, np.zeros((m, n_shared))])
             rhs = np.concatenate([-r[r0:r1], np.zeros(m)])
             qa, qr_ = q.T @ a, q.T @ rhs
             # what the block's own columns cannot absorb is left for the shared columns
             reduced_rows.append(a - q @ qa)
             reduced_rhs.append(rhs - q @ qr_)
             back.append((c0, c1, tri, qa, qr_))
-        reduced_rows += [js[self.other_rows][:, shared], root * np.eye(n_shared)]
+        reduced_rows += [self.other_part, root * np.eye(n_shared)]
         reduced_rhs += [-r[self.other_rows], np.zeros(n_shared)]
-        z = np.zeros(js.shape[1])
+        z = np.zeros(self.n_columns)
         z[shared] = np.linalg.lstsq(np.vstack(reduced_rows), np.concatenate(reduced_rhs), rcond=None)[0]
         for c0, c1, tri, qa, qr_ in back:
             z[c0:c1] = scipy.linalg.solve_triangular(tri, qr_ - qa @ z[shared])

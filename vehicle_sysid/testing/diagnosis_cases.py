@@ -146,7 +146,7 @@ def judge_case(case: DiagnosisCase, alpha: float = 0.05, workers: int = 1, log: 
     named = tuple(e.name for e in d.effects)
     lag = dict(case.scenario.effects).get('actuator_lag', {}).get('tau_servo')
     outcome = _score(case.effect_names, visible, d, lag)
-    outcome_given = _score(case.effect_names, visible_by(given), d, lag) if given is not statistic else outcome
+    outcome_given = _score(case.effect_names, visible_by(given), d, lag) if len(case.effect_names) > 1 else outcome
     return CaseOutcome(case.seed, outcome, case.effect_names, visible, d.verdict, named,
                        {k: list(v) for k, v in d.alternatives.items()}, elapsed, case.scenario.duration, d.note, statistic,
                        dict(given), outcome_given)
