@@ -409,6 +409,13 @@ class ModelAtParameters:
         """The 15 constants of the loops of core/kernel.py (:func:`kernel.base_constants`)."""
         return kernel.base_constants(self)
 
+    @functools.cached_property
+    def kernel_effects(self) -> tuple[tuple[list, tuple | None] | None, tuple | None]:
+        """(:meth:`scalar_effect_terms`, :func:`kernel.effect_codes`) at these parameters,
+        worked out once: every segment of a log is simulated at the same point."""
+        terms = self.scalar_effect_terms()
+        return terms, None if terms is None else kernel.effect_codes(self)
+
     @property
     def force_effects(self) -> list[tuple[Effect, np.ndarray]]:
         """The effects that add forces, each with its parameters."""

@@ -198,6 +198,14 @@ class OutputErrorProblem:
         #: which output (0 pitch, 1 depth, PRIOR_ROW a prior) each residual row belongs to
         self.output_of_cell = np.concatenate([*[np.nonzero(m)[1] for m in self.masks],
                                               np.full(self._prior_root.shape[0], self.PRIOR_ROW)])
+        # per record, the measured cells as (row, output) pairs flattened, their weights, and
+        # the sensitivity columns its Jacobian block takes (the model's, then its starting
+        # states'): one gather per record instead of two boolean-mask selections
+        self._cells = [np.flatnonzero(m.ravel()) for m in self.masks]
+        self._cell_weights = [np.tile(self.sqrt_w, m.shape[0])[c][:, None] for m, c in zip(self.masks, self._cells)]
+        n_p = model.n_parameters
+        self._sensitivity_columns = [np.concatenate([layout.model_index, [n_p + k for k in slots]]).astype(int)
+                                     for slots in layout.state_slots]
         # commands before a record's first row (a segment of a longer log), for a delay ...
         self._histories = [None if r.command_history is None else InputSignal(*r.command_history, hold=hold) for r in self.records]
         # ... and up to its first row, for a servo's starting angle
@@ -266,15 +274,18 @@ class OutputErrorProblem:
                         command_history=history, keep_stages=True, speed_ratio=speed_ratio)
 
     def _jacobian(self, trajs: Sequence[Trajectory]) -> np.ndarray:
-        layout, n_p = self.layout, self.model.n_parameters
-        blocks, pos = [], layout.n_model
-        for tr, mask, slots in zip(trajs, self.masks, layout.state_slots):
-            sens = tr.output_sensitivities * self.sqrt_w[None, :, None]
-            block = np.zeros((int(mask.sum()), layout.size))
-            block[:, : layout.n_model] = sens[:, :, layout.model_index][mask]
-            if slots:
-                block[:, pos : pos + len(slots)] = sens[:, :, [n_p + k for k in slots]][mask]
-                pos += len(slots)
+        layout = self.layout
+        n_model, pos = layout.n_model, layout.n_model
+        blocks = []
+        for tr, cells, weights, columns in zip(trajs, self._cells, self._cell_weights, self._sensitivity_columns):
+            sens = tr.output_sensitivities
+            taken = sens.reshape(-1, sens.shape[2])[cells][:, columns] * weights
+            block = np.zeros((cells.size, layout.size))
+            block[:, :n_model] = taken[:, :n_model]
+            n_states = columns.size - n_model
+            if n_states:
+                block[:, pos:pos + n_states] = taken[:, n_model:]
+                pos += n_states
             blocks.append(block)
         prior_rows = np.zeros((self._prior_root.shape[0], layout.size))
         prior_rows[:, self._prior_index] = self._prior_root

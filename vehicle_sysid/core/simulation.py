@@ -294,10 +294,10 @@ def _integrate_states(
         _check_loop_result(states, bad, times, lim, names)
         return states, stage_x if keep_stages else None
 
-    terms = dyn.scalar_effect_terms() if n_x <= 5 and r_stage is None else None
+    terms, codes = dyn.kernel_effects if n_x <= 5 and r_stage is None else (None, None)
     if terms is not None:
         # effects with scalar twins: the loop of core/kernel.py, compiled for the library's
-        states, stage_x, bad = kernel.rk4_effects_states(dyn.kernel_constants, terms, kernel.effect_codes(dyn),
+        states, stage_x, bad = kernel.rk4_effects_states(dyn.kernel_constants, terms, codes,
                                                          dyn.fin_offset, h_step, t_step, u_stage, x0, row_end, limits,
                                                          keep_stages)
         _check_loop_result(states, bad, times, lim, names)
