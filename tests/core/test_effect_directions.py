@@ -39,3 +39,46 @@ def test_the_matched_filter_finds_a_slow_wave_the_segments_flatten(slow_wave_fit
     far = grid[np.abs(grid - w) > 2 * math.pi / 60.0]
     _, best_far = periodic_frequency(PitchPlaneModel(), d.base, d.records, noise_weights(d.records), far)
     assert drop > 1.2 * best_far
+
+
+def _drop_by_lstsq(d, omega: float) -> float:
+    """The matched filter's drop at one frequency, written out as a least squares of the
+    four amplitudes' projected columns (the scan's definition, frequency by frequency)."""
+    from vehicle_sysid.core.effect_directions import _columns, _free_columns
+    from vehicle_sysid.core.effects import PeriodicDisturbance
+    from vehicle_sysid.core.linear import linearise, trim
+
+    model, weights = PitchPlaneModel(), noise_weights(d.records)
+    augmented = model.with_effects([PeriodicDisturbance(1.0)])
+    p = augmented.parameter_vector(dict(zip(d.base.parameter_names, d.base.values)))
+    op = trim(augmented, p)
+    a, _, c = linearise(augmented, p, op)
+    x = augmented.initial_state(op.state, op.elevator)
+    _, _, dfdp, _ = augmented.at(p).evaluate(np.zeros(1), x[None, :], np.array([op.elevator]))
+    inputs = dfdp[0][:, [augmented.index('Z_wave_c'), augmented.index('M_wave_c')]]
+    jac, residual = _columns(model, d.base, d.records, weights)
+    q, _ = np.linalg.qr(jac[:, _free_columns(model, d.base, len(d.records))])
+    left = residual - q @ (q.T @ residual)
+    cells = [np.nonzero(np.isfinite(r.measurements)) for r in d.records]
+    t = np.concatenate([r.time[rows] for r, (rows, _) in zip(d.records, cells)])
+    o = np.concatenate([cols for _, cols in cells])
+    h = c @ np.linalg.solve(1j * omega * np.eye(a.shape[0]) - a, inputs)
+    wave = np.exp(1j * omega * t)
+    columns = np.stack([f(h[o, k] * wave) for k in (0, 1) for f in (np.real, np.imag)], axis=1)
+    columns *= np.sqrt(np.asarray(weights))[o][:, None]
+    columns -= q @ (q.T @ columns)
+    coef, *_ = np.linalg.lstsq(columns, left, rcond=None)
+    return float(np.sum((columns @ coef) ** 2))
+
+
+def test_the_batched_scan_equals_a_least_squares_at_each_frequency(slow_wave_fit, monkeypatch):
+    from vehicle_sysid.core import effect_directions
+
+    _, d = slow_wave_fit
+    grid = np.array([0.15, 0.6, 1.7, 3.3, 5.9])
+    monkeypatch.setattr(effect_directions, 'SCAN_CELLS', 1)  # one frequency per batch: the chunking too
+    for omega in grid:
+        _, drop = periodic_frequency(PitchPlaneModel(), d.base, d.records, noise_weights(d.records), np.array([omega]))
+        assert drop == pytest.approx(_drop_by_lstsq(d, omega), rel=1e-9)
+    best, _ = periodic_frequency(PitchPlaneModel(), d.base, d.records, noise_weights(d.records), grid)
+    assert best == grid[int(np.argmax([_drop_by_lstsq(d, w) for w in grid]))]

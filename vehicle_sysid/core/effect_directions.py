@@ -143,18 +143,53 @@ def periodic_frequency(model: PitchPlaneModel, fit: FitResult, records: Sequence
         outputs.append(cols)
     t, o = np.concatenate(times), np.concatenate(outputs)
     scale = np.sqrt(np.asarray(weights, dtype=float))[o]
-    eye = np.eye(a.shape[0])
-    best, drop = float(omegas[0]), -1.0
-    for omega in omegas:
-        h = c @ np.linalg.solve(1j * omega * eye - a, inputs)  # (2 outputs, 2 inputs)
-        phase = np.exp(1j * omega * t)
-        cols = np.stack([f(h[o, k] * phase) for k in (0, 1) for f in (np.real, np.imag)], axis=1) * scale[:, None]
-        cols -= q @ (q.T @ cols)
-        coef, *_ = np.linalg.lstsq(cols, left, rcond=None)
-        explained = float(np.sum((cols @ coef) ** 2))
-        if explained > drop:
-            best, drop = float(omega), explained
-    return best, drop
+    omegas = np.asarray(omegas, dtype=float)
+    # a few frequencies at a time, every step batched (a 2-minute log scans ~760 of them)
+    chunk = max(1, SCAN_CELLS // max(t.size, 1))
+    drops = np.concatenate([_explained_drops(a, c, inputs, omegas[i:i + chunk], t, o, scale, q, left)
+                            for i in range(0, omegas.size, chunk)])
+    drops = np.where(np.isnan(drops), -np.inf, drops)
+    if not drops.size or not np.isfinite(drops.max()):
+        return float(omegas[0]), -1.0
+    k = int(np.argmax(drops))  # the first of equal drops, as a scan in order keeps it
+    return float(omegas[k]), float(drops[k])
+
+
+#: measured cells times frequencies handled in one batch of :func:`periodic_frequency`
+SCAN_CELLS = 1_000_000
+
+
+def _explained_drops(a: np.ndarray, c: np.ndarray, inputs: np.ndarray, omegas: np.ndarray, t: np.ndarray,
+                     o: np.ndarray, scale: np.ndarray, q: np.ndarray, left: np.ndarray) -> np.ndarray:
+    """For each of ``omegas`` (n,), the part of the residual ``left`` (cells,) that the four
+    amplitudes' output columns explain once projected off ``q``'s span: the squared norm of
+    the least-squares fit, with lstsq's rank rule (singular values below eps * max(shape)
+    of the largest left out).
+
+    Each amplitude's column is, on the cells of output ``o``, a combination of cos(omega t)
+    and sin(omega t) by the transfer function ``h``: so the weighted cos and sin of each
+    output (a basis of 4 columns) are projected once for all frequencies, as two large
+    matrix products, and mapped through ``h`` afterwards (a product per frequency re-reads
+    ``q`` from memory each time: 2x slower on a 2-minute log's 753 frequencies)."""
+    n, cells = omegas.size, t.size
+    h = c @ np.linalg.solve(1j * omegas[:, None, None] * np.eye(a.shape[0]) - a, inputs)  # (n, 2 outputs, 2 inputs)
+    angle = t[:, None] * omegas[None, :]
+    cos, sin = np.cos(angle), np.sin(angle)
+    w0, w1 = (scale * (o == 0))[:, None], (scale * (o == 1))[:, None]
+    flat = np.stack([cos * w0, sin * w0, cos * w1, sin * w1], axis=2).reshape(cells, 4 * n)
+    flat -= q @ (q.T @ flat)
+    basis = flat.reshape(cells, n, 4).transpose(1, 0, 2)  # (n, cells, 4)
+    # Re(h e^{i omega t}) = Re h cos - Im h sin, Im(h e^{i omega t}) = Im h cos + Re h sin
+    hr, hi = h.real, h.imag
+    to_columns = np.empty((n, 4, 4))
+    for k in (0, 1):
+        to_columns[:, :, 2 * k] = np.stack([hr[:, 0, k], -hi[:, 0, k], hr[:, 1, k], -hi[:, 1, k]], axis=1)
+        to_columns[:, :, 2 * k + 1] = np.stack([hi[:, 0, k], hr[:, 0, k], hi[:, 1, k], hr[:, 1, k]], axis=1)
+    cols = basis @ to_columns
+    u, sv, _ = np.linalg.svd(cols, full_matrices=False)
+    keep = sv > np.finfo(float).eps * max(cells, 4) * sv[:, :1]
+    along = np.einsum('nck,c->nk', u, left)
+    return np.sum(np.where(keep, along, 0.0) ** 2, axis=1)
 
 
 def absorption(model: PitchPlaneModel, fit: FitResult, records: Sequence[Record], effect: Effect,
