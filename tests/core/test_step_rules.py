@@ -7,7 +7,8 @@ from vehicle_sysid.core.coefficients import SEED_TRUE
 from vehicle_sysid.core.estimation import OutputErrorEstimator
 from vehicle_sysid.core.excitation import make_excitation
 from vehicle_sysid.core.model import PitchPlaneModel
-from vehicle_sysid.core.step_rules import ColumnBlocks, _AugmentedSolver, _BlockSolver
+from vehicle_sysid.core.problem import Evaluation
+from vehicle_sysid.core.step_rules import ColumnBlocks, _AugmentedSolver, _BlockSolver, gauss_newton_gap
 
 DEAD = 3  # a parameter the residuals do not depend on
 
@@ -42,6 +43,19 @@ def test_both_damped_steps_solve_the_augmented_least_squares_and_leave_a_dead_pa
         other = np.linspace(-1.0, 1.0, r.size)  # another right-hand side (the geodesic's)
         reference = np.linalg.lstsq(aug, np.concatenate([-other, np.zeros(jac.shape[1])]), rcond=None)[0]
         assert np.max(np.abs(scale * (solver.step(lam, other) - reference))) <= 1e-9 * np.max(np.abs(scale * reference))
+
+
+@pytest.mark.parametrize('rows', [40, 8])  # 8: segments shorter than their columns
+def test_the_gauss_newton_promise_is_the_same_from_the_block_triangles(rows):
+    jac, r, _, blocks = _block_sparse(rows=rows)
+    # a direction the data barely determine (relative singular value ~1e-11): left out by both
+    jac[:, 5] = jac[:, 4] * (1 + 1e-11 * np.arange(jac.shape[0]) / jac.shape[0]) * 1e2 / np.linalg.norm(jac[:, 4])
+    ev = Evaluation(r, jac, [])
+    dense, blocked = gauss_newton_gap(ev, 50), gauss_newton_gap(ev, 50, blocks)
+    assert blocked == pytest.approx(dense, rel=1e-9)
+    jac[:, 5] = np.random.default_rng(2).normal(size=jac.shape[0])  # now determined: the promise grows
+    assert gauss_newton_gap(ev, 50, blocks) == pytest.approx(gauss_newton_gap(ev, 50), rel=1e-9)
+    assert gauss_newton_gap(ev, 50) > dense
 
 
 def test_the_shared_columns_are_those_in_no_block():

@@ -85,18 +85,46 @@ GAP_RCOND = 1e-8
 GAP_LIMIT = 1.0
 
 
-def gauss_newton_gap(ev: Evaluation, dof: int) -> float:
-    """Cost decrease the undamped Gauss-Newton step predicts, in units of cost / dof."""
+def gauss_newton_gap(ev: Evaluation, dof: int, blocks: ColumnBlocks | None = None) -> float:
+    """Cost decrease the undamped Gauss-Newton step predicts, in units of cost / dof.
+
+    Given the Jacobian's ``blocks``, the SVD is taken of :func:`_block_reduced` rows (the
+    same singular values, a matrix a tenth the height)."""
     r, jac = ev.residuals, ev.jacobian
     cost = float(r @ r)
     if cost == 0.0:
         return 0.0
     norms = np.linalg.norm(jac, axis=0)
     norms = np.where(norms > 0, norms, 1.0)
-    u, sv, _ = np.linalg.svd(jac / norms, full_matrices=False)
+    scaled, rhs = jac / norms, r
+    if blocks is not None:
+        scaled, rhs = _block_reduced(scaled, r, blocks)
+    u, sv, _ = np.linalg.svd(scaled, full_matrices=False)
     keep = sv > GAP_RCOND * sv[0] if sv.size and sv[0] > 0 else np.zeros(sv.shape, dtype=bool)
-    promised = float(np.sum((u[:, keep].T @ r) ** 2))
+    promised = float(np.sum((u[:, keep].T @ rhs) ** 2))
     return promised / (cost / max(dof, 1))
+
+
+def _block_reduced(jac: np.ndarray, r: np.ndarray, blocks: ColumnBlocks) -> tuple[np.ndarray, np.ndarray]:
+    """``(R, Q^T r)`` with ``J = Q R`` and Q's columns orthonormal, R short: each block's
+    rows (which touch only its own and the shared columns) replaced by the triangle of
+    their QR, the other rows kept.  R has J's singular values and right singular vectors,
+    and ``Q^T r`` holds all of r that J's columns can explain: a 2-minute log's 4900 x 106
+    Jacobian becomes about 450 x 106 (its SVD 34 ms -> a few ms)."""
+    shared = blocks.shared
+    in_block = np.zeros(jac.shape[0], dtype=bool)
+    rows, rhs = [], []
+    for r0, r1, c0, c1 in blocks.blocks:
+        in_block[r0:r1] = True
+        columns = np.concatenate([np.arange(c0, c1), shared])
+        q, tri = np.linalg.qr(jac[r0:r1][:, columns])
+        reduced = np.zeros((tri.shape[0], jac.shape[1]))
+        reduced[:, columns] = tri
+        rows.append(reduced)
+        rhs.append(q.T @ r[r0:r1])
+    rows.append(jac[~in_block])
+    rhs.append(r[~in_block])
+    return np.vstack(rows), np.concatenate(rhs)
 
 
 def steepest_descent_gap(ev: Evaluation, dof: int) -> float:
@@ -124,14 +152,14 @@ def _stationary(ev: Evaluation, dof: int, tol: float | None) -> bool:
     return tol is not None and steepest_descent_gap(ev, dof) <= tol
 
 
-def _at_working_precision(ev: Evaluation, dof: int, data_energy: float) -> bool:
+def _at_working_precision(ev: Evaluation, dof: int, data_energy: float, blocks: ColumnBlocks | None = None) -> bool:
     """The Gauss-Newton step promises nothing measurable: round-off of the cost or of the data.
 
     On noise-free data (simulated logs) the residual variance is itself round-off, so
     chi-square units say nothing; this says the fit is exact to working precision.
     """
     cost = ev.cost
-    promised = gauss_newton_gap(ev, dof) * cost / max(dof, 1)
+    promised = gauss_newton_gap(ev, dof, blocks) * cost / max(dof, 1)
     return promised <= 1e-10 * cost or cost <= 1e-24 * data_energy or promised <= 1e-20 * data_energy
 
 
@@ -151,7 +179,7 @@ def levenberg_marquardt(evaluate: Evaluate, theta: np.ndarray, ev: Evaluation, l
     lam, nu = s.initial_damping, 2.0
 
     def done(iteration: int, converged: bool, message: str) -> StepOutcome:
-        return StepOutcome(theta, ev, history, iteration, converged, message, gauss_newton_gap(ev, dof))
+        return StepOutcome(theta, ev, history, iteration, converged, message, gauss_newton_gap(ev, dof, blocks))
 
     for iteration in range(1, s.max_iterations + 1):
         r, jac, cost = ev.residuals, ev.jacobian, ev.cost
@@ -177,7 +205,7 @@ def levenberg_marquardt(evaluate: Evaluate, theta: np.ndarray, ev: Evaluation, l
                 # Nothing lowers the cost.  If even the undamped Gauss-Newton step promises
                 # nothing measurable, this is the optimum at working precision; otherwise it
                 # is a stall (e.g. against the physical boundary).
-                if _at_working_precision(ev, dof, data_energy):
+                if _at_working_precision(ev, dof, data_energy, blocks):
                     return done(iteration - 1, True, 'optimum reached at working precision')
                 if _stationary(ev, dof, s.chi2_tol):
                     return done(iteration - 1, True, 'no step lowers the cost and the gradient promises '
@@ -186,7 +214,7 @@ def levenberg_marquardt(evaluate: Evaluate, theta: np.ndarray, ev: Evaluation, l
             lam *= nu
             nu *= 2
             if lam > 1e16:
-                converged = _stationary(ev, dof, s.chi2_tol) or _at_working_precision(ev, dof, data_energy)
+                converged = _stationary(ev, dof, s.chi2_tol) or _at_working_precision(ev, dof, data_energy, blocks)
                 return done(iteration - 1, converged, 'no step lowers the cost (damping exhausted)')
         # Nielsen's update, but leaving damping fast when the quadratic model is good: near
         # the optimum of this ill-conditioned problem a slow decrease costs tens of
@@ -204,16 +232,16 @@ def levenberg_marquardt(evaluate: Evaluate, theta: np.ndarray, ev: Evaluation, l
             if reduction * dof <= s.chi2_tol * ev.cost and predicted * dof <= s.chi2_tol * ev.cost:
                 if steepest_descent_gap(ev, dof) <= GAP_LIMIT:
                     return done(iteration, True, f'cost change below {s.chi2_tol:g} chi-square units')
-                if _at_working_precision(ev, dof, data_energy):
+                if _at_working_precision(ev, dof, data_energy, blocks):
                     return done(iteration, True, 'optimum reached at working precision')
         elif reduction <= s.ftol * ev.cost and predicted <= s.ftol * ev.cost:
             return done(iteration, True, 'relative cost reduction below ftol')
         if small_step:
-            if s.chi2_tol is not None and not (_stationary(ev, dof, s.chi2_tol) or _at_working_precision(ev, dof, data_energy)):
+            if s.chi2_tol is not None and not (_stationary(ev, dof, s.chi2_tol) or _at_working_precision(ev, dof, data_energy, blocks)):
                 return done(iteration, False, 'stalled: steps below xtol while the gradient still promises a decrease')
             return done(iteration, True, 'step below xtol')
     out = done(s.max_iterations, False, f'maximum of {s.max_iterations} iterations reached')
-    if s.chi2_tol is not None and _at_working_precision(ev, dof, data_energy):
+    if s.chi2_tol is not None and _at_working_precision(ev, dof, data_energy, blocks):
         out.converged, out.message = True, 'optimum reached at working precision'
     elif s.chi2_tol is not None and out.gap_chi2 <= s.chi2_tol:
         out.converged, out.message = True, f'Gauss-Newton promises less than {s.chi2_tol:g} chi-square units more'
