@@ -179,3 +179,29 @@ def test_a_profile_point_above_the_level_on_one_branch_is_taken_from_the_lower_b
     value, refitted = _profile_point(_two_branch, theta, warm, cov, 0, 1.5, np.full(2, -np.inf), np.full(2, np.inf),
                                      LMSettings(max_iterations=50), TWO_BRANCH_NOISE.size + 1, level)
     assert value == pytest.approx(shallow, abs=1e-3) and refitted[1] > 1.0
+
+
+@pytest.mark.parametrize('undetermined', [False, True])
+def test_the_covariance_from_the_segments_triangles_equals_the_dense_one(undetermined):
+    from vehicle_sysid.core.step_rules import ColumnBlocks
+
+    rng = np.random.default_rng(4)
+    n_blocks, rows, shared = 9, 30, 6
+    jac = np.zeros((n_blocks * rows + 2, shared + 4 * n_blocks))
+    jac[:, :shared] = rng.normal(size=(jac.shape[0], shared)) * np.logspace(-3, 2, shared)
+    blocks = []
+    for k in range(n_blocks):
+        r0, c0 = k * rows, shared + 4 * k
+        jac[r0:r0 + rows, c0:c0 + 4] = rng.normal(size=(rows, 4)) * np.array([1e-2, 1.0, 10.0, 100.0])
+        blocks.append((r0, r0 + rows, c0, c0 + 4))
+    if undetermined:
+        jac[:, 2] = 3.0 * jac[:, 1]  # two coefficients only their sum determined: infinite errors
+    residuals = rng.normal(size=jac.shape[0]) * np.r_[np.tile([1.0, 4.0], n_blocks * rows // 2), [1.0, 1.0]]
+    output_of_cell = np.r_[np.tile([0, 1], n_blocks * rows // 2), [2, 2]]  # pitch, depth; two prior rows
+    dense = covariance(residuals, jac, output_of_cell)
+    blocked = covariance(residuals, jac, output_of_cell, ColumnBlocks(tuple(blocks), jac.shape[1]))
+    finite = np.isfinite(dense[1])
+    assert np.array_equal(finite, np.isfinite(blocked[1]))
+    assert finite.sum() == jac.shape[1] - (2 if undetermined else 0)
+    np.testing.assert_allclose(blocked[1][finite], dense[1][finite], rtol=1e-9)
+    np.testing.assert_allclose(blocked[2], dense[2], rtol=1e-9, atol=1e-12)

@@ -649,7 +649,7 @@ class OutputErrorEstimator:
     def _result(self, solution: _Solution, stage_iterations: list[int], strategy: str) -> FitResult:
         problem, out = solution.problem, solution.outcome
         layout, model, ev = problem.layout, self.model, out.evaluation
-        cov, std_free, corr = covariance(ev.residuals, ev.jacobian, problem.output_of_cell)
+        cov, std_free, corr = covariance(ev.residuals, ev.jacobian, problem.output_of_cell, _blocks(problem))
         p, x0s = layout.unpack(out.theta)
         std = np.zeros(model.n_parameters)
         std[layout.model_index] = std_free[: layout.n_model]

@@ -26,7 +26,7 @@ import scipy.linalg
 from .errors import ModelError, SimulationDiverged
 from .problem import Evaluation
 
-__all__ = ['StepOutcome', 'LMSettings', 'ColumnBlocks', 'levenberg_marquardt', 'paper_rule', 'gauss_newton_gap']
+__all__ = ['StepOutcome', 'LMSettings', 'ColumnBlocks', 'levenberg_marquardt', 'paper_rule', 'gauss_newton_gap', 'block_triangles']
 
 Evaluate = Callable[[np.ndarray, bool], Evaluation]
 Progress = Callable[[int, float, float], None]
@@ -106,14 +106,29 @@ def gauss_newton_gap(ev: Evaluation, dof: int, blocks: ColumnBlocks | None = Non
 
 
 def _block_reduced(jac: np.ndarray, r: np.ndarray, blocks: ColumnBlocks) -> tuple[np.ndarray, np.ndarray]:
-    """``(R, Q^T r)`` with ``J = Q R`` and Q's columns orthonormal, R short: each block's
-    rows (which touch only its own and the shared columns) replaced by the triangle of
-    their QR, the other rows kept.  R has J's singular values and right singular vectors,
-    and ``Q^T r`` holds all of r that J's columns can explain: a 2-minute log's 4900 x 106
-    Jacobian becomes about 450 x 106 (its SVD 34 ms -> a few ms)."""
+    """``(R, Q^T r)`` of :func:`block_triangles`: ``Q^T r`` holds all of r that J's columns
+    can explain."""
+    tri, factors, other = block_triangles(jac, blocks)
+    return tri, np.concatenate([*[q.T @ r[r0:r1] for r0, r1, q in factors], r[other]])
+
+
+def block_triangles(jac: np.ndarray, blocks: ColumnBlocks) -> tuple[np.ndarray, list[tuple[int, int, np.ndarray]], np.ndarray]:
+    """``J = Q R`` with Q's columns orthonormal and R short, for a block-sparse ``J``.
+
+    Each block's rows (which touch only its own and the shared columns) are replaced by the
+    triangle of their QR, the rows in no block kept as they are, in that order.  R has J's
+    singular values and right singular vectors: a 2-minute log's 4900 x 106 Jacobian
+    becomes about 450 x 106 (its SVD 34 ms -> a few ms).
+
+    Returns
+    -------
+    tri : ndarray (K, n_columns)
+    factors : per block ``(row_start, row_stop, q)``, q (rows, k) its QR's orthonormal columns
+    other : ndarray of int, the rows in no block (R's last rows)
+    """
     shared = blocks.shared
     in_block = np.zeros(jac.shape[0], dtype=bool)
-    rows, rhs = [], []
+    rows, factors = [], []
     for r0, r1, c0, c1 in blocks.blocks:
         in_block[r0:r1] = True
         columns = np.concatenate([np.arange(c0, c1), shared])
@@ -121,10 +136,10 @@ def _block_reduced(jac: np.ndarray, r: np.ndarray, blocks: ColumnBlocks) -> tupl
         reduced = np.zeros((tri.shape[0], jac.shape[1]))
         reduced[:, columns] = tri
         rows.append(reduced)
-        rhs.append(q.T @ r[r0:r1])
-    rows.append(jac[~in_block])
-    rhs.append(r[~in_block])
-    return np.vstack(rows), np.concatenate(rhs)
+        factors.append((r0, r1, q))
+    other = np.flatnonzero(~in_block)
+    rows.append(jac[other])
+    return np.vstack(rows), factors, other
 
 
 def steepest_descent_gap(ev: Evaluation, dof: int) -> float:

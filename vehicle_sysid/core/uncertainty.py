@@ -28,7 +28,7 @@ from scipy.special import ndtri
 
 from .errors import ModelError, SimulationDiverged
 from .problem import Evaluation
-from .step_rules import LMSettings, StepOutcome, levenberg_marquardt
+from .step_rules import ColumnBlocks, LMSettings, StepOutcome, block_triangles, levenberg_marquardt
 
 __all__ = ['covariance', 'Interval', 'linearised_interval', 'check_linearity', 'profile_interval', 'determination_verdict',
            'relative_half_width', 'LINEARITY_BAND', 'PROFILE_REACH']
@@ -61,13 +61,16 @@ PROFILE_MIN_STEP = 0.02
 PROFILE_CLIFF = 4.0
 
 
-def covariance(r: np.ndarray, jac: np.ndarray, output_of_cell: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def covariance(r: np.ndarray, jac: np.ndarray, output_of_cell: np.ndarray,
+               blocks: ColumnBlocks | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Covariance, standard errors and correlations of the estimated vector.
 
     Each output's residual variance is estimated separately (the weights need not be the
     inverse noise variances), giving the sandwich
     ``(J^T J)^-1 J^T diag(s_o^2) J (J^T J)^-1``, which is ``s^2 (J^T J)^-1`` when they are.
     Directions whose singular value is below 1e-12 of the largest get infinite errors.
+    Given the Jacobian's ``blocks`` (multiple shooting), the same from the short matrix of
+    :func:`~.step_rules.block_triangles`.
 
     Returns
     -------
@@ -86,11 +89,15 @@ def covariance(r: np.ndarray, jac: np.ndarray, output_of_cell: np.ndarray) -> tu
     # rank is judged on unit-norm columns: raw columns differ by many orders of magnitude
     norms = np.linalg.norm(jac, axis=0)
     norms = np.where(norms > 0, norms, 1.0)
-    u, s, vt = np.linalg.svd(jac / norms, full_matrices=False)
-    keep = s > 1e-12 * s[0] if s.size and s[0] > 0 else np.zeros_like(s, dtype=bool)
-    # J^+ = D^-1 V S^-1 U^T restricted to determined directions
-    pinv = ((vt[keep].T / s[keep]) @ u[:, keep].T) / norms[:, None]
-    cov = (pinv * var) @ pinv.T
+    if blocks is None:
+        u, s, vt = np.linalg.svd(jac / norms, full_matrices=False)
+        keep = s > 1e-12 * s[0] if s.size and s[0] > 0 else np.zeros_like(s, dtype=bool)
+        # J^+ = D^-1 V S^-1 U^T restricted to determined directions
+        pinv = ((vt[keep].T / s[keep]) @ u[:, keep].T) / norms[:, None]
+        cov = (pinv * var) @ pinv.T
+    else:
+        cov, s, vt, keep = _blocked_sandwich(jac / norms, var, blocks)
+        cov = cov / np.outer(norms, norms)
     std = np.sqrt(np.maximum(np.diag(cov), 0.0))
     if not keep.all():
         # parameters touching an undetermined direction have no finite error bar
@@ -101,6 +108,25 @@ def covariance(r: np.ndarray, jac: np.ndarray, output_of_cell: np.ndarray) -> tu
     corr = np.where(np.isfinite(corr), corr, 0.0)
     np.fill_diagonal(corr, 1.0)
     return cov, std, np.clip(corr, -1.0, 1.0)
+
+
+def _blocked_sandwich(scaled: np.ndarray, var: np.ndarray, blocks: ColumnBlocks) -> tuple[np.ndarray, ...]:
+    """The sandwich of :func:`covariance` in the scaled variables, from ``J = Q R``: J^+ =
+    R^+ Q^T, so that J^+ diag(var) J^+T = R^+ (Q^T diag(var) Q) R^+T, Q^T diag(var) Q
+    block diagonal (each block's k x k, the other rows' variances).  Returns (cov, s, vt, keep)."""
+    tri, factors, other = block_triangles(scaled, blocks)
+    u, s, vt = np.linalg.svd(tri, full_matrices=False)
+    keep = s > 1e-12 * s[0] if s.size and s[0] > 0 else np.zeros_like(s, dtype=bool)
+    pinv = (vt[keep].T / s[keep]) @ u[:, keep].T  # (n, K): R^+
+    cov, row = np.zeros((scaled.shape[1], scaled.shape[1])), 0
+    for r0, r1, q in factors:
+        k = q.shape[1]
+        part = pinv[:, row:row + k]
+        cov += part @ (q.T @ (var[r0:r1, None] * q)) @ part.T
+        row += k
+    rest = pinv[:, row:]
+    cov += (rest * var[other]) @ rest.T
+    return cov, s, vt, keep
 
 
 @dataclass(frozen=True)
