@@ -21,7 +21,6 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
-import scipy.linalg
 
 from .errors import ModelError, SimulationDiverged
 from .problem import Evaluation
@@ -128,18 +127,23 @@ def block_triangles(jac: np.ndarray, blocks: ColumnBlocks) -> tuple[np.ndarray, 
     """
     shared = blocks.shared
     in_block = np.zeros(jac.shape[0], dtype=bool)
-    rows, factors = [], []
-    for r0, r1, c0, c1 in blocks.blocks:
+    # blocks of one shape (a log's segments mostly are) factorised in one batched call
+    shapes: dict[tuple[int, int], list[int]] = {}
+    for b, (r0, r1, c0, c1) in enumerate(blocks.blocks):
         in_block[r0:r1] = True
-        columns = np.concatenate([np.arange(c0, c1), shared])
-        q, tri = np.linalg.qr(jac[r0:r1][:, columns])
-        reduced = np.zeros((tri.shape[0], jac.shape[1]))
-        reduced[:, columns] = tri
-        rows.append(reduced)
-        factors.append((r0, r1, q))
+        shapes.setdefault((r1 - r0, c1 - c0), []).append(b)
+    qs, tris = [None] * len(blocks.blocks), [None] * len(blocks.blocks)
+    for members in shapes.values():
+        columns = [np.concatenate([np.arange(*blocks.blocks[b][2:]), shared]) for b in members]
+        stacked = np.stack([jac[blocks.blocks[b][0]:blocks.blocks[b][1]][:, cols] for b, cols in zip(members, columns)])
+        q, tri = np.linalg.qr(stacked)
+        for i, (b, cols) in enumerate(zip(members, columns)):
+            reduced = np.zeros((tri.shape[1], jac.shape[1]))
+            reduced[:, cols] = tri[i]
+            qs[b], tris[b] = q[i], reduced
+    factors = [(r0, r1, q) for (r0, r1, _, _), q in zip(blocks.blocks, qs)]
     other = np.flatnonzero(~in_block)
-    rows.append(jac[other])
-    return np.vstack(rows), factors, other
+    return np.vstack([*tris, jac[other]]), factors, other
 
 
 def steepest_descent_gap(ev: Evaluation, dof: int) -> float:
@@ -308,53 +312,81 @@ class _AugmentedSolver:
 
 class _BlockSolver:
     """The same damped step for a block-sparse ``J`` (:class:`ColumnBlocks`: many segments,
-    each with its own starting states), by eliminating each block's columns with a QR of
-    its own rows and damping, then solving the shared columns' least squares (in the
-    scaled variables ``z = D d``).  A multiple-shooting fit of a 2-minute log (24 segments
-    of 200 rows, 106 columns) factorises 24 matrices of 4 columns and one of 10: 2.8 ms
-    per solve against 19.8 ms for the augmented least squares (measured on a random
-    Jacobian of that shape; tests/core/test_step_rules.py checks that the two agree).
+    each with its own starting states), in the scaled variables ``z = D d``.
+
+    Once per iteration each block's rows are reduced to the triangle of their QR
+    (:func:`block_triangles`; the least squares is the same with the triangle and the
+    projected right-hand side).  Per damping, each block's own columns are eliminated with
+    a QR of their triangle's top and the damping rows (all blocks of one shape in one
+    batched call), and the shared columns' least squares is solved from what is left.  A
+    2-minute log's fit (24 segments of 200 rows, 106 columns): 24 QRs of 200 x 14 per
+    iteration, then per damping one batched QR of 24 8 x 4 matrices and a least squares
+    of ~350 x 10 (the block-by-block elimination on the full rows took 2.8 ms per solve,
+    the augmented least squares 19.8 ms; tests/core/test_step_rules.py checks that they
+    agree).
 
     Parameters the residuals do not depend on at all (their scale at its floor) take no
     step: ``z / D`` would turn round-off into a jump to the bounds there."""
 
     def __init__(self, jac: np.ndarray, scale: np.ndarray, r: np.ndarray, blocks: ColumnBlocks) -> None:
         js = jac / scale
-        self.scale, self.r, self.blocks = scale, r, blocks
-        self.shared = blocks.shared
+        self.scale, self.r = scale, r
+        self.shared = shared = blocks.shared
         self.n_columns = jac.shape[1]
-        in_block = np.zeros(jac.shape[0], dtype=bool)
-        for r0, r1, _, _ in blocks.blocks:
-            in_block[r0:r1] = True
-        self.other_rows = np.flatnonzero(~in_block)
-        # what every damping tried reuses: each block's own and shared columns, the rest's rows
-        self.own = [js[r0:r1, c0:c1] for r0, r1, c0, c1 in blocks.blocks]
-        self.shared_part = [js[r0:r1][:, self.shared] for r0, r1, _, _ in blocks.blocks]
-        self.other_part = js[self.other_rows][:, self.shared]
         self.dead = scale <= DEAD_SCALE
+        tri, self.factors, self.other = block_triangles(js, blocks)
+        self.other_part = js[self.other][:, shared]
+        # per block: the triangle's top (its own columns' rows) and the rows below it, which
+        # touch only the shared columns; blocks of one shape are stacked for batched calls
+        groups: dict[tuple[int, int], list[int]] = {}
+        bottoms, self.tops, row = [], [], 0
+        for b, ((_, _, c0, c1), (_, _, q)) in enumerate(zip(blocks.blocks, self.factors)):
+            k, m = q.shape[1], c1 - c0
+            top = min(k, m)
+            groups.setdefault((top, m), []).append(b)
+            self.tops.append((row, top, k))
+            bottoms.append(tri[row + top:row + k][:, shared])
+            row += k
+        self.bottom_part = np.vstack(bottoms) if bottoms else np.zeros((0, shared.size))
+        self.groups = []
+        for members in groups.values():
+            own_columns = np.array([np.arange(*blocks.blocks[b][2:]) for b in members])  # (G, m)
+            tops = [tri[self.tops[b][0]:self.tops[b][0] + self.tops[b][1]] for b in members]
+            own = np.stack([t[:, cols] for t, cols in zip(tops, own_columns)])  # (G, top, m)
+            sh = np.stack([t[:, shared] for t in tops])  # (G, top, n_shared)
+            self.groups.append((np.array(members), own_columns, own, sh))
+        self._projected = self._project(r)
+
+    def _project(self, r: np.ndarray) -> np.ndarray:
+        """Q^T r block by block (the rows of the triangles, in order)."""
+        return np.concatenate([q.T @ r[r0:r1] for r0, r1, q in self.factors]) if self.factors else np.zeros(0)
 
     def step(self, lam: float, r: np.ndarray | None = None) -> np.ndarray:
         """The step ``d`` for damping ``lam`` (right-hand side ``-r``; default this iteration's)."""
+        y = self._projected if r is None else self._project(r)
         r = self.r if r is None else r
-        shared, root = self.shared, math.sqrt(lam)
-        n_shared = shared.size
+        root, n_shared = math.sqrt(lam), self.shared.size
+        y_top = [y[row:row + top] for row, top, _ in self.tops]
+        y_bottom = [y[row + top:row + k] for row, top, k in self.tops]
         reduced_rows, reduced_rhs, back = [], [], []
-        for (r0, r1, c0, c1), own, shared_part in zip(self.blocks.blocks, self.own, self.shared_part):
-            m = c1 - c0
-            q, tri = np.linalg.qr(np.vstack([own, root * np.eye(m)]))
-            a = np.vstack([shared_part, np.zeros((m, n_shared))])
-            rhs = np.concatenate([-r[r0:r1], np.zeros(m)])
-            qa, qr_ = q.T @ a, q.T @ rhs
-            # what the block's own columns cannot absorb is left for the shared columns
-            reduced_rows.append(a - q @ qa)
-            reduced_rhs.append(rhs - q @ qr_)
-            back.append((c0, c1, tri, qa, qr_))
-        reduced_rows += [self.other_part, root * np.eye(n_shared)]
-        reduced_rhs += [-r[self.other_rows], np.zeros(n_shared)]
+        for members, own_columns, own, sh in self.groups:
+            n_blocks, top, m = own.shape
+            damping = np.broadcast_to(root * np.eye(m), (n_blocks, m, m))
+            q, tri = np.linalg.qr(np.concatenate([own, damping], axis=1))  # (G, top + m, m), (G, m, m)
+            a = np.concatenate([sh, np.zeros((n_blocks, m, n_shared))], axis=1)
+            rhs = np.concatenate([-np.stack([y_top[b] for b in members]), np.zeros((n_blocks, m))], axis=1)
+            qt = np.swapaxes(q, 1, 2)
+            qa, q_rhs = qt @ a, (qt @ rhs[..., None])[..., 0]
+            # what the blocks' own columns cannot absorb is left for the shared columns
+            reduced_rows.append((a - q @ qa).reshape(-1, n_shared))
+            reduced_rhs.append((rhs - (q @ q_rhs[..., None])[..., 0]).ravel())
+            back.append((own_columns, tri, qa, q_rhs))
+        reduced_rows += [self.bottom_part, self.other_part, root * np.eye(n_shared)]
+        reduced_rhs += [-np.concatenate(y_bottom) if y_bottom else np.zeros(0), -r[self.other], np.zeros(n_shared)]
         z = np.zeros(self.n_columns)
-        z[shared] = np.linalg.lstsq(np.vstack(reduced_rows), np.concatenate(reduced_rhs), rcond=None)[0]
-        for c0, c1, tri, qa, qr_ in back:
-            z[c0:c1] = scipy.linalg.solve_triangular(tri, qr_ - qa @ z[shared])
+        z[self.shared] = np.linalg.lstsq(np.vstack(reduced_rows), np.concatenate(reduced_rhs), rcond=None)[0]
+        for own_columns, tri, qa, q_rhs in back:
+            z[own_columns] = np.linalg.solve(tri, (q_rhs - qa @ z[self.shared])[..., None])[..., 0]
         d = z / self.scale
         d[self.dead] = 0.0
         return d
