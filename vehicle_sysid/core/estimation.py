@@ -736,10 +736,12 @@ def _cut(recs: Sequence[Record], span: float | None) -> bool:
 
 
 #: From this many segments with their own starting states on, a fit's least-squares steps
-#: eliminate each segment's states block by block (:class:`~.step_rules.ColumnBlocks`).
-#: Per solve with 200 rows a segment, measured: 6 segments 0.67 ms against 0.58 for the
-#: whole augmented system, 12 segments 1.4 against 2.7, 24 segments 2.8 against 19.8.
-BLOCKS_FROM = 8
+#: eliminate each segment's states block by block (:class:`~.step_rules.ColumnBlocks`),
+#: and its Gauss-Newton promise and covariance come from the segments' QR triangles.
+#: One LM iteration with two dampings, 200 rows a segment, 11 shared columns (benchmarks/
+#: bench_kernel.py's machine, one process): 2 segments 0.49 ms against 0.30 for the whole
+#: augmented system, 3: 0.60 / 0.48, 4: 0.60 / 0.90, 6: 1.17 / 2.39.
+BLOCKS_FROM = 4
 
 
 def _blocks(problem: OutputErrorProblem) -> ColumnBlocks | None:

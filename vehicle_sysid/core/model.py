@@ -175,14 +175,17 @@ class PitchPlaneModel:
         part and a positive determinant are required.
         """
         if self.parametrisation == 'coefficients':
-            mass = self.mass_matrix(dict(zip(COEFFICIENT_NAMES, p[: self.n_base_parameters])))
+            # mass_matrix's entries in floats (a fit asks at every trial point; the same bits)
+            v = self.vehicle
+            z_wdot, z_qdot, m_wdot, m_qdot = p[:4].tolist()  # COEFFICIENT_NAMES' order
+            m11, m12 = v.m - z_wdot / 2, -(v.m * v.xg + z_qdot / 2)
+            m21, m22 = -(v.m * v.xg + m_wdot / 2), v.Iy - m_qdot / 2
         else:
             n = np.array([[p[6], p[7]], [p[8], p[9]]])
             det = n[0, 0] * n[1, 1] - n[0, 1] * n[1, 0]
             if det == 0 or not np.isfinite(det):
                 return "M' is singular"
-            mass = np.linalg.inv(n)
-        (m11, m12), (m21, m22) = mass.tolist()
+            (m11, m12), (m21, m22) = np.linalg.inv(n).tolist()
         off_diagonal = (m12 + m21) / 2  # of the symmetric part
         if not (m11 > 0 and m11 * m22 - off_diagonal * off_diagonal > 0 and m11 * m22 - m12 * m21 > 0):
             return 'mass matrix not positive definite'
