@@ -58,6 +58,14 @@ def test_the_gauss_newton_promise_is_the_same_from_the_block_triangles(rows):
     assert gauss_newton_gap(ev, 50) > dense
 
 
+def test_segments_shorter_than_their_own_columns_still_give_the_augmented_step():
+    jac, r, scale, blocks = _block_sparse(rows=3)  # 3 rows, 4 starting states each
+    aug = np.vstack([jac, np.diag(np.sqrt(1e-2) * scale)])
+    expected = np.linalg.lstsq(aug, np.concatenate([-r, np.zeros(jac.shape[1])]), rcond=None)[0]
+    step = _BlockSolver(jac, scale, r, blocks).step(1e-2)
+    assert np.max(np.abs(scale * (step - expected))) <= 1e-9 * np.max(np.abs(scale * expected))
+
+
 def test_the_shared_columns_are_those_in_no_block():
     _, _, _, blocks = _block_sparse(n_blocks=2, shared=10)
     assert blocks.shared.tolist() == list(range(10))

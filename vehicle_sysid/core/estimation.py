@@ -738,9 +738,9 @@ def _cut(recs: Sequence[Record], span: float | None) -> bool:
 #: From this many segments with their own starting states on, a fit's least-squares steps
 #: eliminate each segment's states block by block (:class:`~.step_rules.ColumnBlocks`),
 #: and its Gauss-Newton promise and covariance come from the segments' QR triangles.
-#: One LM iteration with two dampings, 200 rows a segment, 11 shared columns (benchmarks/
-#: bench_kernel.py's machine, one process): 2 segments 0.49 ms against 0.30 for the whole
-#: augmented system, 3: 0.60 / 0.48, 4: 0.60 / 0.90, 6: 1.17 / 2.39.
+#: One LM iteration with two dampings, 200 rows a segment, 11 shared columns
+#: (benchmarks/bench_step_solvers.py, medians): 2 segments 0.53 ms against 0.29 for the
+#: whole augmented system, 3: 0.62 / 0.52, 4: 0.77 / 0.98, 6: 1.14 / 1.72, 24: 2.9 / 48.
 BLOCKS_FROM = 4
 
 

@@ -87,8 +87,8 @@ GAP_LIMIT = 1.0
 def gauss_newton_gap(ev: Evaluation, dof: int, blocks: ColumnBlocks | None = None) -> float:
     """Cost decrease the undamped Gauss-Newton step predicts, in units of cost / dof.
 
-    Given the Jacobian's ``blocks``, the SVD is taken of :func:`_block_reduced` rows (the
-    same singular values, a matrix a tenth the height)."""
+    Given the Jacobian's ``blocks``, the SVD is taken of :func:`block_triangles`' short
+    matrix (the same singular values, a tenth the height on a 2-minute log)."""
     r, jac = ev.residuals, ev.jacobian
     cost = float(r @ r)
     if cost == 0.0:
@@ -321,9 +321,10 @@ class _BlockSolver:
     batched call), and the shared columns' least squares is solved from what is left.  A
     2-minute log's fit (24 segments of 200 rows, 106 columns): 24 QRs of 200 x 14 per
     iteration, then per damping one batched QR of 24 8 x 4 matrices and a least squares
-    of ~350 x 10 (the block-by-block elimination on the full rows took 2.8 ms per solve,
-    the augmented least squares 19.8 ms; tests/core/test_step_rules.py checks that they
-    agree).
+    of ~350 x 10.  One iteration with two dampings there: 2.9 ms, against 48 ms for the
+    augmented least squares (benchmarks/bench_step_solvers.py) and about twice as long
+    for the thirteenth session's block-by-block elimination on the full rows (measured
+    once beside it); tests/core/test_step_rules.py checks that the steps agree.
 
     Parameters the residuals do not depend on at all (their scale at its floor) take no
     step: ``z / D`` would turn round-off into a jump to the bounds there."""
