@@ -65,6 +65,35 @@ def test_compiled_outputs_and_sensitivities_equal_the_numpy_paths_to_1e_12(backe
         assert np.all(np.max(np.abs(compiled.output_sensitivities - numpy.output_sensitivities), axis=(0, 1)) <= 1e-12 * scale)
 
 
+@pytest.mark.parametrize('parametrisation', ['coefficients', 'eq17'])
+@pytest.mark.parametrize('effects', [('actuator_lag', 'actuator_delay'), ('quadratic_drag', 'actuator_delay', 'elevator_bias'),
+                                     ('buoyancy_offset', 'periodic_disturbance', 'actuator_lag', 'pitch_sensor_bias')])
+def test_several_effects_sensitivities_compiled_stage_by_stage_are_those_of_the_stored_stage_jacobians(
+        backend, parametrisation, effects):
+    from vehicle_sysid.core import simulation
+
+    rng = np.random.default_rng(len(effects))
+    model = PitchPlaneModel(effects=[make_effect(e) for e in effects], parametrisation=parametrisation)
+    values = {k: v for e in effects for k, v in VISIBLE_EXAMPLES[e].items()}
+    p = model.parameter_vector({**model.as_dict(model.parameter_vector()), **values})
+    times = np.concatenate([[0.0], np.cumsum(rng.uniform(0.04, 0.17, 22))])
+    op = trim(model, p)
+    elevator = op.elevator + 0.003 * np.sign(np.sin(times * 2.0))
+    x0 = model.initial_state(op.state, elevator[0])
+    backend('numba')
+    path = simulate(model, p, times, elevator, x0, keep_stages=True)._path
+    start = rng.normal(0, 0.01, (model.n_states, model.n_parameters))
+    compiled = simulation._compiled_effect_sensitivities(model, [path, path], [True, False], [start, None])
+    a, b = simulation._stage_jacobians(model, [path, path])  # the NumPy evaluation of every stage
+    stored = simulation._propagated(model, [path, path], a, b, [True, False], [start, None])
+    for c, s in zip(compiled, stored):
+        assert np.array_equal(c, s)  # the same terms in the same order: the same bits
+    numpy_path = _both(backend, model, p, times, elevator, x0, initial_state_columns=True)[1]
+    out = model.output_state_jacobian() @ compiled[1] + model.output_offset(p)[1]  # the second path: no start, no state columns
+    expected = numpy_path.output_sensitivities[..., :model.n_parameters]
+    assert np.max(np.abs(out - expected)) <= 1e-12 * np.max(np.abs(expected))
+
+
 def test_a_start_that_depends_on_the_parameters_is_carried_the_same_way(backend):
     model, p, times, elevator, x0 = _case(3, 'coefficients', None)
     start = np.random.default_rng(3).normal(0, 0.01, (4, model.n_parameters))

@@ -61,6 +61,38 @@ def periodic_disturbance_forces(t, chi, theta, q, delta, p):
     return p[0] * c + p[1] * s, p[2] * c + p[3] * s
 
 
+# Their derivatives at one point, for the compiled sensitivities of core/kernel.py: each
+# writes d(heave force, pitch moment)/d(chi, theta, q) into ``dx`` (2, 3) and /d its own
+# parameters into ``dp`` (2, >= its count), and returns the forces (the scalar twins of
+# the derivatives the effects' ``forces`` methods return; tests/core/test_kernel.py
+# checks the two against each other).
+def quadratic_drag_jacobian(t, chi, theta, q, delta, p, dx, dp):
+    ac, aq = abs(chi), abs(q)
+    cc, qq = chi * ac, q * aq
+    dx[0, 0], dx[0, 1], dx[0, 2] = p[0] * ac, 0.0, p[2] * aq
+    dx[1, 0], dx[1, 1], dx[1, 2] = p[1] * ac, 0.0, p[3] * aq
+    dp[0, 0], dp[0, 1], dp[0, 2], dp[0, 3] = 0.5 * cc, 0.0, 0.5 * qq, 0.0
+    dp[1, 0], dp[1, 1], dp[1, 2], dp[1, 3] = 0.0, 0.5 * cc, 0.0, 0.5 * qq
+    return 0.5 * (p[0] * cc + p[2] * qq), 0.5 * (p[1] * cc + p[3] * qq)
+
+
+def buoyancy_offset_jacobian(t, chi, theta, q, delta, p, dx, dp):
+    ct = math.cos(theta)
+    dx[0, 0], dx[0, 1], dx[0, 2] = 0.0, -p[0] * math.sin(theta), 0.0
+    dx[1, 0], dx[1, 1], dx[1, 2] = 0.0, 0.0, 0.0
+    dp[0, 0], dp[1, 0] = ct, 0.0
+    return p[0] * ct, 0.0
+
+
+def periodic_disturbance_jacobian(t, chi, theta, q, delta, p, dx, dp):
+    c, s = math.cos(p[4] * t), math.sin(p[4] * t)
+    for i in range(3):
+        dx[0, i], dx[1, i] = 0.0, 0.0
+    dp[0, 0], dp[0, 1], dp[0, 2], dp[0, 3], dp[0, 4] = c, s, 0.0, 0.0, t * (-p[0] * s + p[1] * c)
+    dp[1, 0], dp[1, 1], dp[1, 2], dp[1, 3], dp[1, 4] = 0.0, 0.0, c, s, t * (-p[2] * s + p[3] * c)
+    return p[0] * c + p[1] * s, p[2] * c + p[3] * s
+
+
 class QuadraticDrag(Effect):
     name = 'quadratic_drag'
     parameter_names = ('Z_wabsw', 'M_wabsw', 'Z_qabsq', 'M_qabsq')

@@ -1,6 +1,6 @@
 """The RK4 of Eq. (4) and its forward sensitivities as loops numba compiles.
 
-Four loops, written in the subset of Python that numba compiles:
+Five loops, written in the subset of Python that numba compiles:
 
 - :func:`_rk4_states_loop`: the base model's states, constant fin offsets and a reshaped
   command (a delay) included;
@@ -8,7 +8,9 @@ Four loops, written in the subset of Python that numba compiles:
   map, from the stage states;
 - :func:`_rk4_effects_loop`: the states with effects' forces and a servo (compiled for
   the library's effects; in plain Python for any effect with scalar twins);
-- :func:`_propagate_loop`: the sensitivities of any model from its stage Jacobians.
+- :func:`_propagate_loop`: the sensitivities of any model from its stage Jacobians;
+- :func:`_rk4_effects_sensitivities_loop`: the sensitivities with the library's effects,
+  their Jacobians worked out stage by stage (:func:`_effects_jacobians`).
 
 Compiled, a 5-s segment with its sensitivities takes about 0.1 ms instead of 1 ms
 (``benchmarks/bench_kernel.py``).  Uncompiled, the two state loops run as ordinary
@@ -57,7 +59,15 @@ import types
 
 import numpy as np
 
-from .effects import buoyancy_offset_forces, first_order_servo, periodic_disturbance_forces, quadratic_drag_forces
+from .effects import (
+    buoyancy_offset_forces,
+    buoyancy_offset_jacobian,
+    first_order_servo,
+    periodic_disturbance_forces,
+    periodic_disturbance_jacobian,
+    quadratic_drag_forces,
+    quadratic_drag_jacobian,
+)
 from .errors import ModelError
 
 __all__ = ['backend', 'compiled', 'set_backend', 'warm', 'base_constants', 'eq4', 'rk4_states', 'rk4_sensitivities', 'propagate',
@@ -65,6 +75,9 @@ __all__ = ['backend', 'compiled', 'set_backend', 'warm', 'base_constants', 'eq4'
 
 #: The library's force twins the compiled loop knows, numbered from 1 in this order (:func:`_force`).
 FORCE_TWINS = (quadratic_drag_forces, buoyancy_offset_forces, periodic_disturbance_forces)
+#: Their derivatives (:func:`_force_jacobian`), and how many parameters each has.
+FORCE_JACOBIANS = (quadratic_drag_jacobian, buoyancy_offset_jacobian, periodic_disturbance_jacobian)
+_FORCE_PARAMETERS = (4, 1, 5)
 
 
 def eq4(c: float, th: float, q: float, u: float, fz: float, fm: float, k) -> tuple[float, float, float, float]:
@@ -371,6 +384,149 @@ def _propagate_loop(a, b, h_step, row_end, s0):
     return out
 
 
+def _force_jacobian(code, t, c, th, q, delta, p, dx, dp):
+    """:func:`_force` with its derivatives into ``dx`` and ``dp`` (:data:`FORCE_JACOBIANS`)."""
+    if code == 1:
+        return quadratic_drag_jacobian(t, c, th, q, delta, p, dx, dp)
+    if code == 2:
+        return buoyancy_offset_jacobian(t, c, th, q, delta, p, dx, dp)
+    return periodic_disturbance_jacobian(t, c, th, q, delta, p, dx, dp)
+
+
+def _effects_jacobians(k, eq17, forces, params, slots, servo, servo_p, servo_slot, offset, ddelta, t, x, u, b, dx, dp):
+    """df/dx and df/dp of a model with the library's forces and servo at one point (time
+    ``t``, state ``x``, command ``u``), the same terms as :meth:`ModelAtParameters.evaluate`'s
+    in the same order: returns df/dx's entries that are not 0 or 1 (a00, a01, a02, a20,
+    a21, a22, a30, a31 as :func:`_stage_jacobians`, then the servo column's a04, a24 and
+    a44), and writes df/dp's chi, q and servo rows into ``b`` (3, >= n_p; the other rows
+    are zero).  ``slots``: where each force's parameters start in p; ``ddelta`` (n_p,):
+    d(command + fin offset)/dp, the command's part (a delay's) included only without a
+    servo (with one the caller adds it to the servo row)."""
+    g0, g1, g2, g3, d0, d1, n0, n1, n2, n3, mzg, wb, wzg, wxg, gam = k
+    n_p = ddelta.shape[0]
+    c, th, q = x[0], x[1], x[2]
+    st, ct = math.sin(th), math.cos(th)
+    delta = (x[4] if servo else u) + offset
+    for i in range(n_p):
+        b[0, i], b[1, i], b[2, i] = 0.0, 0.0, 0.0
+    # the restoring and Coriolis terms h of Eq. (4) and d(h + F)/d(chi, theta, q)
+    fz, fm = mzg * q * q + wb * ct, -mzg * c * q - wzg * st - wxg * ct
+    hz0, hz1, hz2 = 0.0, -wb * st, 2 * mzg * q
+    hm0, hm1, hm2 = -mzg * q, -wzg * ct + wxg * st, -mzg * c
+    for f in range(len(forces)):
+        ez, em = _force_jacobian(forces[f], t, c, th, q, delta, params[f], dx, dp)
+        fz, fm = fz + ez, fm + em
+        hz0, hz1, hz2 = hz0 + dx[0, 0], hz1 + dx[0, 1], hz2 + dx[0, 2]
+        hm0, hm1, hm2 = hm0 + dx[1, 0], hm1 + dx[1, 1], hm2 + dx[1, 2]
+        first = slots[f]
+        for i in range(_FORCE_PARAMETERS[forces[f] - 1]):
+            b[0, first + i] += n0 * dp[0, i] + n1 * dp[1, i]
+            b[1, first + i] += n2 * dp[0, i] + n3 * dp[1, i]
+    if eq17:
+        b[0, 0], b[0, 1], b[1, 2], b[1, 3] = c, q, c, q
+        b[0, 4], b[1, 5] = delta, delta
+        b[0, 6], b[0, 7], b[1, 8], b[1, 9] = fz, fm, fz, fm
+    else:
+        # da/dp = N (dr/dp - dM/dp a), the coefficients' generalised forces (as _stage_jacobians)
+        acc1 = g0 * c + g1 * q + d0 * delta + n0 * fz + n1 * fm
+        acc2 = g2 * c + g3 * q + d1 * delta + n2 * fz + n3 * fm
+        f0, f1, f2, f3, f4 = acc1 / 2, acc2 / 2, gam * c / 2, gam * q / 2, gam * gam * delta / 2
+        b[0, 0], b[0, 1], b[0, 4], b[0, 5], b[0, 8] = n0 * f0, n0 * f1, n0 * f2, n0 * f3, n0 * f4
+        b[1, 0], b[1, 1], b[1, 4], b[1, 5], b[1, 8] = n2 * f0, n2 * f1, n2 * f2, n2 * f3, n2 * f4
+        b[0, 2], b[0, 3], b[0, 6], b[0, 7], b[0, 9] = n1 * f0, n1 * f1, n1 * f2, n1 * f3, n1 * f4
+        b[1, 2], b[1, 3], b[1, 6], b[1, 7], b[1, 9] = n3 * f0, n3 * f1, n3 * f2, n3 * f3, n3 * f4
+    for i in range(n_p):
+        b[0, i] += d0 * ddelta[i]  # the library's forces do not depend on the fin angle
+        b[1, i] += d1 * ddelta[i]
+    a44 = 0.0
+    if servo:
+        tau = servo_p[0]
+        a44 = -1.0 / tau
+        b[2, servo_slot] += -(u - x[4]) / tau**2
+    return (n0 * hz0 + n1 * hm0 + g0, n0 * hz1 + n1 * hm1, n0 * hz2 + n1 * hm2 + g1,
+            n2 * hz0 + n3 * hm0 + g2, n2 * hz1 + n3 * hm1, n2 * hz2 + n3 * hm2 + g3,
+            ct, -gam * ct - c * st, d0, d1, a44)
+
+
+def _rk4_effects_sensitivities_loop(k, eq17, forces, params, slots, servo, servo_p, servo_slot, offset, d_fin,
+                                    stage_x, t_stage, u_stage, du_stage, h_step, row_end, s0):
+    """S = d states / d columns at the rows (n_rows, n_x, n_cols) of a model with the
+    library's forces and servo, the exact derivative of :func:`_rk4_effects_loop`'s RK4
+    map from ``s0`` (n_x, n_cols), its Jacobians worked out stage by stage
+    (:func:`_effects_jacobians`) instead of stored.  ``stage_x`` (n_steps, 4, n_x) the
+    stage states, ``t_stage`` (n_steps, 4) their times, ``u_stage`` (n_steps, 3) the command
+    at each step's start, middle and end, ``du_stage`` its derivative (n_steps, 3, n_p) or
+    (0, 3, n_p) when it has none.
+
+    Each K row's terms are added in :func:`_propagate_loop`'s order (B first, then A's
+    entries by column), so that the result is that of the stage Jacobians evaluated with
+    NumPy and propagated, to the bit (tests/core/test_kernel.py)."""
+    n_x, n_cols = s0.shape[0], s0.shape[1]
+    n_p = d_fin.shape[0]
+    out = np.empty((len(row_end) + 1, n_x, n_cols))
+    out[0] = s0
+    s = np.zeros((5, n_cols))  # a fifth row of zeros without a servo
+    s[:n_x] = s0
+    k_stage = np.zeros((5, n_cols))
+    k_sum = np.zeros((5, n_cols))
+    b = np.zeros((3, n_cols))  # df/dp's chi, q and servo rows; zero beyond n_p
+    dx, dp = np.zeros((2, 3)), np.zeros((2, 5))
+    ddelta = np.empty(n_p)
+    has_du = du_stage.shape[0] > 0
+    row = 0
+    for j in range(len(h_step)):
+        h = h_step[j]
+        for stage in range(4):
+            m = 0 if stage == 0 else (1 if stage < 3 else 2)  # the step's start, middle or end command
+            for i in range(n_p):
+                ddelta[i] = d_fin[i] + (du_stage[j, m, i] if has_du and not servo else 0.0)
+            a00, a01, a02, a20, a21, a22, a30, a31, a04, a24, a44 = _effects_jacobians(
+                k, eq17, forces, params, slots, servo, servo_p, servo_slot, offset, ddelta,
+                t_stage[j, stage], stage_x[j, stage], u_stage[j, m], b, dx, dp)
+            if servo and has_du:  # a delayed command into the servo
+                rate = 1.0 / servo_p[0]
+                for i in range(n_p):
+                    b[2, i] += rate * du_stage[j, m, i]
+            w = 0.0 if stage == 0 else (h if stage == 3 else h / 2)
+            weight = _STAGE_WEIGHT[stage]
+            for col in range(n_cols):
+                # the stage's S: S, S + h/2 K1, S + h/2 K2, S + h K3; then K = B + A S_stage
+                if stage > 0:
+                    s0c = s[0, col] + w * k_stage[0, col]
+                    s1c = s[1, col] + w * k_stage[1, col]
+                    s2c = s[2, col] + w * k_stage[2, col]
+                    s4c = s[4, col] + w * k_stage[4, col]
+                else:
+                    s0c, s1c, s2c, s4c = s[0, col], s[1, col], s[2, col], s[4, col]
+                k0 = b[0, col] + a00 * s0c + a01 * s1c + a02 * s2c
+                k2 = b[1, col] + a20 * s0c + a21 * s1c + a22 * s2c
+                k4 = 0.0
+                if servo:
+                    k0 += a04 * s4c
+                    k2 += a24 * s4c
+                    k4 = b[2, col] + a44 * s4c
+                k3 = a30 * s0c + a31 * s1c
+                k_stage[0, col], k_stage[1, col], k_stage[2, col], k_stage[3, col], k_stage[4, col] = k0, s2c, k2, k3, k4
+                if stage == 0:
+                    k_sum[0, col], k_sum[1, col], k_sum[2, col], k_sum[3, col], k_sum[4, col] = k0, s2c, k2, k3, k4
+                else:
+                    k_sum[0, col] += weight * k0
+                    k_sum[1, col] += weight * s2c
+                    k_sum[2, col] += weight * k2
+                    k_sum[3, col] += weight * k3
+                    k_sum[4, col] += weight * k4
+        w = h / 6
+        for r in range(5):
+            for col in range(n_cols):
+                s[r, col] += w * k_sum[r, col]
+        if j + 1 == row_end[row]:
+            row += 1
+            for r in range(n_x):
+                for col in range(n_cols):
+                    out[row, r, col] = s[r, col]
+    return out
+
+
 # ---------------------------------------------------------------------- backend selection
 #: ``auto``: compiled when numba's cache of these loops is ready (else compiled in the
 #: background for the next process); ``numba``: compiled now if need be; ``numpy``: never.
@@ -419,7 +575,7 @@ def _cache_directory() -> pathlib.Path:
     return pathlib.Path(base) / 'vehicle_sysid'
 
 
-def _compile() -> tuple[object, object, object, object] | None:
+def _compile() -> tuple[object, ...] | None:
     """The compiled loops (compiled, or loaded from numba's cache) in the order states,
     sensitivities, propagation, states with effects; None without numba."""
     with _lock:
@@ -433,7 +589,7 @@ def _compile() -> tuple[object, object, object, object] | None:
         return _compiled['loops']
 
 
-def _jit_loops(numba) -> tuple[object, object, object, object]:
+def _jit_loops(numba) -> tuple[object, ...]:
     jit = numba.njit(cache=True, nogil=True, error_model='numpy')
     # the helpers are inlined into the loops (a call per stage costs more than its arithmetic)
     inline = numba.njit(cache=True, inline='always', error_model='numpy')
@@ -441,12 +597,15 @@ def _jit_loops(numba) -> tuple[object, object, object, object]:
     force = inline(_with_globals(_force, **{f.__name__: inline(f) for f in FORCE_TWINS}))
     servo = inline(_with_globals(_servo, first_order_servo=inline(first_order_servo)))
     effects_rhs = inline(_with_globals(_effects_rhs, eq4=inline(eq4), _force=force, _servo=servo))
+    force_jacobian = inline(_with_globals(_force_jacobian, **{f.__name__: inline(f) for f in FORCE_JACOBIANS}))
+    effects_jacobians = inline(_with_globals(_effects_jacobians, _force_jacobian=force_jacobian))
     return (jit(_with_globals(_rk4_states_loop, eq4=inline(eq4), **stages)),
             # (no fastmath: fused multiply-adds would take 10 % more off, but move the results in
             # the 16th digit, and with them where the paper rule's gradient test stops)
             jit(_with_globals(_rk4_sensitivities_loop, _stage_jacobians=inline(_stage_jacobians))),
             jit(_propagate_loop),
-            jit(_with_globals(_rk4_effects_loop, _effects_rhs=effects_rhs, **stages)))
+            jit(_with_globals(_rk4_effects_loop, _effects_rhs=effects_rhs, **stages)),
+            jit(_with_globals(_rk4_effects_sensitivities_loop, _effects_jacobians=effects_jacobians)))
 
 
 def _with_globals(function, **replacements):
@@ -462,7 +621,7 @@ def _with_globals(function, **replacements):
 AUTO_STEPS = 50_000
 
 
-def _loops(work: int = 0) -> tuple[object, object, object, object] | None:
+def _loops(work: int = 0) -> tuple[object, ...] | None:
     """The compiled loops if a simulation of ``work`` RK4 steps should use them, else None.
 
     In the mode ``auto`` this is decided once per process, when its simulations have
@@ -578,6 +737,9 @@ def warm(compile: bool = True) -> str:
     loops[2](np.zeros((1, 4, 5, 5)), np.zeros((1, 4, 5, 11)), np.array([0.05]), row_end, np.zeros((5, 15)))
     loops[3](k, np.array([1], dtype=np.int64), np.zeros((1, 5)), True, np.ones(1), 0.0, np.array([0.05]), np.zeros(1),
              np.zeros((1, 3)), np.zeros(5), row_end, np.ones(3), True)
+    loops[4](k, False, np.array([1], dtype=np.int64), np.zeros((1, 5)), np.array([10], dtype=np.int64), True, np.ones(1), 14,
+             0.0, np.zeros(15), np.zeros((1, 4, 5)), np.zeros((1, 4)), np.zeros((1, 3)), np.zeros((0, 3, 15)),
+             np.array([0.05]), row_end, np.zeros((5, 19)))
     marker = _ready_marker()
     try:
         marker.parent.mkdir(parents=True, exist_ok=True)
@@ -675,6 +837,42 @@ def propagate(a: np.ndarray, b: np.ndarray, h_step: np.ndarray, row_end: np.ndar
     if loops is None:
         return None
     return loops[2](np.ascontiguousarray(a), np.ascontiguousarray(b), h_step, row_end, np.ascontiguousarray(s0))
+
+
+def rk4_effects_sensitivities(k: tuple, eq17: bool, effects: tuple, slots: np.ndarray, servo_slot: int, offset: float,
+                              d_fin: np.ndarray, stage_x: np.ndarray, t_stage: np.ndarray, u_stage: np.ndarray,
+                              du_stage: np.ndarray | None, h_step: np.ndarray, row_end: np.ndarray,
+                              s0: np.ndarray) -> np.ndarray | None:
+    """Compiled state sensitivities at the rows (n_rows, n_x, n_cols) of a model with the
+    library's forces and servo (what :func:`effect_codes` gave as ``effects``), or None
+    when not compiled (the caller then takes its NumPy pass).
+
+    Parameters
+    ----------
+    slots : ndarray (n_forces,) of int
+        Where each force effect's parameters start in p.
+    servo_slot : int
+        Where the servo's time constant is in p (any value without a servo).
+    stage_x : ndarray (n_steps, 4, n_x)
+        The stage states :func:`rk4_effects_states` kept.
+    t_stage : ndarray (n_steps, 4)
+        Their times (s).
+    u_stage : ndarray (n_steps, 3)
+        The command (rad) at each step's start, middle and end, without ``offset``.
+    du_stage : ndarray (n_steps, 3, n_p) or None
+        Its derivative (a delay's).
+    s0 : ndarray (n_x, n_cols)
+        d x0 / d columns; the first n_p columns are the parameters'.
+    """
+    loops = _loops()
+    if loops is None:
+        return None
+    codes, params, servo, servo_p = effects
+    n_p = d_fin.shape[0]
+    du = np.zeros((0, 3, n_p)) if du_stage is None else np.ascontiguousarray(du_stage, dtype=float)
+    return loops[4](k, bool(eq17), codes, params, np.asarray(slots, dtype=np.int64), servo, servo_p, int(servo_slot),
+                    float(offset), d_fin, stage_x, np.ascontiguousarray(t_stage), u_stage, du, h_step, row_end,
+                    np.ascontiguousarray(s0))
 
 
 def effect_codes(dyn: object) -> tuple[np.ndarray, np.ndarray, bool, np.ndarray] | None:

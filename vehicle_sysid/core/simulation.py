@@ -470,7 +470,9 @@ def _output_sensitivities(model: PitchPlaneModel, paths: Sequence[_Path], n_rows
     """d outputs / d (parameters, initial states) at the rows of each path; (n_rows, 2, n_columns) each.
 
     Sensitivities are the exact derivative of the RK4 map.  The base model's come from its
-    compiled loop; any other model's from its Jacobians at all stages of all paths,
+    compiled loop, a model with the library's forces and servo from the compiled loop that
+    works out their Jacobians stage by stage (the same bits as the next, 2-3x faster on a
+    log's segments); any other model's from its Jacobians at all stages of all paths,
     evaluated in one vectorised call (for the 5-s segments of a log that saves most of
     NumPy's per-call overhead), then propagated step by step compiled, or composed with
     NumPy.
@@ -478,12 +480,14 @@ def _output_sensitivities(model: PitchPlaneModel, paths: Sequence[_Path], n_rows
     compiled = _compiled_sensitivities(model, paths, initial_state_columns, initial_sensitivities)
     if compiled is not None:
         return compiled
-    a, b = _stage_jacobians(model, paths)
-    counts = [path.grid.h_step.size for path in paths]
-    if kernel.compiled(sum(counts)):
-        sens = _propagated(model, paths, a, b, initial_state_columns, initial_sensitivities)
-    else:
-        sens = _composed(model, paths, n_rows, a, b, initial_state_columns, initial_sensitivities)
+    sens = _compiled_effect_sensitivities(model, paths, initial_state_columns, initial_sensitivities)
+    if sens is None:
+        a, b = _stage_jacobians(model, paths)
+        counts = [path.grid.h_step.size for path in paths]
+        if kernel.compiled(sum(counts)):
+            sens = _propagated(model, paths, a, b, initial_state_columns, initial_sensitivities)
+        else:
+            sens = _composed(model, paths, n_rows, a, b, initial_state_columns, initial_sensitivities)
     c = model.output_state_jacobian()
     _, d_offset = model.output_offset(paths[0].p)
     result = []
@@ -491,6 +495,30 @@ def _output_sensitivities(model: PitchPlaneModel, paths: Sequence[_Path], n_rows
         out_sens = c @ s
         out_sens[:, :, :model.n_parameters] += d_offset
         result.append(out_sens)
+    return result
+
+
+def _compiled_effect_sensitivities(model: PitchPlaneModel, paths: Sequence[_Path], initial_state_columns: Sequence[bool],
+                                   initial_sensitivities: Sequence[np.ndarray | None]) -> list[np.ndarray] | None:
+    """d states / d columns at the rows of each path (n_rows, n_x, n_cols) of a model with
+    the library's forces and servo, by the compiled loop that works out their Jacobians
+    stage by stage; None when an effect is not the library's, with a measured speed, or
+    not compiled (then the stage Jacobians are evaluated with NumPy)."""
+    dyn = paths[0].dyn
+    if model.n_states > 5 or any(path.r_stage is not None for path in paths):
+        return None
+    terms, codes = dyn.kernel_effects
+    if codes is None or not kernel.compiled(sum(path.grid.h_step.size for path in paths)):
+        return None
+    slots = np.array([sl.start for _, _, sl in dyn._force_effects], dtype=np.int64)
+    servo_slot = dyn._servo_effect[2].start if dyn._servo_effect is not None else 0
+    eq17 = model.parametrisation == 'eq17'
+    result = []
+    for path, columns, start in zip(paths, initial_state_columns, initial_sensitivities):
+        s0 = _initial_sensitivity(model.n_states, model.n_parameters, columns, start)
+        result.append(kernel.rk4_effects_sensitivities(
+            dyn.kernel_constants, eq17, codes, slots, servo_slot, dyn.fin_offset, dyn.fin_offset_derivative,
+            path.stage_x, path.grid.stage_t, path.u_stage, path.du_stage, path.grid.h_step, path.grid.row_end, s0))
     return result
 
 
