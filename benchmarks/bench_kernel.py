@@ -1,6 +1,6 @@
 """Benchmark of the compiled simulation kernel against the NumPy paths and the previous code.
 
-    .venv/bin/python benchmarks/bench_kernel.py --previous 2587ce4 --out docs/kernel_benchmark.json
+    .venv/bin/python benchmarks/bench_kernel.py --previous 3de8262 --out docs/kernel_benchmark.json
 
 Each implementation runs in its own fresh process: this checkout with the compiled loops
 (``VEHICLE_SYSID_KERNEL=numba``, its cache warm), the same with ``numpy`` (no numba), and
