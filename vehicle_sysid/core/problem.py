@@ -250,8 +250,12 @@ class OutputErrorProblem:
             if why is not None:
                 raise Unphysical(why)
         # full starting states (a servo settled by the command history) and their d / d p
-        full_starts = [model.initial_state_with_sensitivity(x0, float(rec.elevator[0]), before, p)
-                       for rec, x0, before in zip(self.records, x0s, self._before)]
+        if model.n_states == 4:  # no servo: the base states, whatever p
+            full_starts = [(x0, None) for x0 in x0s]
+        else:
+            full_starts = [model.initial_state_with_sensitivity(x0, float(rec.elevator[0]), before, p)
+                           for rec, x0, before in zip(self.records, x0s, self._before)]
+            full_starts = [(x0, d if d.any() else None) for x0, d in full_starts]
         if jacobian and self._last_theta is not None and np.array_equal(self._last_theta, theta):
             trajs = self._last_trajectories
         else:
@@ -259,7 +263,7 @@ class OutputErrorProblem:
                      for rec, (x0, _), history, ratio in zip(self.records, full_starts, self._histories, self._speed_ratios)]
         if jacobian:
             trajs = with_sensitivities(model, trajs, initial_state_columns=[bool(sl) for sl in layout.state_slots],
-                                       initial_sensitivities=[d if d.any() else None for _, d in full_starts])
+                                       initial_sensitivities=[d for _, d in full_starts])
         else:
             self._last_theta, self._last_trajectories = theta.copy(), trajs
         residuals = np.concatenate([*[((tr.outputs - measured) * self.sqrt_w)[mask]
