@@ -460,7 +460,9 @@ def _rk4_effects_sensitivities_loop(k, eq17, forces, params, slots, servo, servo
 
     Each K row's terms are added in :func:`_propagate_loop`'s order (B first, then A's
     entries by column), so that the result is that of the stage Jacobians evaluated with
-    NumPy and propagated, to the bit (tests/core/test_kernel.py)."""
+    NumPy and propagated, to the bit (tests/core/test_kernel.py; the library's forces'
+    state derivatives touch different states, so the order in which they are summed does
+    not show either)."""
     n_x, n_cols = s0.shape[0], s0.shape[1]
     n_p = d_fin.shape[0]
     out = np.empty((len(row_end) + 1, n_x, n_cols))
