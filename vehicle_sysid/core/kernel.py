@@ -278,6 +278,16 @@ def _stage_jacobians(k, eq17, c, th, q, u, ddelta, b):
 _STAGE_WEIGHT = (1.0, 2.0, 2.0, 1.0)
 
 
+def _stage_command(stage, j, d_fin, du_stage, with_du, ddelta):
+    """Which of step ``j``'s commands (start, middle, end: 0, 1, 2) its ``stage`` reads,
+    with d(fin angle)/dp there written into ``ddelta``: the fin offsets' ``d_fin``, plus
+    the command's own derivative ``du_stage`` when ``with_du``."""
+    m = 0 if stage == 0 else (1 if stage < 3 else 2)
+    for i in range(d_fin.shape[0]):
+        ddelta[i] = d_fin[i] + (du_stage[j, m, i] if with_du else 0.0)
+    return m
+
+
 def _rk4_sensitivities_loop(k, eq17, stage_x, u_stage, fin_offset, du_stage, d_fin, h_step, row_end, s0, length):
     """d[pitch, depth] / d columns at the rows, (n_rows, 2, n_cols): the exact derivative
     of the RK4 map of :func:`_rk4_states_loop` from ``s0`` = d x0 / d columns (4, n_cols),
@@ -298,9 +308,7 @@ def _rk4_sensitivities_loop(k, eq17, stage_x, u_stage, fin_offset, du_stage, d_f
     for j in range(len(h_step)):
         h = h_step[j]
         for stage in range(4):
-            m = 0 if stage == 0 else (1 if stage < 3 else 2)  # the step's start, middle or end command
-            for i in range(n_p):
-                ddelta[i] = d_fin[i] + (du_stage[j, m, i] if has_du else 0.0)
+            m = _stage_command(stage, j, d_fin, du_stage, has_du, ddelta)
             x = stage_x[j, stage]
             a00, a01, a02, a20, a21, a22, a30, a31 = _stage_jacobians(
                 k, eq17, x[0], x[1], x[2], u_stage[j, m] + fin_offset, ddelta, b)
@@ -467,21 +475,16 @@ def _rk4_effects_sensitivities_loop(k, eq17, forces, params, slots, servo, servo
     n_p = d_fin.shape[0]
     out = np.empty((len(row_end) + 1, n_x, n_cols))
     out[0] = s0
-    s = np.zeros((5, n_cols))  # a fifth row of zeros without a servo
+    # S, this stage's K and the stages' weighted sum, each with a fifth row (zero without a servo)
+    s, k_stage, k_sum = np.zeros((5, n_cols)), np.zeros((5, n_cols)), np.zeros((5, n_cols))
     s[:n_x] = s0
-    k_stage = np.zeros((5, n_cols))
-    k_sum = np.zeros((5, n_cols))
     b = np.zeros((3, n_cols))  # df/dp's chi, q and servo rows; zero beyond n_p
-    dx, dp = np.zeros((2, 3)), np.zeros((2, 5))
-    ddelta = np.empty(n_p)
-    has_du = du_stage.shape[0] > 0
-    row = 0
+    dx, dp, ddelta = np.zeros((2, 3)), np.zeros((2, 5)), np.empty(n_p)
+    has_du, row = du_stage.shape[0] > 0, 0
     for j in range(len(h_step)):
         h = h_step[j]
         for stage in range(4):
-            m = 0 if stage == 0 else (1 if stage < 3 else 2)  # the step's start, middle or end command
-            for i in range(n_p):
-                ddelta[i] = d_fin[i] + (du_stage[j, m, i] if has_du and not servo else 0.0)
+            m = _stage_command(stage, j, d_fin, du_stage, has_du and not servo, ddelta)
             a00, a01, a02, a20, a21, a22, a30, a31, a04, a24, a44 = _effects_jacobians(
                 k, eq17, forces, params, slots, servo, servo_p, servo_slot, offset, ddelta,
                 t_stage[j, stage], stage_x[j, stage], u_stage[j, m], b, dx, dp)
@@ -507,25 +510,18 @@ def _rk4_effects_sensitivities_loop(k, eq17, forces, params, slots, servo, servo
                     k0 += a04 * s4c
                     k2 += a24 * s4c
                     k4 = b[2, col] + a44 * s4c
-                k3 = a30 * s0c + a31 * s1c
-                k_stage[0, col], k_stage[1, col], k_stage[2, col], k_stage[3, col], k_stage[4, col] = k0, s2c, k2, k3, k4
-                if stage == 0:
-                    k_sum[0, col], k_sum[1, col], k_sum[2, col], k_sum[3, col], k_sum[4, col] = k0, s2c, k2, k3, k4
-                else:
-                    k_sum[0, col] += weight * k0
-                    k_sum[1, col] += weight * s2c
-                    k_sum[2, col] += weight * k2
-                    k_sum[3, col] += weight * k3
-                    k_sum[4, col] += weight * k4
-        w = h / 6
+                k_stage[0, col], k_stage[1, col], k_stage[2, col] = k0, s2c, k2
+                k_stage[3, col], k_stage[4, col] = a30 * s0c + a31 * s1c, k4
+            # the stages' weighted sum, then the step: the rows as :func:`_propagate_loop` has them
+            for r in range(5):
+                for col in range(n_cols):
+                    k_sum[r, col] = k_stage[r, col] if stage == 0 else k_sum[r, col] + weight * k_stage[r, col]
         for r in range(5):
             for col in range(n_cols):
-                s[r, col] += w * k_sum[r, col]
+                s[r, col] += (h / 6) * k_sum[r, col]
         if j + 1 == row_end[row]:
             row += 1
-            for r in range(n_x):
-                for col in range(n_cols):
-                    out[row, r, col] = s[r, col]
+            out[row] = s[:n_x]
     return out
 
 
@@ -601,13 +597,14 @@ def _jit_loops(numba) -> tuple[object, ...]:
     effects_rhs = inline(_with_globals(_effects_rhs, eq4=inline(eq4), _force=force, _servo=servo))
     force_jacobian = inline(_with_globals(_force_jacobian, **{f.__name__: inline(f) for f in FORCE_JACOBIANS}))
     effects_jacobians = inline(_with_globals(_effects_jacobians, _force_jacobian=force_jacobian))
+    stage_command = inline(_stage_command)
     return (jit(_with_globals(_rk4_states_loop, eq4=inline(eq4), **stages)),
             # (no fastmath: fused multiply-adds would take 10 % more off, but move the results in
             # the 16th digit, and with them where the paper rule's gradient test stops)
-            jit(_with_globals(_rk4_sensitivities_loop, _stage_jacobians=inline(_stage_jacobians))),
+            jit(_with_globals(_rk4_sensitivities_loop, _stage_jacobians=inline(_stage_jacobians), _stage_command=stage_command)),
             jit(_propagate_loop),
             jit(_with_globals(_rk4_effects_loop, _effects_rhs=effects_rhs, **stages)),
-            jit(_with_globals(_rk4_effects_sensitivities_loop, _effects_jacobians=effects_jacobians)))
+            jit(_with_globals(_rk4_effects_sensitivities_loop, _effects_jacobians=effects_jacobians, _stage_command=stage_command)))
 
 
 def _with_globals(function, **replacements):
