@@ -425,6 +425,12 @@ class ModelAtParameters:
         return [(e, pe) for e, pe, _ in self._force_effects]
 
     @property
+    def effect_slots(self) -> tuple[list[int], int | None]:
+        """Where each force effect's parameters start in p (:attr:`force_effects`' order),
+        and the servo's (None without one)."""
+        return [sl.start for _, _, sl in self._force_effects], None if self._servo_effect is None else self._servo_effect[2].start
+
+    @property
     def servo_effect(self) -> tuple[Effect, np.ndarray] | None:
         """The effect that adds a servo state, with its parameters, or None."""
         return None if self._servo_effect is None else self._servo_effect[:2]

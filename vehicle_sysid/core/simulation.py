@@ -507,17 +507,17 @@ def _compiled_effect_sensitivities(model: PitchPlaneModel, paths: Sequence[_Path
     dyn = paths[0].dyn
     if model.n_states > 5 or any(path.r_stage is not None for path in paths):
         return None
-    terms, codes = dyn.kernel_effects
+    _, codes = dyn.kernel_effects
     if codes is None or not kernel.compiled(sum(path.grid.h_step.size for path in paths)):
         return None
-    slots = np.array([sl.start for _, _, sl in dyn._force_effects], dtype=np.int64)
-    servo_slot = dyn._servo_effect[2].start if dyn._servo_effect is not None else 0
+    force_slots, servo_slot = dyn.effect_slots
+    slots = np.array(force_slots, dtype=np.int64)
     eq17 = model.parametrisation == 'eq17'
     result = []
     for path, columns, start in zip(paths, initial_state_columns, initial_sensitivities):
         s0 = _initial_sensitivity(model.n_states, model.n_parameters, columns, start)
         result.append(kernel.rk4_effects_sensitivities(
-            dyn.kernel_constants, eq17, codes, slots, servo_slot, dyn.fin_offset, dyn.fin_offset_derivative,
+            dyn.kernel_constants, eq17, codes, slots, 0 if servo_slot is None else servo_slot, dyn.fin_offset, dyn.fin_offset_derivative,
             path.stage_x, path.grid.stage_t, path.u_stage, path.du_stage, path.grid.h_step, path.grid.row_end, s0))
     return result
 
