@@ -205,3 +205,26 @@ def test_the_covariance_from_the_segments_triangles_equals_the_dense_one(undeter
     assert finite.sum() == jac.shape[1] - (2 if undetermined else 0)
     np.testing.assert_allclose(blocked[1][finite], dense[1][finite], rtol=1e-9)
     np.testing.assert_allclose(blocked[2], dense[2], rtol=1e-9, atol=1e-12)
+
+
+def test_segments_shorter_than_their_starting_states_leave_those_states_undetermined_in_the_blocked_covariance():
+    from vehicle_sysid.core.step_rules import ColumnBlocks
+
+    rng = np.random.default_rng(5)
+    shared, rows = 6, [100, 3]  # a segment of 3 rows for its 4 states: R has 13 rows for 14 columns
+    n = shared + 4 * len(rows)
+    jac = np.zeros((sum(rows), n))
+    jac[:, :shared] = rng.normal(size=(jac.shape[0], shared))
+    blocks, r0 = [], 0
+    for k, length in enumerate(rows):
+        c0 = shared + 4 * k
+        jac[r0:r0 + length, c0:c0 + 4] = rng.normal(size=(length, 4))
+        blocks.append((r0, r0 + length, c0, c0 + 4))
+        r0 += length
+    residuals, output_of_cell = rng.normal(size=jac.shape[0]), np.arange(jac.shape[0]) % 2
+    dense = covariance(residuals, jac, output_of_cell)
+    blocked = covariance(residuals, jac, output_of_cell, ColumnBlocks(tuple(blocks), n))
+    assert (~np.isfinite(dense[1])).sum() > 0  # the short segments' states are not determined
+    assert np.array_equal(np.isfinite(blocked[1]), np.isfinite(dense[1]))
+    finite = np.isfinite(dense[1])
+    np.testing.assert_allclose(blocked[1][finite], dense[1][finite], rtol=1e-9)

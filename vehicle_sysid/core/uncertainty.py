@@ -115,6 +115,10 @@ def _blocked_sandwich(scaled: np.ndarray, var: np.ndarray, blocks: ColumnBlocks)
     R^+ Q^T, so that J^+ diag(var) J^+T = R^+ (Q^T diag(var) Q) R^+T, Q^T diag(var) Q
     block diagonal (each block's k x k, the other rows' variances).  Returns (cov, s, vt, keep)."""
     tri, factors, other = block_triangles(scaled, blocks)
+    n = scaled.shape[1]
+    # segments shorter than their own columns can leave R fewer rows than columns: zero rows
+    # added so that the SVD shows every direction, the undetermined ones too (they add nothing)
+    tri = np.vstack([tri, np.zeros((max(n - tri.shape[0], 0), n))])
     u, s, vt = np.linalg.svd(tri, full_matrices=False)
     keep = s > 1e-12 * s[0] if s.size and s[0] > 0 else np.zeros_like(s, dtype=bool)
     pinv = (vt[keep].T / s[keep]) @ u[:, keep].T  # (n, K): R^+
@@ -124,7 +128,7 @@ def _blocked_sandwich(scaled: np.ndarray, var: np.ndarray, blocks: ColumnBlocks)
         part = pinv[:, row:row + k]
         cov += part @ (q.T @ (var[r0:r1, None] * q)) @ part.T
         row += k
-    rest = pinv[:, row:]
+    rest = pinv[:, row:row + other.size]
     cov += (rest * var[other]) @ rest.T
     return cov, s, vt, keep
 
