@@ -1,9 +1,11 @@
 """The running estimate: all non-overlapping windows so far in one fit, tightening as data come in."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
-from vehicle_sysid.core.coefficients import COEFFICIENT_NAMES, SEED_TRUE
+from vehicle_sysid.core.coefficients import COEFFICIENT_NAMES, SEED_INITIAL, SEED_TRUE
 from vehicle_sysid.core.errors import SysidError
 from vehicle_sysid.core.model import PitchPlaneModel
 from vehicle_sysid.core.online import RunningEstimate, WindowFitter
@@ -123,3 +125,51 @@ def test_windows_of_an_unchanged_vehicle_rarely_contradict_even_with_ten_free_an
     assert len(p) >= 25
     assert sum(v < 1e-3 for v in p) == 0
     assert sum(v < 0.05 for v in p) <= 4  # about 1.5 expected at the nominal 5 %
+
+
+def test_on_logs_whose_servo_lags_the_running_estimate_keeps_converging():
+    # the main job's situation (a 0.15-s servo lag the model lacks, PRBS, added-mass
+    # priors, ten free from eta0): refitted from one start, 1 of these 18 refits
+    # converged (the running estimate stood still after 5 s); from the starts
+    # WindowFitter._running_attempts tries, 15
+    model = PitchPlaneModel()
+    priors = {n: (1.1 * SEED_TRUE[n], 0.2 * abs(SEED_TRUE[n])) for n in ADDED_MASS}
+    tried = converged = 0
+    for seed in (0, 1, 2):
+        log = make_log(Scenario(duration=30.0, excitation='prbs', amplitude=0.03, unit=0.5, pitch_noise=5e-4, depth_noise=5e-3,
+                                depth_change_at=1.0, effects=[('actuator_lag', {'tau_servo': 0.15})], seed=seed))
+        fitter = WindowFitter(model, dict(SEED_INITIAL), priors=priors)
+        for fits in map(fitter.fit, _windows(log.record)):
+            if fits.running is None and fits.running_message.startswith('window overlaps'):
+                continue
+            tried += 1
+            converged += fits.running is not None and fits.running.converged
+    assert tried == 18  # windows ending at 5, 10, ... 30 s
+    assert converged >= 13, converged
+
+
+def test_a_window_joins_from_its_own_converged_start_else_where_the_running_fit_left_off(prbs_log):
+    model = PitchPlaneModel()
+    fitter = WindowFitter(model, dict(SEED_TRUE))
+    windows = list(_windows(prbs_log.record, step=5.0))
+    first = fitter.fit(windows[0])
+    assert first.running.converged
+    end_time, end_state = fitter._running_end
+    assert end_time == pytest.approx(5.0)
+    np.testing.assert_allclose(end_state, first.running.trajectories[0].states[-1, :4])
+    own = fitter.fit_own(windows[1])[0]
+    attempts = fitter._running_attempts(windows[1], own)
+    # own converged fit first, then the running trajectory's end with this window's first
+    # pitch and depth, then from rest; then the window's own coefficients
+    assert own.converged and len(attempts) == 4
+    np.testing.assert_array_equal(attempts[0][0], own.initial_states[0])
+    continued = attempts[1][0]
+    assert continued[0] == end_state[0] and continued[2] == end_state[2]
+    assert continued[1] == windows[1].pitch[0] and continued[3] == windows[1].depth[0] / model.vehicle.length
+    assert attempts[2][0] is None
+    assert all(np.array_equal(c, fitter.running_start) for _, c in attempts[:3])
+    np.testing.assert_array_equal(attempts[3][1], fitter.start)
+    unconverged = dataclasses.replace(own, converged=False)
+    order = fitter._running_attempts(windows[1], unconverged)
+    np.testing.assert_array_equal(order[0][0], continued)
+    np.testing.assert_array_equal(order[1][0], own.initial_states[0])

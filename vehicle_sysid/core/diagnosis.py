@@ -77,6 +77,7 @@ from .model import PitchPlaneModel
 from .noise import noise_weights
 from .record import Record, split_record
 from .residuals import ResidualAnalysis, analyse_residual, fitted_white_noise_p_values
+from .step_rules import stopped_by_iteration_limit
 
 __all__ = ['Candidate', 'Diagnosis', 'diagnose', 'diagnosis_summary', 'raised_weights', 'VERDICTS']
 
@@ -619,7 +620,7 @@ def _finish_chosen(ctx: _Context, state: _Selection, best: Candidate) -> None:
     """The chosen effect's fit, stopped by its iteration cap, continued with
     :data:`FINISH_CHOSEN` times as many iterations (kept where it lowers the cost)."""
     # only a fit cut off by its cap: a stalled one would not move further
-    if best.fit is None or best.fit.converged or not best.fit.message.startswith('maximum of'):
+    if best.fit is None or best.fit.converged or not stopped_by_iteration_limit(best.fit.message):
         return
     try:
         fit = _refit_within(state.model.with_effects([best.effect]), best.fit, ctx.records, ctx.options,

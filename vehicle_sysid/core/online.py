@@ -20,6 +20,7 @@ from .estimation import FitResult, OutputErrorEstimator
 from .evidence import wald_difference
 from .model import PitchPlaneModel
 from .record import Record
+from .step_rules import stopped_by_iteration_limit
 
 __all__ = ['WindowFitter', 'WindowFits', 'RunningEstimate']
 
@@ -94,6 +95,10 @@ class WindowFits:
 #: added-mass priors): none below 1e-3, 1-2 below 0.05.
 CHANGE_P = 1e-3
 
+#: A window starting within this many seconds of where the running estimate's data end
+#: continues its trajectory (the windows are cut on the sample grid: usually 0).
+CONTINUATION_GAP = 0.25
+
 
 class WindowFitter:
     """Fits windows with one estimator; a converged fit becomes the next starting point.
@@ -141,6 +146,7 @@ class WindowFitter:
                                               priors=priors)
         self.running = RunningEstimate(horizon)
         self._running: FitResult | None = None  # the last converged running estimate
+        self._running_end: tuple[float, np.ndarray] | None = None  # where its last window ends: time, state
         self.initial = model.parameter_vector(initial)
         self.start = self.initial.copy()
         self.running_start = self.initial.copy()
@@ -199,20 +205,83 @@ class WindowFitter:
     def fit_running(self, record: Record, own: FitResult | None = None) -> tuple[FitResult | None, str]:
         """Refit the running estimate if ``record`` adds data; (None, why) when it does not.
 
-        A window joins with the starting state its own fit found, and every kept window
-        then carries the state the last converged running fit found for it.
+        A refit that does not converge is tried again from other starts
+        (:meth:`_running_attempts`): on logs whose truth has an effect the model lacks, the
+        joint fit has several valleys, and a window whose own fit stopped early hands over
+        a starting state that can put it on a diverging path.  Measured on 200 held-out
+        random 25-45 s logs, three in four with an effect the model lacks
+        (``benchmarks/bench_running_refits.py``, docs/running_estimate.md): 88 % of the
+        refits converged from one start, 96.5 % with these, for 30 % more fitting time.  When none converges, the
+        attempt that ran out of iterations with the lowest cost is where the next refit
+        starts (it is not published).  Every kept window then carries the state the last
+        converged running fit found for it.
         """
-        x0 = own.initial_states[0] if own is not None and own.initial_states else None
-        if not self.running.offer(record.with_initial_state(x0)):
+        attempts = self._running_attempts(record, own)
+        if not self.running.offer(record.with_initial_state(attempts[0][0])):
             return None, 'window overlaps the running estimate\'s data'
-        running, message = self._run(_fit_one, self.estimator, self.running.windows, self.running_start)
-        if running is None or not running.converged or not np.all(np.isfinite(running.values)):
-            # the data stay: with the next window's, they may determine what this fit could not
-            return running, message
+        progress: FitResult | None = None
+        for x0, coefficients in attempts:
+            self.running.windows[-1] = record.with_initial_state(x0)
+            running, message = self._run(_fit_one, self.estimator, self.running.windows, coefficients)
+            if running is not None and np.all(np.isfinite(running.values)):
+                if running.converged:
+                    self._accept_running(running)
+                    return running, message
+                if _made_progress(running) and (progress is None or running.cost < progress.cost):
+                    progress = running
+        # the data stay: with the next window's, they may determine what this fit could not
+        if progress is not None:
+            self.running_start = progress.values.copy()
+            self.running.windows = [w.with_initial_state(x) for w, x in zip(self.running.windows, progress.initial_states)]
+        else:
+            self.running.windows[-1] = record.with_initial_state(attempts[0][0])
+        return running, message
+
+    def _accept_running(self, running: FitResult) -> None:
+        """A converged running fit: the published estimate and the next refit's start."""
         self.running_start = running.values.copy()
         self._running = running
         self.running.windows = [w.with_initial_state(x) for w, x in zip(self.running.windows, running.initial_states)]
-        return running, message
+        self._running_end = self._window_end_state(self.running.windows[-1], running)
+
+    def _running_attempts(self, record: Record, own: FitResult | None) -> list[tuple[np.ndarray | None, np.ndarray]]:
+        """(new window's starting state, coefficients) to refit from, most trusted first.
+
+        The window's state: its own converged fit's; the state the last converged running
+        fit reaches at the end of the window before it (when the two meet), with this
+        window's first pitch and depth; its own unconverged fit's; none (estimated from
+        rest) - each from the running estimate's coefficients.  Then the first of these
+        from the last converged window's own coefficients.
+        """
+        own_x0 = own.initial_states[0] if own is not None and own.initial_states else None
+        converged = own is not None and own.converged
+        continued = self._continuation(record)
+        states = [x0 for x0 in (own_x0 if converged else None, continued, None if converged else own_x0) if x0 is not None]
+        attempts = [(x0, self.running_start) for x0 in [*states, None]]
+        if not np.array_equal(self.start, self.running_start):
+            attempts.append((attempts[0][0], self.start))
+        return attempts
+
+    def _continuation(self, record: Record) -> np.ndarray | None:
+        """The last converged running fit's end state, if ``record`` starts where that ends."""
+        if self._running_end is None or record.time_origin is None:
+            return None
+        end_time, state = self._running_end
+        if abs(record.time_origin + float(record.time[0]) - end_time) > CONTINUATION_GAP:
+            return None
+        x0 = state.copy()
+        if np.isfinite(record.pitch[0]):
+            x0[1] = record.pitch[0]
+        if np.isfinite(record.depth[0]):
+            x0[3] = record.depth[0] / self.model.vehicle.length
+        return x0
+
+    @staticmethod
+    def _window_end_state(window: Record, fit: FitResult) -> tuple[float, np.ndarray] | None:
+        """(absolute end time, fitted state there) of the last kept window."""
+        if window.time_origin is None or not fit.trajectories:
+            return None
+        return window.time_origin + float(window.time[-1]), fit.trajectories[-1].states[-1, :4].copy()
 
     def _run(self, function, estimator, records, start) -> tuple[FitResult | None, str]:
         """Fit from ``start``; when that diverges, once more from the user's initial values."""
@@ -243,6 +312,11 @@ class WindowFitter:
             return self.executor.submit(_diagnose, *args).result(), ''
         except SysidError as err:
             return None, str(err)
+
+
+def _made_progress(fit: FitResult) -> bool:
+    """A fit stopped by its iteration limit below where it started: a better start than that."""
+    return stopped_by_iteration_limit(fit.message) and fit.cost < fit.cost_initial
 
 
 def _diagnose(model: PitchPlaneModel, record: Record, start: Mapping[str, float], free: Sequence[str],

@@ -25,7 +25,21 @@ import numpy as np
 from .errors import ModelError, SimulationDiverged
 from .problem import Evaluation
 
-__all__ = ['StepOutcome', 'LMSettings', 'ColumnBlocks', 'levenberg_marquardt', 'paper_rule', 'gauss_newton_gap', 'block_triangles']
+__all__ = ['StepOutcome', 'LMSettings', 'ColumnBlocks', 'levenberg_marquardt', 'paper_rule', 'gauss_newton_gap', 'block_triangles',
+           'iteration_limit_message', 'stopped_by_iteration_limit']
+
+_ITERATION_LIMIT = 'maximum of {} iterations reached'
+
+
+def iteration_limit_message(max_iterations: int) -> str:
+    """Why a step rule stopped when it ran out of iterations (still descending)."""
+    return _ITERATION_LIMIT.format(max_iterations)
+
+
+def stopped_by_iteration_limit(message: str) -> bool:
+    """A fit's message says it ran out of iterations, not that it stalled or converged."""
+    head = _ITERATION_LIMIT.split('{}')[0]
+    return message.startswith(head)
 
 Evaluate = Callable[[np.ndarray, bool], Evaluation]
 Progress = Callable[[int, float, float], None]
@@ -259,7 +273,7 @@ def levenberg_marquardt(evaluate: Evaluate, theta: np.ndarray, ev: Evaluation, l
             if s.chi2_tol is not None and not (_stationary(ev, dof, s.chi2_tol) or _at_working_precision(ev, dof, data_energy, blocks)):
                 return done(iteration, False, 'stalled: steps below xtol while the gradient still promises a decrease')
             return done(iteration, True, 'step below xtol')
-    out = done(s.max_iterations, False, f'maximum of {s.max_iterations} iterations reached')
+    out = done(s.max_iterations, False, iteration_limit_message(s.max_iterations))
     if s.chi2_tol is not None and _at_working_precision(ev, dof, data_energy, blocks):
         out.converged, out.message = True, 'optimum reached at working precision'
     elif s.chi2_tol is not None and out.gap_chi2 <= s.chi2_tol:
@@ -449,4 +463,4 @@ def paper_rule(evaluate: Evaluate, theta: np.ndarray, ev: Evaluation, lo: np.nda
         history.append(ev.cost)
         if progress is not None:
             progress(iteration, ev.cost, damping)
-    return StepOutcome(theta, ev, history, max_iterations, False, f'maximum of {max_iterations} iterations reached')
+    return StepOutcome(theta, ev, history, max_iterations, False, iteration_limit_message(max_iterations))
