@@ -87,8 +87,11 @@ def test_soak_ten_simulated_minutes_memory_and_fit_time_do_not_grow(nodes, tmp_p
         if read_estimates(est_file):  # from the first fit on: every process of the node is up and warm
             samples.append(_rss_kb(ident.pid))
         time.sleep(2.0)
-    assert len(samples) >= 6
-    assert sim.poll() == 0, 'the soak did not finish within 110 s'
+    assert sim.poll() is not None, 'the soak did not finish within 110 s'
+    # a closed loop at 20x real time on an overloaded machine can diverge (the autopilot's
+    # replies come late): say so, rather than count too few memory samples
+    assert sim.poll() == 0, f'the simulator failed: {nodes.log(sim)[-1500:]}'
+    assert len(samples) >= 6, f'{len(samples)} memory samples in {time.monotonic() - start:.0f} s'
     time.sleep(3.0)
     assert ident.poll() is None
     assert nodes.stop(ident) == 0
