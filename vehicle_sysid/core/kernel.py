@@ -10,7 +10,10 @@ Five loops, written in the subset of Python that numba compiles:
   the library's effects; in plain Python for any effect with scalar twins);
 - :func:`_propagate_loop`: the sensitivities of any model from its stage Jacobians;
 - :func:`_rk4_effects_sensitivities_loop`: the sensitivities with the library's effects,
-  their Jacobians worked out stage by stage (:func:`_effects_jacobians`).
+  their Jacobians worked out stage by stage (:func:`_effects_jacobians`);
+
+and four that run the base and effects loops over all segments of a log in one call
+(:func:`_states_segments_loop` and its siblings; :mod:`vehicle_sysid.core.segments`).
 
 Compiled, a 5-s segment with its sensitivities takes about 0.1 ms instead of 1 ms
 (``benchmarks/bench_kernel.py``).  Uncompiled, the two state loops run as ordinary
@@ -71,7 +74,8 @@ from .effects import (
 from .errors import ModelError
 
 __all__ = ['backend', 'compiled', 'set_backend', 'warm', 'base_constants', 'eq4', 'rk4_states', 'rk4_sensitivities', 'propagate',
-           'effect_codes', 'rk4_effects_states', 'MODES', 'AUTO_STEPS', 'FORCE_TWINS']
+           'effect_codes', 'rk4_effects_states', 'segments_states', 'segments_sensitivities', 'MODES', 'AUTO_STEPS',
+           'FORCE_TWINS']
 
 #: The library's force twins the compiled loop knows, numbered from 1 in this order (:func:`_force`).
 FORCE_TWINS = (quadratic_drag_forces, buoyancy_offset_forces, periodic_disturbance_forces)
@@ -525,6 +529,76 @@ def _rk4_effects_sensitivities_loop(k, eq17, forces, params, slots, servo, servo
     return out
 
 
+# ---------------------------------------------------------------------- all segments at once
+# A log's fit simulates its segments (multiple shooting) at one parameter point: the
+# loops below run the loops above over every segment in one call, so that the Python
+# around a simulation is paid once per evaluation, not once per segment.  Segment g's
+# steps are ``first_step[g]:first_step[g + 1]`` of the concatenated step arrays, its rows
+# ``first_row[g]:first_row[g + 1]`` of the results, and its ``row_end`` (the step count at
+# each row after its first) is ``row_end[first_row[g] - g:first_row[g + 1] - g - 1]``.
+# Each segment's numbers are those of the single-segment loop, to the bit.
+
+def _states_segments_loop(k, h_step, u_stage, x0s, row_end, first_step, first_row, limits, keep):
+    """:func:`_rk4_states_loop` over segments: states (n_rows, 4), stage states
+    (n_steps or 0, 4, 4), and (segment, its row) of the first row beyond ``limits`` or
+    (-1, -1); it stops there."""
+    n_seg = x0s.shape[0]
+    states = np.empty((first_row[n_seg], 4))
+    stages = np.empty((first_step[n_seg] if keep else 0, 4, 4))
+    for g in range(n_seg):
+        a, b, r0, r1 = first_step[g], first_step[g + 1], first_row[g], first_row[g + 1]
+        st, sx, bad = _rk4_states_loop(k, h_step[a:b], u_stage[a:b], x0s[g], row_end[r0 - g:r1 - g - 1], limits, keep)
+        states[r0:r1] = st
+        if keep:
+            stages[a:b] = sx
+        if bad >= 0:
+            return states, stages, g, bad
+    return states, stages, -1, -1
+
+
+def _effects_segments_loop(k, forces, params, servo, servo_p, offset, h_step, t_step, u_stage, x0s, row_end, first_step,
+                           first_row, limits, keep):
+    """:func:`_rk4_effects_loop` over segments (``x0s`` (n_seg, 5)); as :func:`_states_segments_loop`."""
+    n_seg = x0s.shape[0]
+    states = np.empty((first_row[n_seg], 5))
+    stages = np.empty((first_step[n_seg] if keep else 0, 4, 5))
+    for g in range(n_seg):
+        a, b, r0, r1 = first_step[g], first_step[g + 1], first_row[g], first_row[g + 1]
+        st, sx, bad = _rk4_effects_loop(k, forces, params, servo, servo_p, offset, h_step[a:b], t_step[a:b], u_stage[a:b],
+                                        x0s[g], row_end[r0 - g:r1 - g - 1], limits, keep)
+        states[r0:r1] = st
+        if keep:
+            stages[a:b] = sx
+        if bad >= 0:
+            return states, stages, g, bad
+    return states, stages, -1, -1
+
+
+def _sensitivities_segments_loop(k, eq17, stage_x, u_stage, fin_offset, du_stage, d_fin, h_step, row_end, first_step,
+                                 first_row, s0s, length):
+    """:func:`_rk4_sensitivities_loop` over segments (``s0s`` (n_seg, 4, n_cols)): (n_rows, 2, n_cols)."""
+    n_seg = s0s.shape[0]
+    out = np.empty((first_row[n_seg], 2, s0s.shape[2]))
+    for g in range(n_seg):
+        a, b, r0, r1 = first_step[g], first_step[g + 1], first_row[g], first_row[g + 1]
+        out[r0:r1] = _rk4_sensitivities_loop(k, eq17, stage_x[a:b], u_stage[a:b], fin_offset, du_stage, d_fin, h_step[a:b],
+                                             row_end[r0 - g:r1 - g - 1], s0s[g], length)
+    return out
+
+
+def _effects_sensitivities_segments_loop(k, eq17, forces, params, slots, servo, servo_p, servo_slot, offset, d_fin, stage_x,
+                                         t_stage, u_stage, du_stage, h_step, row_end, first_step, first_row, s0s):
+    """:func:`_rk4_effects_sensitivities_loop` over segments (``s0s`` (n_seg, n_x, n_cols)): (n_rows, n_x, n_cols)."""
+    n_seg = s0s.shape[0]
+    out = np.empty((first_row[n_seg], s0s.shape[1], s0s.shape[2]))
+    for g in range(n_seg):
+        a, b, r0, r1 = first_step[g], first_step[g + 1], first_row[g], first_row[g + 1]
+        out[r0:r1] = _rk4_effects_sensitivities_loop(k, eq17, forces, params, slots, servo, servo_p, servo_slot, offset, d_fin,
+                                                     stage_x[a:b], t_stage[a:b], u_stage[a:b], du_stage, h_step[a:b],
+                                                     row_end[r0 - g:r1 - g - 1], s0s[g])
+    return out
+
+
 # ---------------------------------------------------------------------- backend selection
 #: ``auto``: compiled when numba's cache of these loops is ready (else compiled in the
 #: background for the next process); ``numba``: compiled now if need be; ``numpy``: never.
@@ -598,13 +672,19 @@ def _jit_loops(numba) -> tuple[object, ...]:
     force_jacobian = inline(_with_globals(_force_jacobian, **{f.__name__: inline(f) for f in FORCE_JACOBIANS}))
     effects_jacobians = inline(_with_globals(_effects_jacobians, _force_jacobian=force_jacobian))
     stage_command = inline(_stage_command)
-    return (jit(_with_globals(_rk4_states_loop, eq4=inline(eq4), **stages)),
-            # (no fastmath: fused multiply-adds would take 10 % more off, but move the results in
-            # the 16th digit, and with them where the paper rule's gradient test stops)
-            jit(_with_globals(_rk4_sensitivities_loop, _stage_jacobians=inline(_stage_jacobians), _stage_command=stage_command)),
-            jit(_propagate_loop),
-            jit(_with_globals(_rk4_effects_loop, _effects_rhs=effects_rhs, **stages)),
-            jit(_with_globals(_rk4_effects_sensitivities_loop, _effects_jacobians=effects_jacobians, _stage_command=stage_command)))
+    states = jit(_with_globals(_rk4_states_loop, eq4=inline(eq4), **stages))
+    # (no fastmath: fused multiply-adds would take 10 % more off, but move the results in
+    # the 16th digit, and with them where the paper rule's gradient test stops)
+    sensitivities = jit(_with_globals(_rk4_sensitivities_loop, _stage_jacobians=inline(_stage_jacobians),
+                                      _stage_command=stage_command))
+    effects_states = jit(_with_globals(_rk4_effects_loop, _effects_rhs=effects_rhs, **stages))
+    effects_sensitivities = jit(_with_globals(_rk4_effects_sensitivities_loop, _effects_jacobians=effects_jacobians,
+                                              _stage_command=stage_command))
+    return (states, sensitivities, jit(_propagate_loop), effects_states, effects_sensitivities,
+            jit(_with_globals(_states_segments_loop, _rk4_states_loop=states)),
+            jit(_with_globals(_sensitivities_segments_loop, _rk4_sensitivities_loop=sensitivities)),
+            jit(_with_globals(_effects_segments_loop, _rk4_effects_loop=effects_states)),
+            jit(_with_globals(_effects_sensitivities_segments_loop, _rk4_effects_sensitivities_loop=effects_sensitivities)))
 
 
 def _with_globals(function, **replacements):
@@ -739,6 +819,16 @@ def warm(compile: bool = True) -> str:
     loops[4](k, False, np.array([1], dtype=np.int64), np.zeros((1, 5)), np.array([10], dtype=np.int64), True, np.ones(1), 14,
              0.0, np.zeros(15), np.zeros((1, 4, 5)), np.zeros((1, 4)), np.zeros((1, 3)), np.zeros((0, 3, 15)),
              np.array([0.05]), row_end, np.zeros((5, 19)))
+    first = np.array([0, 1], dtype=np.int64)
+    first_row = np.array([0, 2], dtype=np.int64)
+    _, stages, _, _ = loops[5](k, np.array([0.05]), np.zeros((1, 3)), np.zeros((1, 4)), row_end, first, first_row, np.ones(3), True)
+    loops[6](k, False, stages, np.zeros((1, 3)), 0.0, np.zeros((0, 3, 10)), np.zeros(10), np.array([0.05]), row_end, first,
+             first_row, np.zeros((1, 4, 14)), 1.0)
+    _, stages5, _, _ = loops[7](k, np.array([1], dtype=np.int64), np.zeros((1, 5)), True, np.ones(1), 0.0, np.array([0.05]),
+                                np.zeros(1), np.zeros((1, 3)), np.zeros((1, 5)), row_end, first, first_row, np.ones(3), True)
+    loops[8](k, False, np.array([1], dtype=np.int64), np.zeros((1, 5)), np.array([10], dtype=np.int64), True, np.ones(1), 14,
+             0.0, np.zeros(15), stages5, np.zeros((1, 4)), np.zeros((1, 3)), np.zeros((0, 3, 15)), np.array([0.05]), row_end,
+             first, first_row, np.zeros((1, 5, 19)))
     marker = _ready_marker()
     try:
         marker.parent.mkdir(parents=True, exist_ok=True)
@@ -924,6 +1014,53 @@ def rk4_effects_states(k: tuple, terms: tuple, effects: tuple | None, offset: fl
     if n_x == 4:
         return states[:, :4].copy(), np.ascontiguousarray(stages[:, :, :4]), bad
     return states, stages, bad
+
+
+def segments_states(k: tuple, effects: tuple | None, offset: float, h_step: np.ndarray, t_step: np.ndarray,
+                    u_stage: np.ndarray, x0s: np.ndarray, row_end: np.ndarray, first_step: np.ndarray, first_row: np.ndarray,
+                    limits: tuple[float, float, float], keep: bool) -> tuple[np.ndarray, np.ndarray, int, int] | None:
+    """The states of several segments in one compiled call, or None when not compiled.
+
+    Parameters as :func:`rk4_states` (``effects`` None: the base model, ``u_stage``
+    including the fin offset) or :func:`rk4_effects_states` (``effects`` what
+    :func:`effect_codes` gave; ``offset`` the fin offset), concatenated over the segments
+    as the comment above :func:`_states_segments_loop` says; ``x0s`` (n_seg, 4) or
+    (n_seg, 5) with effects.  Returns states (n_rows, 4 or 5), stage states (n_steps, 4,
+    4 or 5) when ``keep``, and (segment, row within it) of the first row beyond
+    ``limits``, or (-1, -1).
+    """
+    loops = _loops(len(h_step))
+    if loops is None:
+        return None
+    lim = np.asarray(limits, dtype=float)
+    if effects is None:
+        return loops[5](k, h_step, u_stage, x0s, row_end, first_step, first_row, lim, keep)
+    codes, params, servo, servo_p = effects
+    return loops[7](k, codes, params, servo, servo_p, float(offset), h_step, t_step, u_stage, x0s, row_end, first_step,
+                    first_row, lim, keep)
+
+
+def segments_sensitivities(k: tuple, eq17: bool, effects: tuple | None, slots: np.ndarray, servo_slot: int, offset: float,
+                           d_fin: np.ndarray, stage_x: np.ndarray, t_stage: np.ndarray, u_stage: np.ndarray, h_step: np.ndarray,
+                           row_end: np.ndarray, first_step: np.ndarray, first_row: np.ndarray, s0s: np.ndarray,
+                           length: float) -> np.ndarray | None:
+    """The sensitivities of several segments in one compiled call (no reshaped command), or
+    None when not compiled: output sensitivities (n_rows, 2, n_cols) of the base model
+    (``effects`` None; ``u_stage`` without the fin offset, which is ``offset``), state
+    sensitivities (n_rows, n_x, n_cols) with effects.  Parameters as
+    :func:`rk4_sensitivities` and :func:`rk4_effects_sensitivities`, concatenated over the
+    segments; ``s0s`` (n_seg, n_x, n_cols).
+    """
+    loops = _loops()
+    if loops is None:
+        return None
+    du = np.zeros((0, 3, d_fin.shape[0]))
+    if effects is None:
+        return loops[6](k, bool(eq17), stage_x, u_stage, float(offset), du, d_fin, h_step, row_end, first_step, first_row, s0s,
+                        float(length))
+    codes, params, servo, servo_p = effects
+    return loops[8](k, bool(eq17), codes, params, np.asarray(slots, dtype=np.int64), servo, servo_p, int(servo_slot), float(offset),
+                    d_fin, stage_x, t_stage, u_stage, du, h_step, row_end, first_step, first_row, s0s)
 
 
 #: The effects loop in plain Python: the effects' twins are called as they are.

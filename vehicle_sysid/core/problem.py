@@ -16,9 +16,10 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from .errors import DataError, ModelError, SimulationDiverged
-from .model import PitchPlaneModel
+from .model import ModelAtParameters, PitchPlaneModel
 from .prior import GaussianPrior
 from .record import Record
+from .segments import SegmentGrid, segment_model, segment_output_sensitivities, segment_states
 from .simulation import InputSignal, Trajectory, simulate, with_sensitivities
 
 __all__ = ['INITIAL_STATE_NAMES', 'ParameterLayout', 'Evaluation', 'OutputErrorProblem', 'Unphysical', 'starting_states']
@@ -217,6 +218,10 @@ class OutputErrorProblem:
         # the trial, its Jacobian is computed from them without integrating the states again.
         self._last_theta: np.ndarray | None = None
         self._last_trajectories: list[Trajectory] = []
+        self._last_starts: tuple[np.ndarray, list] | None = None  # theta, its full starting states
+        # the records' grids concatenated (built at the first evaluation the segment loops take)
+        self._segment_grid: SegmentGrid | None = None
+        self._last_segment_states: tuple[np.ndarray, np.ndarray] | None = None
 
     def column_blocks(self) -> list[tuple[int, int, int, int]]:
         """Per record with estimated starting states: its residual rows and those states'
@@ -252,24 +257,56 @@ class OutputErrorProblem:
         # full starting states (a servo settled by the command history) and their d / d p
         if model.n_states == 4:  # no servo: the base states, whatever p
             full_starts = [(x0, None) for x0 in x0s]
+        elif self._last_starts is not None and np.array_equal(self._last_starts[0], theta):
+            full_starts = self._last_starts[1]  # a trial point's Jacobian: its servo settled already
         else:
             full_starts = [model.initial_state_with_sensitivity(x0, float(rec.elevator[0]), before, p)
                            for rec, x0, before in zip(self.records, x0s, self._before)]
             full_starts = [(x0, d if d.any() else None) for x0, d in full_starts]
-        if jacobian and self._last_theta is not None and np.array_equal(self._last_theta, theta):
+            self._last_starts = (theta.copy(), full_starts)
+        again = jacobian and self._last_theta is not None and np.array_equal(self._last_theta, theta)
+        dyn = model.at(p)
+        described = segment_model(model, dyn, self.records)
+        if described is not None:
+            trajs = self._simulate_segments(dyn, described, full_starts, jacobian, again)
+        elif again:
             trajs = self._last_trajectories
         else:
             trajs = [self._simulate(rec, p, x0, history, ratio)
                      for rec, (x0, _), history, ratio in zip(self.records, full_starts, self._histories, self._speed_ratios)]
-        if jacobian:
+        if jacobian and described is None:
             trajs = with_sensitivities(model, trajs, initial_state_columns=[bool(sl) for sl in layout.state_slots],
                                        initial_sensitivities=[d for _, d in full_starts])
-        else:
+        elif not jacobian:
             self._last_theta, self._last_trajectories = theta.copy(), trajs
+            if described is None:
+                self._last_segment_states = None  # (kept by the segment loops for this theta)
         residuals = np.concatenate([*[((tr.outputs - measured) * self.sqrt_w)[mask]
                                       for measured, tr, mask in zip(self._measured, trajs, self.masks)],
                                     self._prior_root @ (theta[self._prior_index] - self._prior_mean)])
         return Evaluation(residuals, self._jacobian(trajs) if jacobian else None, trajs)
+
+    def _simulate_segments(self, dyn: ModelAtParameters, described: tuple, full_starts: list, jacobian: bool,
+                           again: bool) -> list[Trajectory]:
+        """Every record in one call of the kernel's segment loops (:mod:`.segments`); the
+        stage states of the last trial are kept for its Jacobian, as the trajectories are."""
+        if self._segment_grid is None:
+            self._segment_grid = SegmentGrid.build(self.records, self.max_step, self.hold)
+        grid = self._segment_grid
+        if again and self._last_segment_states is not None:
+            states, stages = self._last_segment_states
+        else:
+            states, stages = segment_states(self.model, dyn, described, grid, [x0 for x0, _ in full_starts], self.simulation_counter)
+        outputs = self.model.outputs(states, dyn.p)
+        sens = (segment_output_sensitivities(self.model, dyn, described, grid, stages, [d for _, d in full_starts])
+                if jacobian else None)
+        if not jacobian:
+            self._last_segment_states = (states, stages)
+        trajs = []
+        for g, times in enumerate(grid.times):
+            rows = grid.rows(g)
+            trajs.append(Trajectory(times, states[rows], outputs[rows], None if sens is None else sens[rows]))
+        return trajs
 
     def _simulate(self, rec: Record, p: np.ndarray, x0: np.ndarray, history: InputSignal | None,
                   speed_ratio: np.ndarray | None) -> Trajectory:
