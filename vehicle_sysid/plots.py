@@ -148,8 +148,7 @@ def plot_running_estimate(path: str | Path, history: Sequence[dict], truth: dict
         ax.fill_between(t, v - 2 * s, v + 2 * s, color='tab:blue', alpha=0.25, label='+-2 sigma')
         ax.plot(t, v, 'o-', color='tab:blue', ms=3, label='running estimate')
         ax.axhline(truth[name], color='k', ls='--', lw=1, label='truth')
-        scale = max(abs(truth[name]), 1e-12)
-        ax.set_ylim(truth[name] - 1.5 * scale, truth[name] + 1.5 * scale)  # +-150 % of the truth
+        ax.set_ylim(*_estimate_limits(truth[name], v))
         ax.set_title(name, fontsize=10)
         ax.grid(alpha=0.3)
     axes[0, 0].legend(fontsize=8, loc='best')
@@ -159,6 +158,18 @@ def plot_running_estimate(path: str | Path, history: Sequence[dict], truth: dict
     fig.tight_layout()
     _save(plt, fig, path)
     plt.close(fig)
+
+
+def _estimate_limits(truth: float, values: np.ndarray) -> tuple[float, float]:
+    """y range of one coefficient's panel: +-150 % of the truth, widened to hold every
+    estimate (an estimate the model's missing effect bends far off must still show); a
+    band wider than that is cut."""
+    scale = max(abs(truth), 1e-12)
+    finite = values[np.isfinite(values)]
+    lo = min(truth - 1.5 * scale, *finite) if finite.size else truth - 1.5 * scale
+    hi = max(truth + 1.5 * scale, *finite) if finite.size else truth + 1.5 * scale
+    pad = 0.05 * (hi - lo)
+    return lo - pad, hi + pad
 
 
 def plot_fleet(path: str | Path, rows: Sequence[dict], title: str = 'batch', order: str = 'input order') -> None:

@@ -129,9 +129,9 @@ def test_windows_of_an_unchanged_vehicle_rarely_contradict_even_with_ten_free_an
 
 def test_on_logs_whose_servo_lags_the_running_estimate_keeps_converging():
     # the main job's situation (a 0.15-s servo lag the model lacks, PRBS, added-mass
-    # priors, ten free from eta0): refitted from one start, 1 of these 18 refits
-    # converged (the running estimate stood still after 5 s); from the starts
-    # WindowFitter._running_attempts tries, 15
+    # priors, ten free from eta0): refitted from one start with a window's iterations, 1 of
+    # these 18 refits converged (the running estimate stood still after 5 s); from the
+    # starts WindowFitter._running_attempts tries, 15; with RUNNING_ITERATIONS too, 18
     model = PitchPlaneModel()
     priors = {n: (1.1 * SEED_TRUE[n], 0.2 * abs(SEED_TRUE[n])) for n in ADDED_MASS}
     tried = converged = 0
@@ -145,7 +145,7 @@ def test_on_logs_whose_servo_lags_the_running_estimate_keeps_converging():
             tried += 1
             converged += fits.running is not None and fits.running.converged
     assert tried == 18  # windows ending at 5, 10, ... 30 s
-    assert converged >= 13, converged
+    assert converged >= 16, converged
 
 
 def test_a_window_joins_from_its_own_converged_start_else_where_the_running_fit_left_off(prbs_log):

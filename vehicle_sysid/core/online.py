@@ -8,6 +8,7 @@ come in.
 
 from __future__ import annotations
 
+import copy
 import math
 from concurrent.futures import Executor
 from dataclasses import dataclass
@@ -95,6 +96,12 @@ class WindowFits:
 #: added-mass priors): none below 1e-3, 1-2 below 0.05.
 CHANGE_P = 1e-3
 
+#: A running refit may take this many times a window's iterations (measured on 100
+#: random logs, three in four with an effect the model lacks, docs/running_estimate.md:
+#: with 1x, 94.3 % of the refits converged; with 3x, 98.5 %, in less time summed, since
+#: fewer refits need another start).
+RUNNING_ITERATIONS = 3
+
 #: A window starting within this many seconds of where the running estimate's data end
 #: continues its trajectory (the windows are cut on the sample grid: usually 0).
 CONTINUATION_GAP = 0.25
@@ -132,6 +139,9 @@ class WindowFitter:
         The user's prior knowledge (e.g. added mass from strip theory), in every fit.
     horizon : float, optional
         Seconds of data the running estimate keeps (None: all).
+    max_iterations : int
+        Iterations of a window's own fit; a running refit may take :data:`RUNNING_ITERATIONS`
+        times as many.
     """
 
     def __init__(self, model: PitchPlaneModel, initial: Mapping[str, float], free: Sequence[str] | None = None,
@@ -144,6 +154,10 @@ class WindowFitter:
                                               intervals='linearised', input_check=False,
                                               weights='noise' if priors else 'paper', max_iterations=max_iterations,
                                               priors=priors)
+        # the running refits (all windows so far, on a model that may lack something of the
+        # data) crawl where a window's own fit has room: RUNNING_ITERATIONS times the budget
+        self.running_estimator = copy.copy(self.estimator)
+        self.running_estimator.max_iterations = RUNNING_ITERATIONS * max_iterations
         self.running = RunningEstimate(horizon)
         self._running: FitResult | None = None  # the last converged running estimate
         self._running_end: tuple[float, np.ndarray] | None = None  # where its last window ends: time, state
@@ -210,8 +224,9 @@ class WindowFitter:
         joint fit has several valleys, and a window whose own fit stopped early hands over
         a starting state that can put it on a diverging path.  Measured on 200 held-out
         random 25-45 s logs, three in four with an effect the model lacks
-        (``benchmarks/bench_running_refits.py``, docs/running_estimate.md): 88 % of the
-        refits converged from one start, 96.5 % with these, for 30 % more fitting time.  When none converges, the
+        (``benchmarks/bench_running_refits.py``, docs/running_estimate.md): 88.0 % of the
+        refits converged from one start, 96.5 % with these, 98.9 % with these and
+        :data:`RUNNING_ITERATIONS`.  When none converges, the
         attempt that ran out of iterations with the lowest cost is where the next refit
         starts (it is not published).  Every kept window then carries the state the last
         converged running fit found for it.
@@ -222,7 +237,7 @@ class WindowFitter:
         progress: FitResult | None = None
         for x0, coefficients in attempts:
             self.running.windows[-1] = record.with_initial_state(x0)
-            running, message = self._run(_fit_one, self.estimator, self.running.windows, coefficients)
+            running, message = self._run(_fit_one, self.running_estimator, self.running.windows, coefficients)
             if running is not None and np.all(np.isfinite(running.values)):
                 if running.converged:
                     self._accept_running(running)
