@@ -78,5 +78,5 @@ def test_the_speed_status_line_is_the_recorded_kernel_benchmark():
     text = ' '.join(README.split())
     assert f"the Table-1 fit takes {compiled['table1_fit_ms']:.0f} ms in a process" in text
     assert f"`vehicle-sysid fit` of the Table-1 data {fit_cli:.1f} s from process start" in text
-    assert f"`diagnose` of a 30-s log about {compiled['diagnose_30s_s']['median']:.0f} s with 2 workers" in text
-    assert f"a 2-minute log {compiled['diagnose_120s_s']['median']:.0f} s" in text
+    assert f"`diagnose` of a 30-s log about {compiled['diagnose_30s_s']['median']:.1f} s with 2 workers" in text
+    assert f"a 2-minute log {compiled['diagnose_120s_s']['median']:.1f} s" in text
