@@ -536,7 +536,19 @@ def _rk4_effects_sensitivities_loop(k, eq17, forces, params, slots, servo, servo
 # steps are ``first_step[g]:first_step[g + 1]`` of the concatenated step arrays, its rows
 # ``first_row[g]:first_row[g + 1]`` of the results, and its ``row_end`` (the step count at
 # each row after its first) is ``row_end[first_row[g] - g:first_row[g + 1] - g - 1]``.
-# Each segment's numbers are those of the single-segment loop, to the bit.
+# Each segment's numbers are those of the single-segment loop, to the bit.  (Each jitted
+# function has a code object of its own: numba's cache tells functions apart by their
+# code's name and place, so one code compiled with two different inner loops would share
+# an entry.)
+
+def _put_segment(states, stages, st, sx, a, b, r0, r1, keep, bad):
+    """Segment rows ``r0:r1`` and steps ``a:b`` into the results; True when it went beyond
+    the limits (row ``bad``), which ends the loop."""
+    states[r0:r1] = st
+    if keep:
+        stages[a:b] = sx
+    return bad >= 0
+
 
 def _states_segments_loop(k, h_step, u_stage, x0s, row_end, first_step, first_row, limits, keep):
     """:func:`_rk4_states_loop` over segments: states (n_rows, 4), stage states
@@ -548,10 +560,7 @@ def _states_segments_loop(k, h_step, u_stage, x0s, row_end, first_step, first_ro
     for g in range(n_seg):
         a, b, r0, r1 = first_step[g], first_step[g + 1], first_row[g], first_row[g + 1]
         st, sx, bad = _rk4_states_loop(k, h_step[a:b], u_stage[a:b], x0s[g], row_end[r0 - g:r1 - g - 1], limits, keep)
-        states[r0:r1] = st
-        if keep:
-            stages[a:b] = sx
-        if bad >= 0:
+        if _put_segment(states, stages, st, sx, a, b, r0, r1, keep, bad):
             return states, stages, g, bad
     return states, stages, -1, -1
 
@@ -566,10 +575,7 @@ def _effects_segments_loop(k, forces, params, servo, servo_p, offset, h_step, t_
         a, b, r0, r1 = first_step[g], first_step[g + 1], first_row[g], first_row[g + 1]
         st, sx, bad = _rk4_effects_loop(k, forces, params, servo, servo_p, offset, h_step[a:b], t_step[a:b], u_stage[a:b],
                                         x0s[g], row_end[r0 - g:r1 - g - 1], limits, keep)
-        states[r0:r1] = st
-        if keep:
-            stages[a:b] = sx
-        if bad >= 0:
+        if _put_segment(states, stages, st, sx, a, b, r0, r1, keep, bad):
             return states, stages, g, bad
     return states, stages, -1, -1
 
@@ -681,9 +687,9 @@ def _jit_loops(numba) -> tuple[object, ...]:
     effects_sensitivities = jit(_with_globals(_rk4_effects_sensitivities_loop, _effects_jacobians=effects_jacobians,
                                               _stage_command=stage_command))
     return (states, sensitivities, jit(_propagate_loop), effects_states, effects_sensitivities,
-            jit(_with_globals(_states_segments_loop, _rk4_states_loop=states)),
+            jit(_with_globals(_states_segments_loop, _rk4_states_loop=states, _put_segment=inline(_put_segment))),
             jit(_with_globals(_sensitivities_segments_loop, _rk4_sensitivities_loop=sensitivities)),
-            jit(_with_globals(_effects_segments_loop, _rk4_effects_loop=effects_states)),
+            jit(_with_globals(_effects_segments_loop, _rk4_effects_loop=effects_states, _put_segment=inline(_put_segment))),
             jit(_with_globals(_effects_sensitivities_segments_loop, _rk4_effects_sensitivities_loop=effects_sensitivities)))
 
 
