@@ -26,7 +26,7 @@ import numpy as np
 from . import kernel
 from .model import ModelAtParameters, PitchPlaneModel
 from .record import Record
-from .simulation import DEFAULT_STATE_LIMITS, _check_limits, _check_loop_result, _grid
+from .simulation import DEFAULT_STATE_LIMITS, _check_limits, _check_loop_result, _grid, _initial_sensitivity, _output_sensitivities_of_states
 
 __all__ = ['SegmentGrid', 'segment_model', 'segment_states', 'segment_output_sensitivities']
 
@@ -143,15 +143,11 @@ def segment_output_sensitivities(model: PitchPlaneModel, dyn: ModelAtParameters,
     (n_rows, 2, n_parameters + 4), from :func:`segment_states`' stage states;
     ``initial_sensitivities`` per segment: d x0 / d p (n_states, n_parameters) or None."""
     (effects,) = described
-    n_x, n_p = model.n_states, model.n_parameters
-    s0s = np.zeros((grid.n_segments, n_x, n_p + 4))
-    s0s[:, :4, n_p:] = np.eye(4)
-    for g, start in enumerate(initial_sensitivities):
-        if start is not None:
-            s0s[g, :, :n_p] = start
+    n_p = model.n_parameters
+    s0s = np.array([_initial_sensitivity(model.n_states, n_p, True, start) for start in initial_sensitivities])
     eq17 = model.parametrisation == 'eq17'
-    _, d_offset = model.output_offset(dyn.p)
     if effects is None:
+        _, d_offset = model.output_offset(dyn.p)
         sens = kernel.segments_sensitivities(dyn.kernel_constants, eq17, None, np.zeros(0, np.int64), 0,
                                              dyn.base_dynamics_with_fin_offset, dyn.fin_offset_derivative,
                                              np.ascontiguousarray(stages), grid.stage_t, grid.u_stage, grid.h_step,
@@ -165,6 +161,4 @@ def segment_output_sensitivities(model: PitchPlaneModel, dyn: ModelAtParameters,
                                                dyn.fin_offset_derivative, np.ascontiguousarray(stages), grid.stage_t,
                                                grid.u_stage, grid.h_step, grid.row_end, grid.first_step, grid.first_row, s0s,
                                                model.vehicle.length)
-    sens = model.output_state_jacobian() @ state_sens
-    sens[:, :, :n_p] += d_offset
-    return sens
+    return _output_sensitivities_of_states(model, dyn.p, [state_sens])[0]

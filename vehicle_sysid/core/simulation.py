@@ -488,8 +488,13 @@ def _output_sensitivities(model: PitchPlaneModel, paths: Sequence[_Path], n_rows
             sens = _propagated(model, paths, a, b, initial_state_columns, initial_sensitivities)
         else:
             sens = _composed(model, paths, n_rows, a, b, initial_state_columns, initial_sensitivities)
+    return _output_sensitivities_of_states(model, paths[0].p, sens)
+
+
+def _output_sensitivities_of_states(model: PitchPlaneModel, p: np.ndarray, sens: Sequence[np.ndarray]) -> list[np.ndarray]:
+    """d outputs / d columns (n_rows, 2, n_cols) from d states / d columns (n_rows, n_x, n_cols), at ``p``."""
     c = model.output_state_jacobian()
-    _, d_offset = model.output_offset(paths[0].p)
+    _, d_offset = model.output_offset(p)
     result = []
     for s in sens:
         out_sens = c @ s
