@@ -36,7 +36,6 @@ import math
 import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
-from typing import Iterator
 
 import numpy as np
 
@@ -44,8 +43,7 @@ from vehicle_sysid.core.coefficients import COEFFICIENT_NAMES, SEED_INITIAL, SEE
 from vehicle_sysid.core.errors import SysidError
 from vehicle_sysid.core.model import PitchPlaneModel
 from vehicle_sysid.core.online import WindowFitter
-from vehicle_sysid.core.record import Record
-from vehicle_sysid.testing.logs import Scenario, make_log, random_effect
+from vehicle_sysid.testing.logs import Scenario, identifier_windows, make_log, random_effect
 
 EFFECTS = ('actuator_lag', 'actuator_delay', 'pitch_sensor_bias', 'buoyancy_offset', 'quadratic_drag', 'elevator_bias',
            'periodic_disturbance')
@@ -73,14 +71,6 @@ def random_case(seed: int) -> tuple[Scenario, bool]:
     return scenario, bool(rng.uniform() < 0.5)
 
 
-def windows(record: Record, length: float = 5.0, step: float = 2.5) -> Iterator[Record]:
-    """Windows as the identifier node cuts them: ``length`` s ending every ``step`` s."""
-    for end in np.arange(length, record.time[-1] + 1e-9, step):
-        keep = (record.time >= end - length - 1e-9) & (record.time <= end + 1e-9)
-        t0 = float(record.time[keep][0])
-        yield Record(record.time[keep] - t0, record.elevator[keep], record.pitch[keep], record.depth[keep], time_origin=t0)
-
-
 def run_case(seed: int) -> dict:
     scenario, with_priors = random_case(seed)
     out: dict = {'seed': seed, 'effect': scenario.effects[0][0] if scenario.effects else None, 'priors': with_priors,
@@ -94,7 +84,7 @@ def run_case(seed: int) -> dict:
     fitter = WindowFitter(model, dict(SEED_INITIAL), priors=priors)
     tried, failures, last = 0, [], None
     tic = time.perf_counter()
-    for window in windows(log.record):
+    for window in identifier_windows(log.record):
         fits = fitter.fit(window)
         if fits.running is None and fits.running_message.startswith('window overlaps'):
             continue

@@ -10,16 +10,9 @@ from vehicle_sysid.core.errors import SysidError
 from vehicle_sysid.core.model import PitchPlaneModel
 from vehicle_sysid.core.online import RunningEstimate, WindowFitter
 from vehicle_sysid.core.record import Record
-from vehicle_sysid.testing.logs import Scenario, make_log
+from vehicle_sysid.testing.logs import Scenario, identifier_windows, make_log
 
 ADDED_MASS = ('Z_wdot', 'Z_qdot', 'M_wdot', 'M_qdot')
-
-
-def _windows(record, length=5.0, step=2.5):
-    for end in np.arange(length, record.time[-1] + 1e-9, step):
-        keep = (record.time >= end - length - 1e-9) & (record.time <= end + 1e-9)
-        t0 = float(record.time[keep][0])
-        yield Record(record.time[keep] - t0, record.elevator[keep], record.pitch[keep], record.depth[keep], time_origin=t0)
 
 
 @pytest.fixture(scope='module')
@@ -34,7 +27,7 @@ def test_the_running_estimate_tightens_and_stays_honest(prbs_log):
     # added mass known to 20 %, its prior 10 % off the truth (as from strip theory)
     priors = {n: (1.1 * SEED_TRUE[n], 0.2 * abs(SEED_TRUE[n])) for n in ADDED_MASS}
     fitter = WindowFitter(model, dict(SEED_TRUE), priors=priors)
-    running = [fits.running for fits in map(fitter.fit, _windows(prbs_log.record)) if fits.running is not None]
+    running = [fits.running for fits in map(fitter.fit, identifier_windows(prbs_log.record)) if fits.running is not None]
     assert len(running) == 4 and all(r.converged for r in running)  # windows ending at 5, 10, 15, 20 s
     first, last = running[0], running[-1]
     for name in ('Z_de', 'M_de', 'M_w', 'M_q'):
@@ -54,7 +47,7 @@ def test_overlapping_windows_are_not_counted_twice():
     assert len(running.windows) == 2 and running.since == 0.0
 
 
-def test_the_horizon_forgets_old_windows():
+def test_the_horizon_forgets_oldidentifier_windows():
     running = RunningEstimate(horizon=10.0)
     base = np.arange(0, 5.001, 0.05)
     for t0 in (0.0, 5.0, 10.0, 15.0):
@@ -83,11 +76,11 @@ def test_a_window_from_a_changed_vehicle_contradicts_the_running_estimate(change
     before, after = changed_logs
     priors = {n: (1.1 * SEED_TRUE[n], 0.2 * abs(SEED_TRUE[n])) for n in ADDED_MASS}
     fitter = WindowFitter(PitchPlaneModel(), dict(SEED_TRUE), priors=priors)
-    same = [fitter.fit(w) for w in _windows(before.record, step=5.0)]
+    same = [fitter.fit(w) for w in identifier_windows(before.record, step=5.0)]
     # the same vehicle's windows agree with what came before them (the first has nothing to agree with)
     assert same[0].agreement_p is None
     assert all(f.agreement_p is not None and not f.contradicts for f in same[1:]), [f.agreement_p for f in same]
-    changed = [fitter.fit(_shifted(w, 20.0 + w.time_origin)) for w in _windows(after.record, step=5.0)]
+    changed = [fitter.fit(_shifted(w, 20.0 + w.time_origin)) for w in identifier_windows(after.record, step=5.0)]
     assert changed[0].contradicts, changed[0].agreement_p
     assert changed[0].agreement_statistic > 30
 
@@ -99,7 +92,7 @@ def test_with_a_horizon_the_running_estimate_follows_the_change_within_20_s(chan
     k = model.index('M_de')
     remembering = WindowFitter(model, dict(SEED_TRUE), priors=priors)
     forgetting = WindowFitter(model, dict(SEED_TRUE), priors=priors, horizon=10.0)
-    windows = [*_windows(before.record, step=5.0), *(_shifted(w, 20.0 + w.time_origin) for w in _windows(after.record, step=5.0))]
+    windows = [*identifier_windows(before.record, step=5.0), *(_shifted(w, 20.0 + w.time_origin) for w in identifier_windows(after.record, step=5.0))]
     last = {}
     for name, fitter in (('all', remembering), ('10 s', forgetting)):
         fits = [fitter.fit(w) for w in windows]
@@ -121,7 +114,7 @@ def test_windows_of_an_unchanged_vehicle_rarely_contradict_even_with_ten_free_an
         log = make_log(Scenario(duration=30.0, excitation='prbs', amplitude=0.03, unit=0.5, pitch_noise=5e-4, depth_noise=5e-3,
                                 depth_change_at=1.0, seed=seed))
         fitter = WindowFitter(PitchPlaneModel(), dict(SEED_TRUE))
-        p += [f.agreement_p for f in map(fitter.fit, _windows(log.record)) if f.agreement_p is not None]
+        p += [f.agreement_p for f in map(fitter.fit, identifier_windows(log.record)) if f.agreement_p is not None]
     assert len(p) >= 25
     assert sum(v < 1e-3 for v in p) == 0
     assert sum(v < 0.05 for v in p) <= 4  # about 1.5 expected at the nominal 5 %
@@ -139,7 +132,7 @@ def test_on_logs_whose_servo_lags_the_running_estimate_keeps_converging():
         log = make_log(Scenario(duration=30.0, excitation='prbs', amplitude=0.03, unit=0.5, pitch_noise=5e-4, depth_noise=5e-3,
                                 depth_change_at=1.0, effects=[('actuator_lag', {'tau_servo': 0.15})], seed=seed))
         fitter = WindowFitter(model, dict(SEED_INITIAL), priors=priors)
-        for fits in map(fitter.fit, _windows(log.record)):
+        for fits in map(fitter.fit, identifier_windows(log.record)):
             if fits.running is None and fits.running_message.startswith('window overlaps'):
                 continue
             tried += 1
@@ -151,7 +144,7 @@ def test_on_logs_whose_servo_lags_the_running_estimate_keeps_converging():
 def test_a_window_joins_from_its_own_converged_start_else_where_the_running_fit_left_off(prbs_log):
     model = PitchPlaneModel()
     fitter = WindowFitter(model, dict(SEED_TRUE))
-    windows = list(_windows(prbs_log.record, step=5.0))
+    windows = list(identifier_windows(prbs_log.record, step=5.0))
     first = fitter.fit(windows[0])
     assert first.running.converged
     end_time, end_state = fitter._running_end

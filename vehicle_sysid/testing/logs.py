@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Mapping, Sequence
+from typing import Callable, Iterator, Mapping, Sequence
 
 import numpy as np
 
@@ -29,7 +29,7 @@ from .truth import trim as truth_trim
 
 __all__ = [
     'EXCITATION_KINDS', 'DepthController', 'Scenario', 'GeneratedLog', 'excitation_signal', 'make_log', 'random_effect',
-    'random_scenario',
+    'random_scenario', 'identifier_windows',
 ]
 
 EXCITATION_KINDS = ('doublet', '3-2-1-1', 'prbs', 'steps', 'none')
@@ -334,6 +334,15 @@ def make_log(scenario: Scenario) -> GeneratedLog:
     record = Record(times, elevator, measured[:, 0], measured[:, 1], initial_state=None, name=s.name)
     return GeneratedLog(s, record, states[0, :4].copy(), dict(s.coefficients), effects.parameters(),
                         states[:, :4], fin, true_outputs, start, np.array([s.speed(t) for t in times]))
+
+
+def identifier_windows(record: Record, length: float = 5.0, step: float = 2.5) -> Iterator[Record]:
+    """``record`` cut as the identifier node's windows are: ``length`` s ending every
+    ``step`` s, each with its own time origin (its rows' times from 0)."""
+    for end in np.arange(length, record.time[-1] + 1e-9, step):
+        keep = (record.time >= end - length - 1e-9) & (record.time <= end + 1e-9)
+        t0 = float(record.time[keep][0])
+        yield Record(record.time[keep] - t0, record.elevator[keep], record.pitch[keep], record.depth[keep], time_origin=t0)
 
 
 def _fly(truth: TruthModel, controller: DepthController, excite: Callable[[float], float], times: np.ndarray,
