@@ -495,3 +495,21 @@ def test_a_servo_lag_whose_own_screen_ends_in_the_delays_valley_is_refitted_from
     k = d.final.parameter_names.index('tau_servo')
     true_tau = dict(case.scenario.effects)['actuator_lag']['tau_servo']
     assert abs(d.final.values[k] - true_tau) <= 3 * d.final.std[k], (d.final.values[k], d.final.std[k], true_tau)
+
+
+@pytest.mark.parametrize('seed', [20037, 20033])
+def test_a_wave_fitted_to_clean_noise_is_judged_by_the_tries_its_search_is_worth(seed):
+    # clean logs of the randomised benchmark (11.3 and 32.8 s, ten and six free) on which
+    # the periodic disturbance's best fit would pass the library's alpha / 7 had its
+    # frequency search counted T / (2 dt) tries (benchmarks/bench_wave_null.py): measured
+    # by the scan's white-noise draws, it does not
+    from vehicle_sysid.core.evidence import frequency_trials, scanned_p_value
+    from vehicle_sysid.testing.diagnosis_cases import random_case
+
+    case = random_case(seed, clean_probability=1.0)
+    d = diagnose(make_log(case.scenario).record, PitchPlaneModel(case.scenario.vehicle), dict(case.initial),
+                 candidates=['periodic_disturbance'], estimator_options={'free': list(case.free)}, max_effects=1)
+    wave = min((c for c in d.candidates if c.round == 1 and c.fit is not None), key=lambda c: c.p_value)
+    level = 0.05 / len(EFFECT_LIBRARY)
+    assert scanned_p_value(wave.statistic, 4, frequency_trials(d.records)) < level < wave.p_value
+    assert d.frequency_trials > 2 * frequency_trials(d.records)

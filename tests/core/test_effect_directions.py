@@ -7,7 +7,7 @@ import pytest
 
 from vehicle_sysid.core.coefficients import COEFFICIENT_NAMES, INERTIA_NAMES, SEED_TRUE
 from vehicle_sysid.core.diagnosis import diagnose
-from vehicle_sysid.core.effect_directions import periodic_frequency
+from vehicle_sysid.core.effect_directions import periodic_frequency, periodic_scan
 from vehicle_sysid.core.model import PitchPlaneModel
 from vehicle_sysid.core.noise import noise_weights
 from vehicle_sysid.testing.logs import Scenario, make_log
@@ -82,3 +82,18 @@ def test_the_batched_scan_equals_a_least_squares_at_each_frequency(slow_wave_fit
         assert drop == pytest.approx(_drop_by_lstsq(d, omega), rel=1e-9)
     best, _ = periodic_frequency(PitchPlaneModel(), d.base, d.records, noise_weights(d.records), grid)
     assert best == grid[int(np.argmax([_drop_by_lstsq(d, w) for w in grid]))]
+
+
+def test_the_scans_white_noise_draws_leave_its_answer_and_give_one_statistic_each(slow_wave_fit):
+    _, d = slow_wave_fit
+    grid = np.arange(2 * math.pi / 60.0, 6.0, 0.5 * math.pi / 60.0)
+    weights = noise_weights(d.records)
+    omega, drop = periodic_frequency(PitchPlaneModel(), d.base, d.records, weights, grid)
+    scan = periodic_scan(PitchPlaneModel(), d.base, d.records, weights, grid, null_draws=40, seed=1)
+    assert scan.omega == omega and scan.drop == pytest.approx(drop, rel=1e-9)
+    assert scan.null_statistics.shape == (40,)
+    # white noise through 4 amplitudes at each of ~230 frequencies: the largest statistic
+    # of each draw is far above one chi-square(4) (mean 4) and far below the wave's drop
+    assert 8 < float(np.median(scan.null_statistics)) < 30 < drop
+    again = periodic_scan(PitchPlaneModel(), d.base, d.records, weights, grid, null_draws=40, seed=1)
+    assert np.array_equal(again.null_statistics, scan.null_statistics)  # seeded: the same diagnosis each run

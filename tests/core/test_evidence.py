@@ -5,7 +5,15 @@ import pytest
 
 from vehicle_sysid.core.coefficients import SEED_TRUE
 from vehicle_sysid.core.estimation import OutputErrorEstimator
-from vehicle_sysid.core.evidence import bic, frequency_trials, likelihood_ratio, measurement_count, minus_two_log_likelihood, scanned_p_value
+from vehicle_sysid.core.evidence import (
+    bic,
+    effective_trials,
+    frequency_trials,
+    likelihood_ratio,
+    measurement_count,
+    minus_two_log_likelihood,
+    scanned_p_value,
+)
 from vehicle_sysid.core.model import PitchPlaneModel
 
 
@@ -68,6 +76,30 @@ def test_a_scanned_p_value_is_that_of_the_largest_of_its_tries():
     p = np.array([scanned_p_value(x, 4, 50.0) for x in largest])
     assert 0.045 <= np.mean(p < 0.05) <= 0.055
     assert 0.48 <= np.mean(p < 0.5) <= 0.52
+
+
+
+@pytest.mark.parametrize('tries', [30, 300])
+def test_the_effective_trials_of_independent_maxima_are_their_number(tries):
+    rng = np.random.default_rng(tries)
+    largest = rng.chisquare(4, size=(2000, tries)).max(axis=1)
+    assert effective_trials(largest, 4) == pytest.approx(tries, rel=0.15)
+
+
+def test_a_scan_worth_more_tries_than_counted_gets_the_larger_p_value():
+    # maxima of 3x as many tries as a count of 40 would say: p-values with the measured
+    # count hold 5 % at 0.05; with the count, twice as many fall below it
+    rng = np.random.default_rng(3)
+    largest = rng.chisquare(4, size=(4000, 120)).max(axis=1)
+    measured = effective_trials(largest[:2000], 4)
+    fresh = largest[2000:]
+    assert 0.04 <= np.mean([scanned_p_value(x, 4, measured) < 0.05 for x in fresh]) <= 0.06
+    assert np.mean([scanned_p_value(x, 4, 40.0) < 0.05 for x in fresh]) > 0.1
+
+
+def test_effective_trials_without_draws_are_not_a_number():
+    assert math.isnan(effective_trials(np.zeros(0), 4))
+    assert math.isnan(effective_trials(np.array([np.inf, np.nan]), 4))
 
 
 class _Estimate:

@@ -68,11 +68,11 @@ from scipy.special import chdtri  # inverse chi-square survival function (scipy.
 
 from . import kernel
 from .effect_base import Effect
-from .effect_directions import Absorption, absorption, periodic_frequency, residual_correlation
+from .effect_directions import Absorption, absorption, periodic_scan, residual_correlation
 from .effects import EFFECT_LIBRARY, make_effect
 from .errors import DataError, ModelError, SimulationDiverged, SysidError
 from .estimation import FitResult, OutputErrorEstimator, paper_weights
-from .evidence import BIC_INDISTINGUISHABLE, bic, likelihood_ratio, minus_two_log_likelihood, output_sums
+from .evidence import BIC_INDISTINGUISHABLE, bic, effective_trials, frequency_trials, likelihood_ratio, minus_two_log_likelihood, output_sums
 from .model import PitchPlaneModel
 from .noise import noise_weights
 from .record import Record, split_record
@@ -109,6 +109,9 @@ MAX_HALVINGS = 2
 #: A servo time constant below this fraction of the integrator step is a delay in disguise
 #: (RK4 no longer represents the lag: see ActuatorLag).
 LAG_BELOW_STEP = 0.5
+#: White-noise draws through the first frequency scan, which tell how many independent
+#: tries the periodic disturbance's search is worth (:func:`_scanned_frequency`)
+NULL_DRAWS = 200
 
 
 @dataclass
@@ -169,6 +172,9 @@ class Diagnosis:
         too small to detect would move the coefficients named by > 2 standard errors
     weights : the output weights every fit used (pitch rad^-2, depth m^-2): given, or
         1 / the noise variances estimated
+    frequency_trials : the independent tries a periodic disturbance's frequency search
+        counted as (its p-value is that of the largest of them): measured by the scan's
+        white-noise draws, never fewer than T / (2 dt)
     """
 
     verdict: str
@@ -184,6 +190,7 @@ class Diagnosis:
     note: str = ''
     absorbed: list[Absorption] = field(default_factory=list)
     weights: tuple[float, float] = (1.0, 1.0)
+    frequency_trials: float = 1.0
 
     @property
     def effect(self) -> str | None:
@@ -248,6 +255,9 @@ class _Selection:
     early_cold: dict[str, object] = field(default_factory=dict)
     #: what the user should know, in words
     notes: list[str] = field(default_factory=list)
+    #: independent tries of the periodic disturbance's frequency search (None: T / (2 dt),
+    #: until the first scan has measured it)
+    scan_trials: float | None = None
 
     def more(self, ctx: _Context) -> bool:
         return len(self.chosen) < ctx.max_effects and self.rounds < ctx.max_effects + MAX_REBASES
@@ -492,7 +502,7 @@ def _screen_round(ctx: _Context, state: _Selection) -> list[Candidate]:
     for effect, w, c in zip(effects, warm, cold):
         corr, warm_fit = _result(w)
         outcomes = [warm_fit] + ([] if c is None else [_result(c)])
-        screened.append(_candidate_from(effect, state.rounds, corr, outcomes, state.current, ctx.records))
+        screened.append(_candidate_from(effect, state.rounds, corr, outcomes, state.current, ctx.records, state.scan_trials))
     screened = _best_per_effect(screened)
     return _retry_failed(ctx, state, screened, dict(zip([e.name for e in effects], frees)))
 
@@ -515,7 +525,7 @@ def _retry_failed(ctx: _Context, state: _Selection, screened: list[Candidate], f
         cand.retried = True
         if isinstance(fit, FitResult):
             if _better_refit(cand, fit):
-                _judge(cand, fit, state.current, ctx.records)
+                _judge(cand, fit, state.current, ctx.records, state.scan_trials)
         elif ctx.cold_start is not None:
             failed.append((cand, start))
     cold = ctx.submit(_cold_refit, [(c.effect, state.model, {**state.earlier, **start}, ctx.records, longer, frees[c.name],
@@ -523,7 +533,7 @@ def _retry_failed(ctx: _Context, state: _Selection, screened: list[Candidate], f
     for (cand, _), outcome in zip(failed, cold):
         fit = _result(outcome)
         if isinstance(fit, FitResult) and _better_refit(cand, fit):
-            _judge(cand, fit, state.current, ctx.records)
+            _judge(cand, fit, state.current, ctx.records, state.scan_trials)
     return screened
 
 
@@ -544,7 +554,7 @@ def _finish_contenders(ctx: _Context, state: _Selection, screened: list[Candidat
     # candidates near the best acceptable one are the ones that may be chosen
     contenders = _contenders([c for c in screened if not _degenerate(c, ctx)], state.summary.bic)
     finish = ctx.with_iterations(ctx.candidate_iterations)
-    jobs = [(c, state.current, state.model, ctx.records, finish) for c in contenders]
+    jobs = [(c, state.current, state.model, ctx.records, finish, state.scan_trials) for c in contenders]
     finished = {id(c): _result(f) for c, f in zip(contenders, ctx.submit(_finish_candidate, jobs))}
     return [finished.get(id(c), c) for c in screened]
 
@@ -577,7 +587,7 @@ def _cross_start_timing(ctx: _Context, state: _Selection, judged: list[Candidate
     for target, outcome in zip(targets, ctx.submit(_refit_or_why, jobs)):
         fit = _result(outcome)
         if isinstance(fit, FitResult) and _better_refit(target, fit):
-            _judge(target, fit, state.current, ctx.records)
+            _judge(target, fit, state.current, ctx.records, state.scan_trials)
 
 
 def _best_significant(ctx: _Context, state: _Selection, judged: list[Candidate]) -> tuple[Candidate | None, list[Candidate]]:
@@ -608,7 +618,8 @@ def _rebase(ctx: _Context, state: _Selection, best: Candidate, n_candidates: int
     if rebased is None or not rebased.cost < state.current.cost:
         return False
     scanned = best.effect is not None and best.effect.scanned is not None
-    if likelihood_ratio(rebased, best.fit, ctx.records, len(best.parameters), scanned).p_value < ctx.alpha / max(n_candidates, 1):
+    test = likelihood_ratio(rebased, best.fit, ctx.records, len(best.parameters), scanned, state.scan_trials)
+    if test.p_value < ctx.alpha / max(n_candidates, 1):
         return False
     state.current, state.summary = rebased, ctx.summary(rebased)
     if not state.chosen:
@@ -628,7 +639,7 @@ def _finish_chosen(ctx: _Context, state: _Selection, best: Candidate) -> None:
     except SysidError:
         return
     if fit.cost <= best.cost:
-        _judge(best, fit, state.current, ctx.records)
+        _judge(best, fit, state.current, ctx.records, state.scan_trials)
 
 
 def _accept(ctx: _Context, state: _Selection, best: Candidate, significant: list[Candidate]) -> None:
@@ -653,7 +664,8 @@ def _eliminate(ctx: _Context, state: _Selection) -> None:
         for e, m, outcome in zip(state.chosen, models, ctx.submit(_refit_reduced, jobs)):
             fit = _result(outcome)
             if isinstance(fit, FitResult):
-                test = likelihood_ratio(fit, state.current, ctx.records, len(e.parameter_names), e.scanned is not None)
+                test = likelihood_ratio(fit, state.current, ctx.records, len(e.parameter_names), e.scanned is not None,
+                                        state.scan_trials)
                 tests.append((test.p_value, e, m, fit))
         if not tests:
             return
@@ -696,7 +708,8 @@ def _verdict(ctx: _Context, state: _Selection) -> Diagnosis:
         notes.append(f'absorbed effects (a size too small to detect would move these by the standard errors given): {listed}'
                      ' - hold them at known values, or give priors, to test for it')
     return Diagnosis(verdict, state.chosen, state.base, state.current, state.before, state.summary, state.evidence,
-                     state.model, ctx.records, state.alternatives, '; '.join(notes), absorbed, ctx.weights)
+                     state.model, ctx.records, state.alternatives, '; '.join(notes), absorbed, ctx.weights,
+                     state.scan_trials or frequency_trials(ctx.records))
 
 
 def _absorbed(ctx: _Context, state: _Selection) -> list[Absorption]:
@@ -789,11 +802,26 @@ def _scanned_frequency(ctx: _Context, state: _Selection) -> list[float]:
     if not high > low:
         return []
     grid = np.arange(low, high, 0.5 * math.pi / ctx.duration)
+    draws = NULL_DRAWS if state.scan_trials is None else 0
+    # each output weighted by its residual's precision, as the likelihood ratio weights it
+    # (a drop is then in the statistic's units, so the draws say what statistic to expect)
+    precision = tuple(n / ss if ss > 0 else w for (ss, n), w in zip(output_sums(state.current, ctx.records), ctx.weights))
     try:
-        omega, _ = periodic_frequency(state.model, state.current, ctx.records, ctx.weights, grid)
+        scan = periodic_scan(state.model, state.current, ctx.records, precision, grid, draws)
     except SysidError:
         return []
-    return [omega]
+    if draws:
+        state.scan_trials = _measured_trials(scan.null_statistics, ctx.records, (high - low) * ctx.duration / (2 * math.pi))
+    return [scan.omega]
+
+
+def _measured_trials(null_statistics: np.ndarray, records: Sequence[Record], grid_trials: float) -> float:
+    """The periodic disturbance's independent tries over the whole band (T / (2 dt) of
+    them by count), scaled by how many the scan's white-noise draws show its grid's
+    ``grid_trials`` to be worth; never fewer than the count."""
+    measured = effective_trials(null_statistics, 4)  # the four amplitudes of each frequency
+    factor = measured / grid_trials if math.isfinite(measured) and grid_trials > 0 else 1.0
+    return max(factor, 1.0) * frequency_trials(records)
 
 
 def _contenders(candidates: list[Candidate], current_bic: float) -> list[Candidate]:
@@ -879,10 +907,11 @@ def _refit_within(model: PitchPlaneModel, fit: FitResult, recs: Sequence[Record]
     return _refit_from(model, recs, model.parameter_vector(values), fit.initial_states, options, free=free, **overrides)
 
 
-def _judge(cand: Candidate, fit: FitResult, current: FitResult, recs: Sequence[Record]) -> None:
-    """Fill in the candidate's likelihood-ratio statistic, p-value, cost and BIC from ``fit``."""
+def _judge(cand: Candidate, fit: FitResult, current: FitResult, recs: Sequence[Record], trials: float | None) -> None:
+    """Fill in the candidate's likelihood-ratio statistic, p-value, cost and BIC from ``fit``
+    (a searched frequency counted as ``trials`` tries; None: T / (2 dt))."""
     scanned = cand.effect is not None and cand.effect.scanned is not None
-    test = likelihood_ratio(current, fit, recs, len(cand.parameters), scanned)
+    test = likelihood_ratio(current, fit, recs, len(cand.parameters), scanned, trials)
     cand.statistic, cand.p_value = test.statistic, test.p_value
     cand.cost, cand.bic, cand.fit, cand.message = fit.cost, bic(fit, recs), fit, fit.message
 
@@ -919,7 +948,7 @@ def _cold_refit(effect: Effect, current_model: PitchPlaneModel, earlier: Mapping
 
 
 def _candidate_from(effect: Effect, round_no: int, corr: float, outcomes: Sequence[FitResult | str], current: FitResult,
-                    recs: Sequence[Record]) -> Candidate:
+                    recs: Sequence[Record], trials: float | None) -> Candidate:
     """A candidate judged by the better of its refits (from the current fit, from the user's start).
 
     Both are needed: the current fit has bent its coefficients to mimic the missing
@@ -932,21 +961,21 @@ def _candidate_from(effect: Effect, round_no: int, corr: float, outcomes: Sequen
                      round_no, None, effect)
     fits = [o for o in outcomes if isinstance(o, FitResult)]
     if fits:
-        _judge(cand, min(fits, key=lambda f: f.cost), current, recs)
+        _judge(cand, min(fits, key=lambda f: f.cost), current, recs, trials)
     else:
         cand.message = '; '.join(o for o in outcomes if isinstance(o, str))
     return cand
 
 
 def _finish_candidate(cand: Candidate, current: FitResult, current_model: PitchPlaneModel, recs: Sequence[Record],
-                      options: Mapping[str, object]) -> Candidate:
+                      options: Mapping[str, object], trials: float | None) -> Candidate:
     """Refit a screened candidate to convergence from where its screening stopped."""
     try:
         fit = _refit_within(current_model.with_effects([cand.effect]), cand.fit, recs, options)
     except SysidError:
         return cand  # judged where the screening stopped
     if fit.cost <= cand.cost:
-        _judge(cand, fit, current, recs)
+        _judge(cand, fit, current, recs, trials)
     return cand
 
 

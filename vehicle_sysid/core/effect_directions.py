@@ -40,7 +40,7 @@ from .model import PitchPlaneModel
 from .record import Record
 from .simulation import InputSignal, simulate_with_sensitivities
 
-__all__ = ['Absorption', 'absorption', 'periodic_frequency', 'residual_correlation', 'BIAS_LIMIT']
+__all__ = ['Absorption', 'absorption', 'FrequencyScan', 'periodic_frequency', 'periodic_scan', 'residual_correlation', 'BIAS_LIMIT']
 
 #: An effect is absorbed when a size of it that the likelihood cannot detect moves a
 #: free coefficient by more than this many of its standard errors.
@@ -123,6 +123,41 @@ def periodic_frequency(model: PitchPlaneModel, fit: FitResult, records: Sequence
 
     Raises ModelError when the fitted model has no trim to linearise about.
     """
+    scan = periodic_scan(model, fit, records, weights, omegas)
+    return scan.omega, scan.drop
+
+
+@dataclass(frozen=True)
+class FrequencyScan:
+    """What :func:`periodic_scan` found.
+
+    Attributes
+    ----------
+    omega : float
+        The frequency (rad/s) of the largest drop.
+    drop : float
+        That drop of the weighted cost (-1 when no frequency could be fitted).
+    null_statistics : ndarray (draws,)
+        For each draw of white noise projected off the fit's free columns (empty without
+        draws), the likelihood-ratio statistic of the scan's best frequency, N ln(SS / (SS
+        - drop)) over its N cells: what the search finds when there is no wave, with the
+        variance estimated from the residual as the likelihood ratio estimates it (which
+        inflates the statistic of a short log with many free parameters).
+    """
+
+    omega: float
+    drop: float
+    null_statistics: np.ndarray
+
+
+def periodic_scan(model: PitchPlaneModel, fit: FitResult, records: Sequence[Record], weights: tuple[float, float],
+                  omegas: np.ndarray, null_draws: int = 0, seed: int = 0) -> FrequencyScan:
+    """:func:`periodic_frequency`, and the largest drop the same scan finds in each of
+    ``null_draws`` draws of white noise of unit variance (seeded by ``seed``) once the
+    fit's free columns are projected off them, as the fit projects its residual.
+
+    Raises ModelError when the fitted model has no trim to linearise about.
+    """
     from .effects import PeriodicDisturbance
     from .linear import linearise, trim
 
@@ -135,7 +170,11 @@ def periodic_frequency(model: PitchPlaneModel, fit: FitResult, records: Sequence
     inputs = dfdp[0][:, [augmented.index('Z_wave_c'), augmented.index('M_wave_c')]]  # heave force, pitch moment
     jac, residual = _columns(model, fit, records, weights)
     q, _ = np.linalg.qr(jac[:, _free_columns(model, fit, len(records))])
-    left = residual - q @ (q.T @ residual)
+    left = residual[:, None]
+    if null_draws > 0:
+        noise = np.random.default_rng(seed).standard_normal((residual.size, null_draws))
+        left = np.concatenate([left, noise], axis=1)
+    left = left - q @ (q.T @ left)
     times, outputs = [], []
     for rec in records:
         rows, cols = np.nonzero(np.isfinite(rec.measurements))
@@ -149,22 +188,27 @@ def periodic_frequency(model: PitchPlaneModel, fit: FitResult, records: Sequence
     drops = np.concatenate([_explained_drops(a, c, inputs, omegas[i:i + chunk], t, o, scale, q, left)
                             for i in range(0, omegas.size, chunk)])
     drops = np.where(np.isnan(drops), -np.inf, drops)
-    if not drops.size or not np.isfinite(drops.max()):
-        return float(omegas[0]), -1.0
-    k = int(np.argmax(drops))  # the first of equal drops, as a scan in order keeps it
-    return float(omegas[k]), float(drops[k])
+    null = np.zeros(0)
+    if null_draws > 0 and drops.shape[0]:
+        sums = np.sum(left[:, 1:] ** 2, axis=0)
+        null = t.size * np.log(sums / np.maximum(sums - drops[:, 1:].max(axis=0), 1e-300 * sums))
+    if not drops.size or not np.isfinite(drops[:, 0].max()):
+        return FrequencyScan(float(omegas[0]), -1.0, null)
+    k = int(np.argmax(drops[:, 0]))  # the first of equal drops, as a scan in order keeps it
+    return FrequencyScan(float(omegas[k]), float(drops[k, 0]), null)
 
 
-#: measured cells times frequencies handled in one batch of :func:`periodic_frequency`
+#: measured cells times frequencies handled in one batch of :func:`periodic_scan`
 SCAN_CELLS = 1_000_000
 
 
 def _explained_drops(a: np.ndarray, c: np.ndarray, inputs: np.ndarray, omegas: np.ndarray, t: np.ndarray,
                      o: np.ndarray, scale: np.ndarray, q: np.ndarray, left: np.ndarray) -> np.ndarray:
-    """For each of ``omegas`` (n,), the part of the residual ``left`` (cells,) that the four
-    amplitudes' output columns explain once projected off ``q``'s span: the squared norm of
-    the least-squares fit, with lstsq's rank rule (singular values below eps * max(shape)
-    of the largest left out).
+    """For each of ``omegas`` (n,) and each column of ``left`` (cells, m: residuals already
+    projected off ``q``'s span), the part of it that the four amplitudes' output columns
+    explain once projected off ``q``'s span: the squared norm of the least-squares fit,
+    with lstsq's rank rule (singular values below eps * max(shape) of the largest left
+    out); (n, m).
 
     Each amplitude's column is, on the cells of output ``o``, a combination of cos(omega t)
     and sin(omega t) by the transfer function ``h``: so the weighted cos and sin of each
@@ -188,8 +232,8 @@ def _explained_drops(a: np.ndarray, c: np.ndarray, inputs: np.ndarray, omegas: n
     cols = basis @ to_columns
     u, sv, _ = np.linalg.svd(cols, full_matrices=False)
     keep = sv > np.finfo(float).eps * max(cells, 4) * sv[:, :1]
-    along = np.einsum('nck,c->nk', u, left)
-    return np.sum(np.where(keep, along, 0.0) ** 2, axis=1)
+    along = np.matmul(u.transpose(0, 2, 1), left)  # (n, 4, m)
+    return np.sum(np.where(keep[:, :, None], along, 0.0) ** 2, axis=1)
 
 
 def absorption(model: PitchPlaneModel, fit: FitResult, records: Sequence[Record], effect: Effect,

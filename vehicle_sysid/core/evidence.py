@@ -30,7 +30,7 @@ from .estimation import FitResult
 from .record import Record
 
 __all__ = ['minus_two_log_likelihood', 'output_sums', 'measurement_count', 'bic', 'LikelihoodRatio', 'likelihood_ratio',
-           'frequency_trials', 'scanned_p_value',
+           'frequency_trials', 'scanned_p_value', 'effective_trials', 'NULL_QUANTILE',
            'WaldDifference', 'wald_difference', 'BIC_INDISTINGUISHABLE']
 
 #: BIC difference below which the evidence for one model over another is not "strong"
@@ -82,15 +82,17 @@ class LikelihoodRatio:
 
 
 def likelihood_ratio(small: FitResult, big: FitResult, records: Sequence[Record], dof: int,
-                     scanned: bool = False) -> LikelihoodRatio:
+                     scanned: bool = False, trials: float | None = None) -> LikelihoodRatio:
     """LR of ``big`` (``dof`` more parameters) against ``small``; a worse big fit counts as 0.
 
     ``scanned``: one of the ``dof`` parameters is a frequency searched for (see
-    :func:`scanned_p_value`).
+    :func:`scanned_p_value`), over ``trials`` independent tries (default
+    :func:`frequency_trials`).
     """
     statistic = max(minus_two_log_likelihood(small, records) - minus_two_log_likelihood(big, records), 0.0)
     if scanned:
-        return LikelihoodRatio(statistic, dof, scanned_p_value(statistic, dof - 1, frequency_trials(records)))
+        tries = frequency_trials(records) if trials is None else trials
+        return LikelihoodRatio(statistic, dof, scanned_p_value(statistic, dof - 1, tries))
     return LikelihoodRatio(statistic, dof, float(chdtrc(dof, statistic)))
 
 
@@ -117,6 +119,32 @@ def scanned_p_value(statistic: float, dof: int, trials: float) -> float:
     """
     single = float(chdtrc(max(dof, 1), statistic))
     return float(-np.expm1(trials * np.log1p(-min(single, 1.0 - 1e-16))))
+
+
+#: The quantile of a scan's null maxima that :func:`effective_trials` matches: in the
+#: upper tail, where the tests' thresholds lie (the bulk of the maxima of a scan over
+#: correlated frequencies is narrower than that of independent tries).
+NULL_QUANTILE = 0.9
+
+
+def effective_trials(null_statistics: np.ndarray, dof: int) -> float:
+    """How many independent chi-square(``dof``) tries a scan is worth: the N for which the
+    largest of N tries has the ``NULL_QUANTILE`` quantile of the statistics the scan finds
+    in white noise (``null_statistics``); nan without them.
+
+    The scan searches a frequency continuously (a grid a quarter of the resolution 2 pi / T
+    apart, then the refit), over both outputs, through the fit's projection: measured on
+    three tuning logs (seeds 127, 138, 179) its p-values were 3-5 times those of T / (2 dt)
+    independent tries.
+    """
+    m = np.asarray(null_statistics, dtype=float)
+    m = m[np.isfinite(m)]
+    if not m.size:
+        return float('nan')
+    single = float(chdtrc(max(dof, 1), float(np.quantile(m, NULL_QUANTILE))))
+    if not 0.0 < single < 1.0:
+        return float('nan')
+    return float(math.log(NULL_QUANTILE) / math.log1p(-single))
 
 
 
