@@ -272,8 +272,7 @@ def test_a_rebased_fit_is_screened_again_even_when_its_residual_looks_white(monk
     monkeypatch.setattr(diagnosis, '_screen_round', counting_screen)
     monkeypatch.setattr(diagnosis, '_rebase', rebase_once)
     found = diagnose(record, initial=dict(SEED_TRUE), estimator_options=OPTIONS, candidates=['elevator_bias'])
-    # the rebased round, then the round the bias is accepted in, then once more after it left the residual white
-    assert rebases == ['elevator_bias'] and screens == [1, 2, 3]
+    assert rebases == ['elevator_bias'] and screens == [1, 2]
     assert found.effect == 'elevator_bias'
 
 
@@ -328,7 +327,7 @@ def _candidate(name: str, p_value: float, bic: float) -> Candidate:
 
 def test_a_candidate_must_pass_alpha_over_the_number_of_candidates():
     ctx = SimpleNamespace(alpha=0.05, duration=30.0, options={'max_step': 0.05})
-    state = SimpleNamespace(summary=_summary(0.0, 0.0, bic=100.0), beyond_white=False)
+    state = SimpleNamespace(summary=_summary(0.0, 0.0, bic=100.0))
     seven = [_candidate(f'e{k}', 0.5, 90.0) for k in range(6)]
     # 0.01 < 0.05 but not < 0.05 / 7: chance among seven tries
     best, significant = _best_significant(ctx, state, seven + [_candidate('lucky', 0.01, 50.0)])
@@ -340,35 +339,9 @@ def test_a_candidate_must_pass_alpha_over_the_number_of_candidates():
 def test_the_likelihood_ratio_test_decides_even_where_bic_would_refuse():
     # BIC's ln N per parameter refused four-parameter effects found at p < 1e-4 in long logs
     ctx = SimpleNamespace(alpha=0.05, duration=30.0, options={'max_step': 0.05})
-    state = SimpleNamespace(summary=_summary(0.0, 0.0, bic=100.0), beyond_white=False)
+    state = SimpleNamespace(summary=_summary(0.0, 0.0, bic=100.0))
     best, _ = _best_significant(ctx, state, [_candidate(f'e{k}', 0.5, 90.0) for k in range(6)] + [_candidate('costly', 1e-6, 120.0)])
     assert best is not None and best.name == 'costly'
-
-
-
-def test_once_an_effect_left_the_residual_white_only_a_converged_fit_is_accepted():
-    ctx = SimpleNamespace(alpha=0.05, duration=30.0, options={'max_step': 0.05})
-    stopped, converged = _candidate('stopped', 1e-6, 50.0), _candidate('converged', 1e-4, 60.0)
-    stopped.fit.converged, converged.fit.converged = False, True
-    others = [_candidate(f'e{k}', 0.5, 90.0) for k in range(5)]
-    state = SimpleNamespace(summary=_summary(0.9, 0.9, bic=100.0), beyond_white=False)
-    assert _best_significant(ctx, state, [*others, stopped, converged])[0].name == 'stopped'
-    state.beyond_white = True
-    assert _best_significant(ctx, state, [*others, stopped, converged])[0].name == 'converged'
-
-
-def test_the_selection_screens_once_more_after_an_effect_left_the_residual_white():
-    from vehicle_sysid.core.diagnosis import _another_round
-
-    white, coloured = _summary(0.9, 0.9), _summary(0.001, 0.9)
-    state = SimpleNamespace(summary=coloured, chosen=[], beyond_white=False)
-    assert _another_round(state, repeat=False) and not state.beyond_white
-    state.summary = white
-    assert not _another_round(state, repeat=False)           # nothing chosen: the base was screened, adequate
-    state.chosen = ['an effect']
-    assert _another_round(state, repeat=False) and state.beyond_white
-    assert not _another_round(state, repeat=False)           # once only
-    assert _another_round(state, repeat=True)                # a rebased fit is screened again
 
 
 def _timing(name: str, value: float) -> Candidate:
@@ -423,6 +396,17 @@ def test_effects_the_data_cannot_tell_apart_are_each_others_alternatives():
     assert d.verdict == 'explained' and d.effect in ('elevator_bias', 'fin_offset_copy')
     twin = ({'elevator_bias', 'fin_offset_copy'} - {d.effect}).pop()
     assert d.alternatives[d.effect] == [twin]
+
+
+
+def test_an_effect_with_a_chosen_ones_parameter_is_not_a_candidate_again():
+    from vehicle_sysid.core.diagnosis import _candidate_effects
+
+    chosen = [ElevatorBias()]
+    names = [e.name for e in _candidate_effects(['elevator_bias', FinOffsetCopy(), 'pitch_sensor_bias'], None, chosen)]
+    assert names == ['pitch_sensor_bias']
+    assert [e.name for e in _candidate_effects([FinOffsetCopy(), 'pitch_sensor_bias'], None, [])] == ['fin_offset_copy',
+                                                                                                   'pitch_sensor_bias']
 
 
 def test_the_refit_without_an_effect_starts_from_the_candidates_coefficients():

@@ -29,8 +29,7 @@
 4. Each candidate is judged by the likelihood-ratio statistic for Gaussian errors with
    an unknown variance per output (:mod:`vehicle_sysid.core.evidence`),
    LR ~ chi^2(k) (for a periodic disturbance, whose frequency is searched for, the
-   largest of as many chi^2(4) tries as the first scan's white-noise draws show its
-   search to be worth, at least T / (2 dt)), and by BIC.  The best is *accepted* when its
+   largest of T / (2 dt) chi^2(4) tries), and by BIC.  The best is *accepted* when its
    p-value is below alpha / (number of candidates) (Bonferroni; the test alone decides)
    and its parameters are not degenerate (a "wave" longer than the record is a bias; a
    servo faster than the integrator step is a delay; a negative delay is none); a refit
@@ -41,10 +40,7 @@
    either way), and a servo lag and a delay both shorter than the log's row interval --
    are its ``alternatives``.
 5. Forward selection repeats 3-4 on the augmented model while the residual is coloured,
-   and once more after an effect has left it white (the likelihood-ratio test sees a
-   second effect that the whiteness test misses; from then on an effect is accepted
-   only with a converged fit), until nothing is significant, or ``max_effects`` are in;
-   then backward elimination
+   until nothing is significant, or ``max_effects`` are in; then backward elimination
    drops, weakest first, a chosen effect that is no longer significant given the others.
    The *verdict* is ``explained``
    only when the residual is white at the end and the final fit converged; if nothing
@@ -259,8 +255,6 @@ class _Selection:
     early_cold: dict[str, object] = field(default_factory=dict)
     #: what the user should know, in words
     notes: list[str] = field(default_factory=list)
-    #: the round after an effect left the residual white has begun
-    beyond_white: bool = False
     #: independent tries of the periodic disturbance's frequency search (None: T / (2 dt),
     #: until the first scan has measured it)
     scan_trials: float | None = None
@@ -276,24 +270,6 @@ class _Selection:
 
 
 # ---------------------------------------------------------------------------- the algorithm
-def _another_round(state: _Selection, repeat: bool) -> bool:
-    """Screen again: after a rebase, while the residual is coloured, and once after an
-    effect has left it white (then only effects with converged fits are accepted).
-
-    A second effect hiding behind a first that whitened the residual was the main way
-    two-effect logs were missed (held-out 2000-2099: 5 of 7; 3000-3099: 7 of 10); the
-    earlier trials of one more round named spurious second effects on tuning cases 87,
-    117, 133 and 186, each with a cause since removed (a negative delay, the delay's
-    representation, a local optimum, miscalibrated weights) but 87's: a quadratic drag of
-    unphysical size whose fit ran 100 iterations without converging."""
-    if repeat or not state.summary.white:
-        return True
-    if state.chosen and not state.beyond_white:
-        state.beyond_white = True
-        return True
-    return False
-
-
 def diagnose(
     records: Record | Sequence[Record],
     model: PitchPlaneModel | None = None,
@@ -364,7 +340,7 @@ def diagnose(
         # new starting point: tuning case 123's rebased base was white, and the delay beside
         # it at LR 20 was never screened); then while the residual is coloured
         repeat = True
-        while state.more(ctx) and _another_round(state, repeat):
+        while state.more(ctx) and (repeat or not state.summary.white):
             repeat = False
             state.rounds += 1
             screened = _screen_round(ctx, state)
@@ -458,7 +434,7 @@ def _fit_base(ctx: _Context, initial: Mapping[str, float] | None) -> _Selection:
         future = ctx.executor.submit(estimator.fit, ctx.records, initial)
         if ctx.cold_start is not None:
             screen = ctx.with_iterations(ctx.screen_iterations)
-            for effect in _candidate_effects([s for s in ctx.pool if s != 'periodic_disturbance'], None, set()):
+            for effect in _candidate_effects([s for s in ctx.pool if s != 'periodic_disturbance'], None, []):
                 early[effect.name] = ctx.executor.submit(_cold_refit, effect, ctx.base_model, {}, ctx.records, screen,
                                                          [*estimator.free, *effect.parameter_names], ctx.cold_start)
         base = future.result()
@@ -507,10 +483,7 @@ def _reweighted(ctx: _Context, state: _Selection) -> _Context:
 
 def _screen_round(ctx: _Context, state: _Selection) -> list[Candidate]:
     """Every candidate effect refitted briefly (warm and from the user's start), failed screens retried."""
-    effects = _candidate_effects(ctx.pool, state.summary, {e.name for e in state.chosen}, _scanned_frequency(ctx, state))
-    # an effect with a chosen one's parameter is that effect again (the model refuses it)
-    taken = {n for e in state.chosen for n in e.parameter_names}
-    effects = [e for e in effects if not taken & set(e.parameter_names)]
+    effects = _candidate_effects(ctx.pool, state.summary, state.chosen, _scanned_frequency(ctx, state))
     # what was free in the current fit stays free, and each effect's parameters join it
     kept = [n for n in state.current.free if n in state.model.parameter_names]
     frees = [[*kept, *e.parameter_names] for e in effects]
@@ -625,7 +598,7 @@ def _best_significant(ctx: _Context, state: _Selection, judged: list[Candidate])
     # 136 and 162: quadratic_drag at LR 24-27, missed); BIC still orders and judges aliases
     threshold = ctx.alpha / max(len(judged), 1)
     passing = [c for c in judged if c.fit is not None and c.p_value < threshold]
-    significant = [c for c in passing if not _degenerate(c, ctx) and (not state.beyond_white or c.fit.converged)]
+    significant = [c for c in passing if not _degenerate(c, ctx)]
     if not significant:
         return None, []
     best = min(significant, key=lambda c: (c.p_value, c.bic))
@@ -741,9 +714,8 @@ def _verdict(ctx: _Context, state: _Selection) -> Diagnosis:
 
 def _absorbed(ctx: _Context, state: _Selection) -> list[Absorption]:
     """Library effects not in the model that the final fit's free parameters can mimic."""
-    used = {e.name for e in state.model.effects}
     found = []
-    for effect in _candidate_effects(ctx.pool, state.summary, used):
+    for effect in _candidate_effects(ctx.pool, state.summary, state.model.effects):
         if effect.name in {a.effect for a in found}:
             continue
         # the size that would not be found: the LR at the Bonferroni level of a round
@@ -799,11 +771,12 @@ def _result(outcome):
     return outcome.result() if isinstance(outcome, Future) else outcome
 
 
-def _candidate_effects(pool: Sequence[str | Effect], summary: Summary | None, used: set[str],
+def _candidate_effects(pool: Sequence[str | Effect], summary: Summary | None, chosen: Sequence[Effect],
                        scanned: Sequence[float] = ()) -> list[Effect]:
     """The effects to try: library names made into effects, the periodic disturbance once
     per output's spectral peak and per ``scanned`` frequency (the best fit stands for the
-    effect), chosen ones left out."""
+    effect), chosen ones left out, and so is an effect with a chosen one's parameter (it
+    is that effect again, and the model refuses two of a name)."""
     effects: list[Effect] = []
     for spec in pool:
         if isinstance(spec, Effect):
@@ -814,7 +787,9 @@ def _candidate_effects(pool: Sequence[str | Effect], summary: Summary | None, us
             effects.extend(make_effect(spec, omega=w) for w in starts)
         else:
             effects.append(make_effect(spec))
-    return [e for e in effects if e.name not in used]
+    used = {e.name for e in chosen}
+    taken = {n for e in chosen for n in e.parameter_names}
+    return [e for e in effects if e.name not in used and not taken & set(e.parameter_names)]
 
 
 def _scanned_frequency(ctx: _Context, state: _Selection) -> list[float]:
