@@ -193,6 +193,8 @@ def test_diagnose_writes_the_documented_json_and_plot(tmp_path):
     assert 'weighted as noise of pitch' in proc.stdout
     for output, true_sigma in (('pitch', 5e-4), ('depth', 5e-3)):
         assert 0.85 < doc['noise_sigma'][output] / true_sigma < 1.15, doc['noise_sigma']
+    # the periodic disturbance's search counted as at least T / (2 dt) tries: 20 s at 20 Hz, 5-s segments
+    assert doc['frequency_trials'] >= 20.0 / (2 * 0.05)
     assert png.stat().st_size > 20_000
 
 

@@ -405,6 +405,7 @@ def _diagnosis_json(d, model: PitchPlaneModel, elapsed: float) -> dict[str, Any]
         'effects': [e.name for e in d.effects],
         'alternatives': d.alternatives,
         'noise_sigma': {'pitch': json_number(d.weights[0] ** -0.5), 'depth': json_number(d.weights[1] ** -0.5)},
+        'frequency_trials': json_number(d.frequency_trials),
         'absorbed': {a.effect: {'r2': json_number(a.r2), 'shift_in_std': dict(zip(a.coefficients, a.shift))} for a in d.absorbed},
         'cost_before': json_number(d.before.cost),
         'cost_after': json_number(d.after.cost),

@@ -1014,7 +1014,8 @@ def diagnosis_summary(d: Diagnosis) -> dict:
     ``cost_after``, ``alternatives`` (chosen effect -> indistinguishable candidates),
     ``absorbed`` (effect -> coefficients it would bias), ``rms_before`` / ``rms_after``
     and ``whiteness_p_before`` / ``whiteness_p_after`` (per output: pitch in rad, depth
-    in m), ``candidates`` (first round: name, statistic, p-value, cost).
+    in m), ``candidates`` (first round: name, statistic, p-value, cost),
+    ``frequency_trials`` (the tries a periodic disturbance's search counted as).
     """
     params = {}
     for effect in d.effects:
@@ -1036,4 +1037,5 @@ def diagnosis_summary(d: Diagnosis) -> dict:
         'whiteness_p_before': dict(d.before.p_value),
         'whiteness_p_after': dict(d.after.p_value),
         'candidates': [(c.name, float(c.statistic), float(c.p_value), float(c.cost)) for c in d.candidates if c.round == 1],
+        'frequency_trials': float(d.frequency_trials),
     }

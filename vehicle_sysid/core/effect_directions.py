@@ -152,9 +152,10 @@ class FrequencyScan:
 
 def periodic_scan(model: PitchPlaneModel, fit: FitResult, records: Sequence[Record], weights: tuple[float, float],
                   omegas: np.ndarray, null_draws: int = 0, seed: int = 0) -> FrequencyScan:
-    """:func:`periodic_frequency`, and the largest drop the same scan finds in each of
-    ``null_draws`` draws of white noise of unit variance (seeded by ``seed``) once the
-    fit's free columns are projected off them, as the fit projects its residual.
+    """:func:`periodic_frequency`, and for each of ``null_draws`` draws of white noise of
+    unit variance (seeded by ``seed``), projected off the fit's free columns as the fit
+    projects its residual, the likelihood-ratio statistic of the same scan's best
+    frequency (:attr:`FrequencyScan.null_statistics`).
 
     Raises ModelError when the fitted model has no trim to linearise about.
     """

@@ -133,9 +133,9 @@ def effective_trials(null_statistics: np.ndarray, dof: int) -> float:
     in white noise (``null_statistics``); nan without them.
 
     The scan searches a frequency continuously (a grid a quarter of the resolution 2 pi / T
-    apart, then the refit), over both outputs, through the fit's projection: measured on
-    three tuning logs (seeds 127, 138, 179) its p-values were 3-5 times those of T / (2 dt)
-    independent tries.
+    apart, then the refit), over both outputs, through the fit's projection: on clean logs
+    it was worth 2-40 times T / (2 dt) independent tries, median 5.3
+    (``benchmarks/bench_wave_null.py``; most on short logs with many free parameters).
     """
     m = np.asarray(null_statistics, dtype=float)
     m = m[np.isfinite(m)]
