@@ -344,6 +344,24 @@ def test_the_likelihood_ratio_test_decides_even_where_bic_would_refuse():
     assert best is not None and best.name == 'costly'
 
 
+
+@pytest.mark.parametrize('name, converged, costs, finished', [
+    ('quadratic_drag', False, [130.0, 120.0, 113.0], True),       # cut off by the cap, still falling by 7
+    ('quadratic_drag', False, [130.0, 120.0, 119.5], False),      # nearly flat at the cap: its BIC stands
+    ('quadratic_drag', True, [130.0, 120.0, 113.0], False),       # converged: nothing left to finish
+    ('periodic_disturbance', False, [130.0, 120.0, 113.0], False),  # a searched frequency's screens always fall
+])
+def test_a_screen_cut_off_while_still_falling_is_finished_whatever_its_bic(name, converged, costs, finished):
+    from vehicle_sysid.core.diagnosis import _still_falling
+    from vehicle_sysid.core.step_rules import iteration_limit_message
+
+    fit = _Fit(x=0.0)
+    fit.converged, fit.cost_history = converged, costs
+    fit.message = 'cost change below 0.01 chi-square units' if converged else iteration_limit_message(5)
+    cand = Candidate(name, ('x',), 0.0, 10.0, 0.5, costs[-1], 90.0, 1, fit=fit, effect=EFFECT_LIBRARY[name]())
+    assert _still_falling(cand) is finished
+
+
 def _timing(name: str, value: float) -> Candidate:
     parameter = {'actuator_lag': 'tau_servo', 'actuator_delay': 'delay'}[name]
     return Candidate(name, (parameter,), 0.0, 50.0, 1e-10, 1.0, 0.0, 1, fit=_Fit(**{parameter: value}))

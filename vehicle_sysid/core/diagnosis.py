@@ -553,10 +553,34 @@ def _finish_contenders(ctx: _Context, state: _Selection, screened: list[Candidat
     # a refused value (a servo faster than the integrator) does not set the bar: the
     # candidates near the best acceptable one are the ones that may be chosen
     contenders = _contenders([c for c in screened if not _degenerate(c, ctx)], state.summary.bic)
+    finishing = {id(c) for c in contenders}
+    contenders += [c for c in screened if id(c) not in finishing and not _degenerate(c, ctx) and _still_falling(c)]
     finish = ctx.with_iterations(ctx.candidate_iterations)
     jobs = [(c, state.current, state.model, ctx.records, finish, state.scan_trials) for c in contenders]
     finished = {id(c): _result(f) for c, f in zip(contenders, ctx.submit(_finish_candidate, jobs))}
     return [finished.get(id(c), c) for c in screened]
+
+
+#: A screen cut off by its iteration cap whose last iteration still lowered the cost by at
+#: least this much (chi-square units) is finished whatever its screened BIC
+STILL_FALLING = 1.0
+
+
+def _still_falling(cand: Candidate) -> bool:
+    """Was the candidate's screen cut off by its cap while its cost still fell?
+
+    Its screened BIC then says where the cap stopped it, not what it can explain: on
+    tuning case 157 (a quadratic drag at LR 328 in a 10.4-s log) the screen ended at LR 3.9
+    still falling by 7 a step, and on held-out 10071 a pitch-sensor bias at LR 2584 beside a
+    drag screened at LR 12.4, and neither was finished.  Not a searched frequency: the
+    periodic disturbance's screens nearly always still fall at the cap, and finished as
+    well they named a wave on a log without one (tuning case 113, in the eleventh session
+    and again in the sixteenth)."""
+    fit = cand.fit
+    if fit is None or fit.converged or (cand.effect is not None and cand.effect.scanned is not None):
+        return False
+    history = fit.cost_history
+    return stopped_by_iteration_limit(fit.message) and len(history) >= 2 and history[-2] - history[-1] >= STILL_FALLING
 
 
 def _cross_start_timing(ctx: _Context, state: _Selection, judged: list[Candidate]) -> None:
