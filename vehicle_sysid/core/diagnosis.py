@@ -23,7 +23,8 @@
    or did not move (likelihood-ratio statistic below 0.01) is retried from the
    effect's other ``starting_points`` with a longer screen, so a valley the default
    start does not see is not lost.  The *contenders* -- candidates whose screened BIC is
-   within a margin of the best one's -- are then refitted to convergence, so that the
+   within a margin of the best one's, and any screen its cap cut off while its cost still
+   fell (not a periodic disturbance's) -- are then refitted to convergence, so that the
    effect chosen and the effects it is compared with are judged converged; a servo lag
    and a delay, when either is significant, are each also refitted from the other's fit.
 4. Each candidate is judged by the likelihood-ratio statistic for Gaussian errors with
