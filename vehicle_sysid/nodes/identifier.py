@@ -261,8 +261,8 @@ class IdentifierNode(Node):
         running, running_why = self.fitter.fit_running(window.record, result)
         msg = self.running_message(window, running, running_why)
         if msg is not None:
+            self.append_to_file(msg, running=True)  # its own line, after its window's; kept before published
             self.pub_running.publish(msg)
-            self.append_to_file(msg, running=True)  # its own line, after its window's
             for warning in running.warnings:
                 self.get_logger().warning(f'running estimate: {warning}')
         if self.pub_diagnosis is not None:
@@ -338,10 +338,12 @@ class IdentifierNode(Node):
     def publish(self, window: Window, result: Any, message: str, agreement: tuple[float, float] | None = None,
                 contradicts: bool = False) -> None:
         msg = self.estimate_message(window.start, window.end, window.samples, result, message)
+        # kept before it is published: killed in between, a subscriber has seen nothing the
+        # file lacks (tests/nodes/test_nothing_lost.py caught the other order, once in a CI run)
+        self.append_to_file(msg, agreement=agreement)
         self.pub.publish(msg)
         self.published += 1
         self.last_converged = bool(msg.converged)
-        self.append_to_file(msg, agreement=agreement)
         text = f'window {window.start:.2f}-{window.end:.2f} s: {"converged" if msg.converged else "not converged"} ({message}), cost {msg.cost:.3g}'
         if msg.converged and not contradicts:
             self.get_logger().info(text)
@@ -396,7 +398,7 @@ class IdentifierNode(Node):
         try:
             self.estimates_handle.write(json.dumps(doc) + '\n')
             self.estimates_handle.flush()
-            os.fsync(self.estimates_handle.fileno())  # an estimate published is an estimate kept
+            os.fsync(self.estimates_handle.fileno())  # on disk before it is published: an estimate published is kept
         except OSError as err:
             self.journal_failures += 1
             if self.journal_failures == 1:
