@@ -47,7 +47,7 @@ def test_overlapping_windows_are_not_counted_twice():
     assert len(running.windows) == 2 and running.since == 0.0
 
 
-def test_the_horizon_forgets_oldidentifier_windows():
+def test_the_horizon_forgets_old_windows():
     running = RunningEstimate(horizon=10.0)
     base = np.arange(0, 5.001, 0.05)
     for t0 in (0.0, 5.0, 10.0, 15.0):
