@@ -553,9 +553,10 @@ def _finish_contenders(ctx: _Context, state: _Selection, screened: list[Candidat
     """The candidates near the best screened one refitted to convergence from where they stopped."""
     # a refused value (a servo faster than the integrator) does not set the bar: the
     # candidates near the best acceptable one are the ones that may be chosen
-    contenders = _contenders([c for c in screened if not _degenerate(c, ctx)], state.summary.bic)
+    eligible = [c for c in screened if not _degenerate(c, ctx)]
+    contenders = _contenders(eligible, state.summary.bic)
     finishing = {id(c) for c in contenders}
-    contenders += [c for c in screened if id(c) not in finishing and not _degenerate(c, ctx) and _still_falling(c)]
+    contenders += [c for c in eligible if id(c) not in finishing and _still_falling(c)]
     finish = ctx.with_iterations(ctx.candidate_iterations)
     jobs = [(c, state.current, state.model, ctx.records, finish, state.scan_trials) for c in contenders]
     finished = {id(c): _result(f) for c, f in zip(contenders, ctx.submit(_finish_candidate, jobs))}

@@ -147,7 +147,6 @@ def effective_trials(null_statistics: np.ndarray, dof: int) -> float:
     return float(math.log(NULL_QUANTILE) / math.log1p(-single))
 
 
-
 @dataclass(frozen=True)
 class WaldDifference:
     """The Wald test of two estimates of the same parameters."""
