@@ -52,16 +52,21 @@ def test_the_ten_free_row_is_the_recorded_coverage_run():
 
 
 def test_the_status_lines_are_the_recorded_diagnosis_running_and_bound_results():
-    sets = [_docs(f"diagnosis_heldout_{first}.json") for first in (2000, 3000, 5000, 6000, 7000, 8000, 9000, 10000, 11000)]
+    firsts = (2000, 3000, 5000, 6000, 7000, 8000, 9000, 10000, 11000, 12000)
+    sets = [_docs(f"diagnosis_heldout_{first}.json") for first in firsts]
+    text = ' '.join(README.split())
 
-    def listed(items):  # "a, b and c"
-        return ', '.join(items[:-1]) + ' and ' + items[-1]
+    def clean(s):
+        return s['counts']['clean'] + s['counts']['unexplained_clean'] + s['counts']['false_alarm']
 
-    correct, wrong = (listed([f"{100 * s['rates'][key]:.1f} %" for s in sets]) for key in ('correct_of_visible', 'wrong_of_visible'))
-    assert f"visible effect {correct} named correctly or as an honest alias, {wrong} wrongly" in ' '.join(README.split())
-    named = listed([f"{s['counts']['false_alarm']} of {s['counts']['clean'] + s['counts']['unexplained_clean'] + s['counts']['false_alarm']}"
-                    for s in sets])
-    assert f"an effect was named on {named} clean logs" in ' '.join(README.split())
+    newest = sets[-1]
+    assert (f"visible effect {100 * newest['rates']['correct_of_visible']:.1f} % named correctly or as an honest alias, "
+            f"{100 * newest['rates']['wrong_of_visible']:.1f} % wrongly, and an effect was named on "
+            f"{newest['counts']['false_alarm']} of {clean(newest)} clean logs") in text
+    correct, wrong = ([100 * s['rates'][key] for s in sets] for key in ('correct_of_visible', 'wrong_of_visible'))
+    assert f"over all {({10: 'ten', 11: 'eleven', 12: 'twelve'})[len(sets)]} held-out sets" in text
+    assert (f"{min(correct):.1f}-{max(correct):.1f} % correct, {min(wrong):.1f}-{max(wrong):.1f} % wrongly, an effect "
+            f"named on {sum(s['counts']['false_alarm'] for s in sets)} of {sum(clean(s) for s in sets)} clean logs") in text
     runs = _docs('running_montecarlo.json')
     covered = [c for run in runs for c in run['covered'].values()]
     assert f"{len(runs)} seeds over DDS: its intervals hold\n  the truth {100 * sum(covered) / len(covered):.1f} %" in README

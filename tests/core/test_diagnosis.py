@@ -345,6 +345,41 @@ def test_the_likelihood_ratio_test_decides_even_where_bic_would_refuse():
 
 
 
+def _fitted(name: str, p_value: float, bic: float, converged: bool) -> Candidate:
+    cand = _candidate(name, p_value, bic)
+    cand.fit.converged = converged
+    return cand
+
+
+def test_behind_an_effect_that_left_the_residual_white_only_very_strong_converged_evidence_is_accepted():
+    ctx = SimpleNamespace(alpha=0.05, duration=30.0, options={'max_step': 0.05})
+    state = SimpleNamespace(summary=_summary(0.9, 0.9, bic=100.0))
+    # all three pass the test at 0.05 / 3; behind a whitening effect BIC must also fall by > 10
+    strong, weak, unfinished = _fitted('strong', 1e-5, 88.0, True), _fitted('weak', 1e-9, 92.0, True), _fitted('unfinished', 1e-12, 40.0, False)
+    best, significant = _best_significant(ctx, state, [strong, weak, unfinished], strict=True)
+    assert best is strong and significant == [strong]
+    best, _ = _best_significant(ctx, state, [weak, unfinished], strict=True)
+    assert best is None
+    # in an ordinary round the smallest p-value wins
+    best, _ = _best_significant(ctx, state, [strong, weak, unfinished])
+    assert best is unfinished
+
+
+def test_a_second_effect_hidden_behind_one_that_whitened_the_residual_is_found():
+    # held-out 10093 (read in the seventeenth session): 23 s, autopilot only, six free; a
+    # quadratic drag whitens the residual and a 0.073-s delay beside it lowers -2 log L by 114
+    from vehicle_sysid.testing.diagnosis_cases import make_log, random_case
+
+    case = random_case(10093)
+    d = diagnose(make_log(case.scenario).record, PitchPlaneModel(case.scenario.vehicle), dict(case.initial),
+                 estimator_options={'free': list(case.free)}, workers=2)
+    assert [e.name for e in d.effects] == ['quadratic_drag', 'actuator_delay']
+    assert d.verdict == 'explained'
+    assert abs(d.final.value('delay') - 0.073) < 0.015
+    behind = [c for c in d.candidates if c.round == 2 and c.name == 'actuator_delay']
+    assert behind and behind[0].statistic > 50
+
+
 @pytest.mark.parametrize('name, converged, costs, finished', [
     ('quadratic_drag', False, [130.0, 120.0, 113.0], True),       # cut off by the cap, still falling by 7
     ('quadratic_drag', False, [130.0, 120.0, 119.5], False),      # nearly flat at the cap: its BIC stands

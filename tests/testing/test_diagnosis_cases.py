@@ -2,8 +2,18 @@
 
 from scipy.special import chdtri
 
+from vehicle_sysid.core.diagnosis import diagnose
 from vehicle_sysid.core.effects import EFFECT_LIBRARY
-from vehicle_sysid.testing.diagnosis_cases import judge_case, random_case, rates, tally
+from vehicle_sysid.core.evidence import minus_two_log_likelihood
+from vehicle_sysid.testing import diagnosis_cases
+from vehicle_sysid.testing.diagnosis_cases import (
+    _diagnosis_fits,
+    _truth_minus_two_log_likelihood,
+    judge_case,
+    random_case,
+    rates,
+    tally,
+)
 
 #: The diagnosis's Bonferroni point for a one-parameter effect at alpha 0.05.
 ONE_PARAMETER_POINT = chdtri(1, 0.05 / len(EFFECT_LIBRARY))
@@ -28,3 +38,25 @@ def test_on_a_one_effect_log_the_statistic_given_the_others_is_the_statistic_its
     assert c.truth == ('actuator_delay',)
     assert c.statistic_given == c.statistic
     assert c.outcome_given == c.outcome == 'correct'
+
+
+def test_an_effect_the_truth_started_refits_miss_is_judged_by_the_diagnosis_own_fit_of_its_model(monkeypatch):
+    # tuning case 95: 15 s, a pitch-sensor bias; the refits from the truth's start and from
+    # the base fit's ended no better than the base fit (LR 0: "invisible"), while the
+    # diagnosis's own fit of the base model with the bias lowers -2 log L by about 350
+    diagnoses = []
+
+    def kept(*args, **kwargs):
+        diagnoses.append(diagnose(*args, **kwargs))
+        return diagnoses[-1]
+
+    monkeypatch.setattr(diagnosis_cases, 'diagnose', kept)
+    case = random_case(95)
+    c = judge_case(case)
+    d = diagnoses[0]
+    base = minus_two_log_likelihood(d.base, d.records)
+    assert base - _truth_minus_two_log_likelihood(case, d, ('pitch_sensor_bias',)) < ONE_PARAMETER_POINT
+    own = _diagnosis_fits(d)
+    assert own[()] == base and base - own[('pitch_sensor_bias',)] > 10 * ONE_PARAMETER_POINT
+    assert c.statistic['pitch_sensor_bias'] > 10 * ONE_PARAMETER_POINT
+    assert (c.named, c.outcome) == (('pitch_sensor_bias',), 'correct')

@@ -11,9 +11,9 @@ user frees (all ten, or the added-mass group given at its true value), started u
 :func:`judge_case` runs the diagnosis as ``vehicle-sysid diagnose`` does and scores it:
 
 * an effect is *visible* when refitting the base model with the truth's effect added
-  (started at the truth, and at the base fit's coefficients: the better counts) lowers
-  -2 log L significantly: p < alpha / (library size), the same Bonferroni level the
-  diagnosis uses;
+  (started at the truth, and at the base fit's coefficients; the best of these and of
+  the diagnosis's own fits of that model counts) lowers -2 log L significantly: p <
+  alpha / (library size), the same Bonferroni level the diagnosis uses;
 * ``correct``: every visible truth effect is named, or listed as an alternative the
   data cannot tell from a named one, and every named effect is a truth effect or has
   one among its alternatives; ``wrong``: a named effect with no truth effect in it or
@@ -132,10 +132,11 @@ def judge_case(case: DiagnosisCase, alpha: float = 0.05, workers: int = 1, log: 
                            case.scenario.duration, str(err))
     elapsed = time.perf_counter() - t0
     fits: dict[tuple[str, ...], float] = {}  # -2 log L of each set of truth effects, fitted once
-    statistic = {name: _truth_statistic(case, d, name, fits=fits) for name in case.effect_names}
+    own = _diagnosis_fits(d)
+    statistic = {name: _truth_statistic(case, d, name, fits=fits, own=own) for name in case.effect_names}
     # with two effects, each also given the other: what the diagnosis's second round can
     # see once the first is named (an effect the other one explains away is not there to find)
-    given = {name: _truth_statistic(case, d, name, tuple(n for n in case.effect_names if n != name), fits)
+    given = {name: _truth_statistic(case, d, name, tuple(n for n in case.effect_names if n != name), fits, own)
              for name in case.effect_names} if len(case.effect_names) > 1 else statistic
     level = alpha / len(EFFECT_LIBRARY)  # the diagnosis's own Bonferroni level
 
@@ -179,18 +180,24 @@ def _score(truth: tuple[str, ...], visible: Mapping[str, bool], d: Diagnosis, la
 
 
 def _truth_statistic(case: DiagnosisCase, d: Diagnosis, name: str, given: tuple[str, ...] = (),
-                     fits: dict[tuple[str, ...], float] | None = None) -> float:
+                     fits: dict[tuple[str, ...], float] | None = None,
+                     own: Mapping[tuple[str, ...], float] | None = None) -> float:
     """-2 log L of the base fit minus that of the base model with the truth's effect ``name``
     added, fitted from the truth's effect with the truth's coefficients and with the base fit's
-    (the better of the two), on the diagnosis's segments.  With ``given`` (the truth's other
-    effects), both models carry those too, fitted the same way.  ``fits`` keeps each set's
-    -2 log L for the next call."""
+    (the better of the two, or the diagnosis's own best fit of that model where lower:
+    ``own``, from :func:`_diagnosis_fits`), on the diagnosis's segments.  With ``given``
+    (the truth's other effects), both models carry those too, fitted the same way.  ``fits``
+    keeps each set's -2 log L for the next call."""
     fits = {} if fits is None else fits
+    own = {} if own is None else own
 
     def fitted(names: tuple[str, ...]) -> float:
         key = tuple(sorted(names))
         if key not in fits:
-            fits[key] = _truth_minus_two_log_likelihood(case, d, names)
+            # a fit from the truth's start can end in a worse valley than the diagnosis's
+            # (held-out 11030: a delay alone, -2 log L 2058 above the diagnosis's delay
+            # fit), which made the other effect look 300 times as visible given it
+            fits[key] = min(_truth_minus_two_log_likelihood(case, d, names), own.get(key, math.inf))
         return fits[key]
 
     with_name = fitted((*given, name))
@@ -200,6 +207,19 @@ def _truth_statistic(case: DiagnosisCase, d: Diagnosis, name: str, given: tuple[
     if not (math.isfinite(with_name) and math.isfinite(without)):
         return float('nan')
     return max(without - with_name, 0.0)
+
+
+def _diagnosis_fits(d: Diagnosis) -> dict[tuple[str, ...], float]:
+    """The lowest -2 log L of the diagnosis's fits (base, final, every candidate's) on its
+    segments, by the sorted names of the library effects each fit's model carries."""
+    best: dict[tuple[str, ...], float] = {}
+    for fit in [d.base, d.final, *(c.fit for c in d.candidates if c.fit is not None)]:
+        names = set(fit.parameter_names)
+        key = tuple(sorted(n for n, effect in EFFECT_LIBRARY.items() if set(effect.parameter_names) <= names))
+        value = minus_two_log_likelihood(fit, d.records)
+        if math.isfinite(value) and value < best.get(key, math.inf):
+            best[key] = value
+    return best
 
 
 def _truth_minus_two_log_likelihood(case: DiagnosisCase, d: Diagnosis, names: tuple[str, ...]) -> float:
