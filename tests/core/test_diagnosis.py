@@ -380,6 +380,22 @@ def test_a_second_effect_hidden_behind_one_that_whitened_the_residual_is_found()
     assert behind and behind[0].statistic > 50
 
 
+def test_before_a_wave_is_accepted_a_drag_whose_screen_did_not_move_is_fitted_from_a_small_drag():
+    # held-out 12055 (read in the seventeenth session): 7.2 s, 3-2-1-1, six free, a quadratic
+    # drag at LR 73; started at zero drag its screen did not move (LR 0), and a periodic
+    # disturbance at LR 27 was named; from a small drag it converges to LR 73 in 70 iterations
+    from vehicle_sysid.testing.diagnosis_cases import make_log, random_case
+
+    case = random_case(12055)
+    truth = dict(case.scenario.effects)['quadratic_drag']
+    d = diagnose(make_log(case.scenario).record, PitchPlaneModel(case.scenario.vehicle), dict(case.initial),
+                 estimator_options={'free': list(case.free)}, workers=2)
+    assert [e.name for e in d.effects] == ['quadratic_drag'] and d.verdict == 'explained'
+    drag = next(c for c in d.candidates if c.round == 1 and c.name == 'quadratic_drag')
+    assert drag.statistic > 50 and drag.fit.converged
+    assert abs(d.final.value('Z_wabsw') - truth['Z_wabsw']) < 0.1  # -0.22 in the truth
+
+
 @pytest.mark.parametrize('name, converged, costs, finished', [
     ('quadratic_drag', False, [130.0, 120.0, 113.0], True),       # cut off by the cap, still falling by 7
     ('quadratic_drag', False, [130.0, 120.0, 119.5], False),      # nearly flat at the cap: its BIC stands

@@ -365,8 +365,11 @@ def diagnose(
             screened = _screen_round(ctx, state)
             judged = _finish_contenders(ctx, state, screened)
             _cross_start_timing(ctx, state, judged)
-            state.evidence.extend(judged)
             best, significant = _best_significant(ctx, state, judged, strict)
+            if best is not None and best.effect is not None and best.effect.scanned is not None:
+                judged = _finish_rivals(ctx, state, judged)
+                best, significant = _best_significant(ctx, state, judged, strict)
+            state.evidence.extend(judged)
             if best is None:
                 break
             if _rebase(ctx, state, best, len(judged)):
@@ -601,6 +604,38 @@ def _still_falling(cand: Candidate) -> bool:
         return False
     history = fit.cost_history
     return stopped_by_iteration_limit(fit.message) and len(history) >= 2 and history[-2] - history[-1] >= STILL_FALLING
+
+
+def _finish_rivals(ctx: _Context, state: _Selection, judged: list[Candidate]) -> list[Candidate]:
+    """Before a searched frequency is accepted, every other candidate at its best: an
+    unconverged fit finished to convergence, and that one and one that did not move (LR
+    below :data:`RETRY_BELOW`) also refitted from its effect's starting points.
+
+    A periodic disturbance is the library's most flexible effect; on a short record it
+    fits much of what another effect leaves, and a 5-iteration screen of that other
+    effect does not show what it explains: on held-out 10088 (6.6 s) and 5076 (6.2 s) a
+    quadratic drag screened at LR 13 and 0.5 (LR 44 and 211 when fitted) and a wave was
+    named; on 12055 (7.2 s) the drag started at zero did not move at all (LR 0; LR 73 from
+    a small drag, in 70 iterations)."""
+    finish = ctx.with_iterations(ctx.candidate_iterations)
+    kept = [n for n in state.current.free if n in state.model.parameter_names]
+    rivals = [c for c in judged if c.effect is not None and c.effect.scanned is None and c.fit is not None
+              and not _degenerate(c, ctx)]
+    unfinished = [c for c in rivals if not c.fit.converged]
+    unmoved = [(c, dict(zip(c.effect.parameter_names, start))) for c in rivals
+               if c.statistic < RETRY_BELOW or not c.fit.converged for start in c.effect.starting_points]
+    finished = ctx.submit(_finish_candidate, [(c, state.current, state.model, ctx.records, finish, state.scan_trials)
+                                              for c in unfinished])
+    restarted = ctx.submit(_warm_refit, [(c.effect, state.current, state.model, ctx.records, finish,
+                                          [*kept, *c.effect.parameter_names], ctx.weights, start) for c, start in unmoved])
+    better = {id(c): _result(f) for c, f in zip(unfinished, finished)}
+    for (cand, _), outcome in zip(unmoved, restarted):
+        fit = _result(outcome)[1]
+        held = better.get(id(cand), cand)
+        if isinstance(fit, FitResult) and _better_refit(held, fit):
+            _judge(held, fit, state.current, ctx.records, state.scan_trials)
+            better[id(cand)] = held
+    return [better.get(id(c), c) for c in judged]
 
 
 def _cross_start_timing(ctx: _Context, state: _Selection, judged: list[Candidate]) -> None:

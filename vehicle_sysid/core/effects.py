@@ -97,6 +97,9 @@ class QuadraticDrag(Effect):
     name = 'quadratic_drag'
     parameter_names = ('Z_wabsw', 'M_wabsw', 'Z_qabsq', 'M_qabsq')
     default_parameters = (0.0, 0.0, 0.0, 0.0)
+    # a small drag opposing heave and pitching (the cross terms' signs depend on the hull):
+    # from zero drag the base fit's optimum is flat along the drag to first order
+    starting_points = ((-0.1, 0.0, 0.0, -0.01),)
     description = 'cross-flow drag quadratic in heave speed and pitch rate'
 
     def forces(self, t, x, delta, p, vehicle):
