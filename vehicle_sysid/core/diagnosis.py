@@ -114,7 +114,8 @@ LAG_BELOW_STEP = 0.5
 #: effect is accepted only on a converged fit whose BIC is below the current fit's by more
 #: than this: Kass and Raftery's "very strong" evidence (a test at alpha alone named
 #: second effects that fit what a strong first effect's imperfect representation leaves,
-#: LR 20-50 beside first effects of LR 300-8000, and chance at the Bonferroni level)
+#: LR 29-33 beside first effects of LR 270-8200 on tuning case 87 and 5012, and chance at
+#: the Bonferroni level on 5038)
 VERY_STRONG = 10.0
 #: White-noise draws through the first frequency scan, which tell how many independent
 #: tries the periodic disturbance's search is worth (:func:`_scanned_frequency`)
@@ -354,21 +355,20 @@ def diagnose(
         # test sees effects that a whiteness test misses), and so is a rebased fit (it is a
         # new starting point: tuning case 123's rebased base was white, and the delay beside
         # it at LR 20 was never screened); then while the residual is coloured, and once
-        # more behind an effect that left it white (a second effect can hide behind a whitened residual: a delay at LR 114
-        # beside a quadratic drag in held-out 10093), there with stronger evidence asked for
+        # more behind an effect that left it white, there with stronger evidence asked for
+        # (a second effect can hide behind a whitened residual: a delay at LR 114 beside a
+        # quadratic drag in held-out 10093)
         repeat = True
         while state.more(ctx) and (repeat or not state.summary.white or (state.after_white and not state.white_rounds)):
             repeat = False
             state.rounds += 1
             strict = state.after_white
-            state.white_rounds += strict
+            if strict:
+                state.white_rounds += 1
             screened = _screen_round(ctx, state)
             judged = _finish_contenders(ctx, state, screened)
             _cross_start_timing(ctx, state, judged)
-            best, significant = _best_significant(ctx, state, judged, strict)
-            if best is not None and best.effect is not None and best.effect.scanned is not None:
-                judged = _finish_rivals(ctx, state, judged)
-                best, significant = _best_significant(ctx, state, judged, strict)
+            best, significant, judged = _round_best(ctx, state, judged, strict)
             state.evidence.extend(judged)
             if best is None:
                 break
@@ -667,6 +667,17 @@ def _cross_start_timing(ctx: _Context, state: _Selection, judged: list[Candidate
         fit = _result(outcome)
         if isinstance(fit, FitResult) and _better_refit(target, fit):
             _judge(target, fit, state.current, ctx.records, state.scan_trials)
+
+
+def _round_best(ctx: _Context, state: _Selection, judged: list[Candidate],
+                strict: bool) -> tuple[Candidate | None, list[Candidate], list[Candidate]]:
+    """:func:`_best_significant` of the round, and its candidates; a searched frequency is
+    the best only once every other candidate was at its best (:func:`_finish_rivals`)."""
+    best, significant = _best_significant(ctx, state, judged, strict)
+    if best is not None and best.effect is not None and best.effect.scanned is not None:
+        judged = _finish_rivals(ctx, state, judged)
+        best, significant = _best_significant(ctx, state, judged, strict)
+    return best, significant, judged
 
 
 def _best_significant(ctx: _Context, state: _Selection, judged: list[Candidate],
