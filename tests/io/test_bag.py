@@ -4,6 +4,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
 from vehicle_sysid.core.coefficients import SEED_INITIAL
 from vehicle_sysid.core.estimation import OutputErrorEstimator
@@ -95,6 +96,17 @@ def test_truncated_mcap_is_one_clear_error(tmp_path, table1_rounded):
     mcap_file.write_bytes(data[: len(data) // 2])
     with pytest.raises(ReaderError, match=r'bag|mcap|MCAP'):
         read_bag_record(bag)
+
+
+def test_a_listed_file_name_the_file_system_cannot_look_up_is_one_clear_error(tmp_path):
+    # found by tests/io/test_fuzzing.py: a 300-character name made is_file() raise OSError
+    name = 'a.mcap' + '9' * 300
+    bag = tmp_path / 'bag'
+    bag.mkdir()
+    (bag / 'metadata.yaml').write_text(yaml.safe_dump({'rosbag2_bagfile_information': {
+        'storage_identifier': 'mcap', 'relative_file_paths': [name], 'topics_with_message_count': []}}))
+    with pytest.raises(ReaderError, match='metadata.yaml lists a file name that cannot be looked up'):
+        open_log(bag)
 
 
 def test_missing_storage_file_is_named(tmp_path, table1_rounded):

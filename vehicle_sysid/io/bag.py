@@ -151,7 +151,12 @@ def open_log(path: str | Path) -> BagContents:
                 msg = f'{path}: storage {storage!r} is not supported (sqlite3 or mcap)'
                 raise ReaderError(msg)
             for f in files:
-                if not f.is_file():
+                try:
+                    present = f.is_file()
+                except (OSError, ValueError) as err:  # e.g. a name too long for the file system
+                    msg = f'{path}: metadata.yaml lists a file name that cannot be looked up ({err})'
+                    raise ReaderError(msg[:300]) from err
+                if not present:
                     msg = f'{path}: metadata.yaml lists {f.name}, which is missing'
                     raise ReaderError(msg)
             return BagContents(path, 'rosbag2', topics, declared, files, storage, formats)
