@@ -1,5 +1,9 @@
 """The judge of the diagnosis benchmark (vehicle_sysid/testing/diagnosis_cases.py)."""
 
+import math
+from types import SimpleNamespace
+
+import pytest
 from scipy.special import chdtri
 
 from vehicle_sysid.core.diagnosis import diagnose
@@ -8,7 +12,9 @@ from vehicle_sysid.core.evidence import minus_two_log_likelihood
 from vehicle_sysid.testing import diagnosis_cases
 from vehicle_sysid.testing.diagnosis_cases import (
     _diagnosis_fits,
+    _score,
     _truth_minus_two_log_likelihood,
+    _wave_longer_than_record,
     judge_case,
     random_case,
     rates,
@@ -60,3 +66,27 @@ def test_an_effect_the_truth_started_refits_miss_is_judged_by_the_diagnosis_own_
     assert own[()] == base and base - own[('pitch_sensor_bias',)] > 10 * ONE_PARAMETER_POINT
     assert c.statistic['pitch_sensor_bias'] > 10 * ONE_PARAMETER_POINT
     assert (c.named, c.outcome) == (('pitch_sensor_bias',), 'correct')
+
+
+def _said(*named: str, alternatives: dict | None = None) -> SimpleNamespace:
+    return SimpleNamespace(effects=[SimpleNamespace(name=n) for n in named], alternatives=alternatives or {},
+                           verdict='explained')
+
+
+def test_a_wave_slower_than_the_log_named_as_a_constant_force_is_right_and_a_faster_one_is_not():
+    visible = {'periodic_disturbance': True}
+    assert _score(('periodic_disturbance',), visible, _said('elevator_bias'), long_wave=True) == 'correct'
+    assert _score(('periodic_disturbance',), visible, _said('buoyancy_offset'), long_wave=True) == 'correct'
+    assert _score(('periodic_disturbance',), visible, _said('pitch_sensor_bias'), long_wave=True) == 'wrong'
+    assert _score(('periodic_disturbance',), visible, _said('elevator_bias'), long_wave=False) == 'wrong'
+
+
+def test_held_out_13025_a_wave_of_period_7_s_in_a_6_5_s_log_named_an_elevator_bias_is_right():
+    # read in the eighteenth session (eleventh held-out set): omega 0.896 rad/s, 6.475 s;
+    # scored "wrong" before the judge knew the product's rule for waves longer than the record
+    case = random_case(13025)
+    assert _wave_longer_than_record(case)
+    assert 2 * math.pi / dict(case.scenario.effects)['periodic_disturbance']['omega_wave'] == pytest.approx(7.01, abs=0.01)
+    c = judge_case(case, workers=2)
+    assert c.named == ('elevator_bias',) and c.outcome == 'correct'
+    assert not _wave_longer_than_record(random_case(7019))  # a delay, no wave

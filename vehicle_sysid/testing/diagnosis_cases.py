@@ -21,8 +21,11 @@ user frees (all ten, or the added-mass group given at its true value), started u
   on clean logs ``clean`` or ``false_alarm`` (any effect named, or any verdict but
   ``adequate``: counted apart as ``unexplained_clean``);
   invisible effects are ``invisible`` whatever was said, unless something wrong
-  was named; ``error``: the diagnosis raised (its message kept); ``unflyable``: the
-  truth's own closed loop diverged (no log; left out of the rates).
+  was named; a servo lag faster than :data:`LAG_AS_DELAY` named as a delay, and a
+  periodic disturbance slower than one period over the log named as a constant force
+  (:data:`WAVE_AS_OFFSET`), are right; ``error``: the diagnosis raised (its message
+  kept); ``unflyable``: the truth's own closed loop diverged (no log; left out of the
+  rates).
 """
 
 from __future__ import annotations
@@ -146,8 +149,10 @@ def judge_case(case: DiagnosisCase, alpha: float = 0.05, workers: int = 1, log: 
     visible = visible_by(statistic)
     named = tuple(e.name for e in d.effects)
     lag = dict(case.scenario.effects).get('actuator_lag', {}).get('tau_servo')
-    outcome = _score(case.effect_names, visible, d, lag)
-    outcome_given = _score(case.effect_names, visible_by(given), d, lag) if len(case.effect_names) > 1 else outcome
+    long_wave = _wave_longer_than_record(case)
+    outcome = _score(case.effect_names, visible, d, lag, long_wave)
+    outcome_given = (_score(case.effect_names, visible_by(given), d, lag, long_wave) if len(case.effect_names) > 1
+                     else outcome)
     return CaseOutcome(case.seed, outcome, case.effect_names, visible, d.verdict, named,
                        {k: list(v) for k, v in d.alternatives.items()}, elapsed, case.scenario.duration, d.note, statistic,
                        dict(given), outcome_given)
@@ -158,13 +163,28 @@ def judge_case(case: DiagnosisCase, alpha: float = 0.05, workers: int = 1, log: 
 LAG_AS_DELAY = 0.025
 
 
-def _score(truth: tuple[str, ...], visible: Mapping[str, bool], d: Diagnosis, lag: float | None = None) -> str:
+#: The library's constant forces: over a log shorter than its period, a periodic
+#: disturbance is one of these to the product, which refuses a "wave" longer than the
+#: record as a bias (issue #11: "a periodic disturbance whose period exceeds the record is
+#: a bias/trend and is reported as such"); naming one of them for it is right.
+WAVE_AS_OFFSET = ('elevator_bias', 'buoyancy_offset')
+
+
+def _wave_longer_than_record(case: DiagnosisCase) -> bool:
+    """Is the truth's periodic disturbance (if any) slower than one period over the log?"""
+    wave = dict(case.scenario.effects).get('periodic_disturbance')
+    return wave is not None and 2 * math.pi / abs(wave['omega_wave']) > case.scenario.duration
+
+
+def _score(truth: tuple[str, ...], visible: Mapping[str, bool], d: Diagnosis, lag: float | None = None,
+           long_wave: bool = False) -> str:
     named = [e.name for e in d.effects]
     said = {n: {n, *d.alternatives.get(n, [])} for n in named}
-    if lag is not None and lag < LAG_AS_DELAY:
-        for names in said.values():
-            if 'actuator_delay' in names:
-                names.add('actuator_lag')
+    for names in said.values():
+        if lag is not None and lag < LAG_AS_DELAY and 'actuator_delay' in names:
+            names.add('actuator_lag')
+        if long_wave and names & set(WAVE_AS_OFFSET):
+            names.add('periodic_disturbance')
     wrong = [n for n in named if not said[n] & set(truth)]
     if not truth:
         if named:
