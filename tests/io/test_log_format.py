@@ -103,6 +103,11 @@ def test_a_speed_unlike_the_models_is_named():
     ('columns: {time: 1, elevator: 2, pitch: 3, depth: 4}\nunits: {pitch: grad}\n', r'unit of pitch must be one of rad, deg, got'),
     ('columns: {time: 1, elevator: 2, pitch: 3, depth: 4}\nsign: {depth: 2}\n', r'sign of depth must be 1 or -1, got 2'),
     ('columns: {time: 1, elevator: 2, pitch: 3, depth: 4}\ndelimiter: "|"\n', r"delimiter must be one of ',', ';', 'tab', 'whitespace'"),
+    # found by the coverage-guided fuzzing test (eighteenth session): a mapping or list
+    # where a name is asked for was a TypeError (unhashable), not one line
+    ('columns: {time: 1, elevator: 2, pitch: 3, depth: 4}\ndelimiter:\n  min_duration: 5.0\n',
+     r"delimiter must be one of ',', ';', 'tab', 'whitespace', got \{"),
+    ('columns: {time: 1, elevator: 2, pitch: 3, depth: 4}\nunits: {pitch: [deg]}\n', r'unit of pitch must be one of rad, deg, got \['),
     ('columns: {time: 1, elevator: 2, pitch: 3, depth: 4}\nrows: 3\n', r"unknown key 'rows'"),
     ('columns: {time: 1, elevator: 2, pitch: 3, depth: 4, heading: 5}\n', r"columns: unknown quantity 'heading'"),
     ('columns: {time: 1, elevator: 2, pitch: 3, depth: 4}\nsubmerged: {depth: 1}\n', r'submerged needs exactly depth \(m\) and min_duration'),

@@ -90,7 +90,7 @@ def read_log_format(path: str | Path) -> LogFormat:
     if unknown:
         raise ReaderError(f'{where}: unknown key {short(unknown[0])} (known: {", ".join(_KEYS)})')
     delimiter = data.get('delimiter', ',')
-    if delimiter not in _DELIMITERS:
+    if not isinstance(delimiter, str) or delimiter not in _DELIMITERS:  # a mapping or list is unhashable
         raise ReaderError(f"{where}: delimiter must be one of ',', ';', 'tab', 'whitespace', got {short(delimiter)}")
     header = data.get('header', True)
     if not isinstance(header, bool):
@@ -166,7 +166,7 @@ def _units(units: dict, where: str) -> dict[str, float]:
     factors = {}
     for name, unit in units.items():
         _known_quantity(name, 'units', where)
-        if unit not in _UNITS[name]:
+        if not isinstance(unit, str) or unit not in _UNITS[name]:
             raise ReaderError(f'{where}: unit of {name} must be one of {", ".join(_UNITS[name])}, got {short(unit)}')
         factors[name] = _UNITS[name][unit]
     return factors
