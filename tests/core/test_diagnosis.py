@@ -21,7 +21,16 @@ import pytest
 
 from vehicle_sysid.core.autopilot import simulate_closed_loop
 from vehicle_sysid.core.coefficients import COEFFICIENT_NAMES, INERTIA_NAMES, SEED_TRUE
-from vehicle_sysid.core.diagnosis import Candidate, Summary, _best_significant, _better_refit, _degenerate, diagnose, diagnosis_summary
+from vehicle_sysid.core.diagnosis import (
+    Candidate,
+    Summary,
+    _best_significant,
+    _better_refit,
+    _degenerate,
+    _note_short_of_very_strong,
+    diagnose,
+    diagnosis_summary,
+)
 from vehicle_sysid.core.effect_base import Effect
 from vehicle_sysid.core.effects import EFFECT_LIBRARY, VISIBLE_EXAMPLES, ElevatorBias
 from vehicle_sysid.core.errors import DataError, ModelError, SimulationDiverged, SysidError
@@ -363,6 +372,33 @@ def test_behind_an_effect_that_left_the_residual_white_only_very_strong_converge
     # in an ordinary round the smallest p-value wins
     best, _ = _best_significant(ctx, state, [strong, weak, unfinished])
     assert best is unfinished
+
+
+def test_behind_a_white_residual_a_significant_candidate_short_of_very_strong_evidence_is_said_in_the_note():
+    ctx = SimpleNamespace(alpha=0.05, duration=30.0, options={'max_step': 0.05})
+    state = SimpleNamespace(summary=_summary(0.9, 0.9, bic=100.0), chosen=[SimpleNamespace(name='actuator_lag')], notes=[])
+    # both pass the test at 0.05 / 3 and miss the bar of 10; the unconverged one is not said
+    weak, weaker, unfinished = (_fitted('elevator_bias', 3e-4, 94.0, True), _fitted('pitch_sensor_bias', 1e-3, 97.0, True),
+                                _fitted('buoyancy_offset', 1e-6, 99.0, False))
+    cleared = _fitted('quadratic_drag', 0.5, 99.5, True)  # fails the test: not said
+    _note_short_of_very_strong(ctx, state, [weak, weaker, unfinished, cleared])
+    assert len(state.notes) == 2
+    assert state.notes[0].startswith('elevator_bias beside actuator_lag passes the test (LR ')
+    assert 'p = 0.0003) but lowers BIC by 6.0, short of the 10 asked for behind a white residual: not named' in state.notes[0]
+    assert state.notes[1].startswith('pitch_sensor_bias beside actuator_lag') and 'lowers BIC by 3.0' in state.notes[1]
+
+
+def test_held_out_14067_says_that_an_elevator_bias_beside_its_servo_lag_passes_the_test_but_not_the_bar():
+    # read in the eighteenth session (twelfth held-out set): 113.5 s, six free, a 0.038-s
+    # servo lag and a 0.025-rad elevator bias; the lag whitens the residual, the bias beside
+    # it is at p 3e-4 with BIC 6 lower: not named, and the note says so
+    from vehicle_sysid.testing.diagnosis_cases import make_log, random_case
+
+    case = random_case(14067)
+    d = diagnose(make_log(case.scenario).record, PitchPlaneModel(case.scenario.vehicle), dict(case.initial),
+                 estimator_options={'free': list(case.free)}, workers=2)
+    assert [e.name for e in d.effects] == ['actuator_lag'] and d.verdict == 'explained'
+    assert 'elevator_bias beside actuator_lag passes the test' in d.note and 'not named; more data would tell' in d.note
 
 
 def test_a_second_effect_hidden_behind_one_that_whitened_the_residual_is_found():

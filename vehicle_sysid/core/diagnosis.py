@@ -371,6 +371,8 @@ def diagnose(
             best, significant, judged = _round_best(ctx, state, judged, strict)
             state.evidence.extend(judged)
             if best is None:
+                if strict:
+                    _note_short_of_very_strong(ctx, state, judged)
                 break
             if _rebase(ctx, state, best, len(judged)):
                 repeat = True
@@ -700,6 +702,20 @@ def _best_significant(ctx: _Context, state: _Selection, judged: list[Candidate],
     # a servo fitted too fast for the integrator is refused, but it still says that the
     # fins' timing is off: it stays among the aliases of a delay (a negative delay does not)
     return best, [c for c in passing if c.name == 'actuator_lag' or not _degenerate(c, ctx)]
+
+
+def _note_short_of_very_strong(ctx: _Context, state: _Selection, judged: list[Candidate]) -> None:
+    """Say which candidates of a round behind a whitening effect passed the test but not
+    the :data:`VERY_STRONG` bar: they are not named, but the user should know (held-out
+    14067: an elevator bias at p 3e-4 beside a servo lag, BIC 6 lower, was the truth)."""
+    threshold = ctx.alpha / max(len(judged), 1)
+    short = sorted((c for c in judged if c.fit is not None and c.fit.converged and c.p_value < threshold
+                    and not _degenerate(c, ctx)), key=lambda c: c.p_value)
+    chosen = ', '.join(e.name for e in state.chosen)
+    for c in short:
+        state.notes.append(f'{c.name} beside {chosen} passes the test (LR {c.statistic:.3g}, p = {c.p_value:.2g}) but lowers '
+                           f'BIC by {state.summary.bic - c.bic:.1f}, short of the {VERY_STRONG:g} asked for behind a white '
+                           'residual: not named; more data would tell')
 
 
 def _rebase(ctx: _Context, state: _Selection, best: Candidate, n_candidates: int) -> bool:
