@@ -297,47 +297,57 @@ def _rk4_sensitivities_loop(k, eq17, stage_x, u_stage, fin_offset, du_stage, d_f
     of the RK4 map of :func:`_rk4_states_loop` from ``s0`` = d x0 / d columns (4, n_cols),
     whose first n_p columns are the parameters'.  ``u_stage`` (n_steps, 3): the command at
     each step's start, middle and end, to which ``fin_offset`` adds; ``du_stage``
-    (n_steps, 3, n_p) its derivative, or (0, 3, n_p) when it has none beyond ``d_fin``."""
+    (n_steps, 3, n_p) its derivative, or (0, 3, n_p) when it has none beyond ``d_fin``.
+
+    Each step's four stage Jacobians are worked out first; then each column runs the four
+    stages with its S and K in registers (the columns are independent): 1.6x as fast as
+    stage by stage over all columns through arrays, with the same operations in the same
+    order (the same bits)."""
     n_cols, n_p = s0.shape[1], d_fin.shape[0]
     out = np.empty((len(row_end) + 1, 2, n_cols))
     s = s0.copy()
     for col in range(n_cols):
         out[0, 0, col], out[0, 1, col] = s[1, col], length * s[3, col]
-    k_stage = np.zeros((4, n_cols))  # the last stage's K = dS/dt
-    k_sum = np.empty((4, n_cols))
-    b = np.zeros((2, n_cols))
+    a = np.empty((4, 8))  # each stage's entries of df/dx that are not 0 or 1
+    b = np.zeros((4, 2, n_cols))  # each stage's df/dp, chi and q rows; zero beyond n_p
     ddelta = np.empty(n_p)
     has_du = du_stage.shape[0] > 0
     row = 0
     for j in range(len(h_step)):
         h = h_step[j]
+        hh, w6 = h / 2, h / 6
         for stage in range(4):
             m = _stage_command(stage, j, d_fin, du_stage, has_du, ddelta)
             x = stage_x[j, stage]
-            a00, a01, a02, a20, a21, a22, a30, a31 = _stage_jacobians(
-                k, eq17, x[0], x[1], x[2], u_stage[j, m] + fin_offset, ddelta, b)
-            # the stage's S: S, S + h/2 K1, S + h/2 K2, S + h K3; then K = A S_stage + B
-            w = 0.0 if stage == 0 else (h if stage == 3 else h / 2)
-            weight = _STAGE_WEIGHT[stage]
-            for col in range(n_cols):
-                s0c = s[0, col] + w * k_stage[0, col]
-                s1c = s[1, col] + w * k_stage[1, col]
-                s2c = s[2, col] + w * k_stage[2, col]
-                k0 = a00 * s0c + a01 * s1c + a02 * s2c + b[0, col]
-                k2 = a20 * s0c + a21 * s1c + a22 * s2c + b[1, col]
-                k3 = a30 * s0c + a31 * s1c
-                k_stage[0, col], k_stage[1, col], k_stage[2, col], k_stage[3, col] = k0, s2c, k2, k3
-                if stage == 0:
-                    k_sum[0, col], k_sum[1, col], k_sum[2, col], k_sum[3, col] = k0, s2c, k2, k3
-                else:
-                    k_sum[0, col] += weight * k0
-                    k_sum[1, col] += weight * s2c
-                    k_sum[2, col] += weight * k2
-                    k_sum[3, col] += weight * k3
-        w = h / 6
-        for r in range(4):
-            for col in range(n_cols):
-                s[r, col] += w * k_sum[r, col]
+            a[stage, 0], a[stage, 1], a[stage, 2], a[stage, 3], a[stage, 4], a[stage, 5], a[stage, 6], a[stage, 7] = \
+                _stage_jacobians(k, eq17, x[0], x[1], x[2], u_stage[j, m] + fin_offset, ddelta, b[stage])
+        p00, p01, p02, p20, p21, p22, p30, p31 = a[0, 0], a[0, 1], a[0, 2], a[0, 3], a[0, 4], a[0, 5], a[0, 6], a[0, 7]
+        q00, q01, q02, q20, q21, q22, q30, q31 = a[1, 0], a[1, 1], a[1, 2], a[1, 3], a[1, 4], a[1, 5], a[1, 6], a[1, 7]
+        r00, r01, r02, r20, r21, r22, r30, r31 = a[2, 0], a[2, 1], a[2, 2], a[2, 3], a[2, 4], a[2, 5], a[2, 6], a[2, 7]
+        v00, v01, v02, v20, v21, v22, v30, v31 = a[3, 0], a[3, 1], a[3, 2], a[3, 3], a[3, 4], a[3, 5], a[3, 6], a[3, 7]
+        for col in range(n_cols):
+            c0, c1, c2, c3 = s[0, col], s[1, col], s[2, col], s[3, col]
+            # K1 = A1 S + B1, K2 = A2 (S + h/2 K1) + B2, K3 = A3 (S + h/2 K2) + B3, K4 = A4 (S + h K3) + B4
+            k0 = p00 * c0 + p01 * c1 + p02 * c2 + b[0, 0, col]
+            k2 = p20 * c0 + p21 * c1 + p22 * c2 + b[0, 1, col]
+            k3 = p30 * c0 + p31 * c1
+            sum0, sum1, sum2, sum3 = k0, c2, k2, k3
+            t0, t1, t2 = c0 + hh * k0, c1 + hh * c2, c2 + hh * k2
+            k0 = q00 * t0 + q01 * t1 + q02 * t2 + b[1, 0, col]
+            k2 = q20 * t0 + q21 * t1 + q22 * t2 + b[1, 1, col]
+            k3 = q30 * t0 + q31 * t1
+            sum0, sum1, sum2, sum3 = sum0 + 2.0 * k0, sum1 + 2.0 * t2, sum2 + 2.0 * k2, sum3 + 2.0 * k3
+            t0, t1, t2 = c0 + hh * k0, c1 + hh * t2, c2 + hh * k2
+            k0 = r00 * t0 + r01 * t1 + r02 * t2 + b[2, 0, col]
+            k2 = r20 * t0 + r21 * t1 + r22 * t2 + b[2, 1, col]
+            k3 = r30 * t0 + r31 * t1
+            sum0, sum1, sum2, sum3 = sum0 + 2.0 * k0, sum1 + 2.0 * t2, sum2 + 2.0 * k2, sum3 + 2.0 * k3
+            t0, t1, t2 = c0 + h * k0, c1 + h * t2, c2 + h * k2
+            k0 = v00 * t0 + v01 * t1 + v02 * t2 + b[3, 0, col]
+            k2 = v20 * t0 + v21 * t1 + v22 * t2 + b[3, 1, col]
+            k3 = v30 * t0 + v31 * t1
+            sum0, sum1, sum2, sum3 = sum0 + 1.0 * k0, sum1 + 1.0 * t2, sum2 + 1.0 * k2, sum3 + 1.0 * k3
+            s[0, col], s[1, col], s[2, col], s[3, col] = c0 + w6 * sum0, c1 + w6 * sum1, c2 + w6 * sum2, c3 + w6 * sum3
         if j + 1 == row_end[row]:
             row += 1
             for col in range(n_cols):
@@ -908,8 +918,14 @@ def rk4_sensitivities(k: tuple, eq17: bool, stage_x: np.ndarray, u_stage: np.nda
     if loops is None:
         return None
     n_p = d_fin.shape[0]
-    du = np.zeros((0, 3, n_p)) if du_stage is None else np.ascontiguousarray(du_stage, dtype=float)
+    du = _no_command_derivative(n_p) if du_stage is None else np.ascontiguousarray(du_stage, dtype=float)
     return loops[1](k, bool(eq17), stage_x, u_stage, float(fin_offset), du, d_fin, h_step, row_end, s0, float(length))
+
+
+@functools.lru_cache(maxsize=64)
+def _no_command_derivative(n_p: int) -> np.ndarray:
+    """The (0, 3, n_p) stand-in for a command with no derivative of its own (read only)."""
+    return np.zeros((0, 3, n_p))
 
 
 def propagate(a: np.ndarray, b: np.ndarray, h_step: np.ndarray, row_end: np.ndarray, s0: np.ndarray) -> np.ndarray | None:

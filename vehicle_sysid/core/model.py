@@ -269,6 +269,11 @@ class PitchPlaneModel:
             y += self.output_offset(p)[0]
         return y
 
+    @property
+    def offsets_outputs(self) -> bool:
+        """Does an effect add a constant to what is measured (a sensor bias)?"""
+        return self._offsets_outputs
+
     def output_offset(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Constant output offset (2,) and its derivative w.r.t. all parameters (2, n_p)."""
         offset = np.zeros(2)

@@ -120,7 +120,7 @@ def _check_inputs(model: PitchPlaneModel, times: np.ndarray, elevator: np.ndarra
     if elevator.shape != times.shape:
         msg = f'elevator has shape {elevator.shape}, times have {times.shape}'
         raise DataError(msg)
-    if not np.all(np.isfinite(elevator)):
+    if not np.isfinite(elevator).all():
         msg = 'times and elevator must be finite'
         raise DataError(msg)
     if x0.shape != (model.n_states,):
@@ -133,8 +133,9 @@ def _check_inputs(model: PitchPlaneModel, times: np.ndarray, elevator: np.ndarra
 
 def _check_limits(x: np.ndarray, t: float, limits: dict[str, float], names: Sequence[str]) -> None:
     # chi, theta, q are x[0..2]; the other states are only checked to be finite.
-    if abs(x[0]) <= limits['chi'] and abs(x[1]) <= limits['theta'] and abs(x[2]) <= limits['q'] and np.isfinite(x).all():
-        return  # the usual case, in one test; the checks below name the culprit
+    xs = x.tolist()  # Python floats: a few element tests cost less than NumPy calls
+    if abs(xs[0]) <= limits['chi'] and abs(xs[1]) <= limits['theta'] and abs(xs[2]) <= limits['q'] and math.isfinite(sum(xs)):
+        return  # the usual case, in one test (a finite sum that overflows falls through: fine); the checks below name the culprit
     for i, key in enumerate(('chi', 'theta', 'q')):
         if not abs(x[i]) <= limits[key]:  # also catches NaN
             msg = f'simulation diverged at t = {t:.3f} s: {names[i]} = {x[i]:.4g} beyond {limits[key]:.4g}'
@@ -289,8 +290,8 @@ def _integrate_states(
     limits = (lim['chi'], lim['theta'], lim['q'])
     if fin_offset is not None and n_x == 4 and r_stage is None:
         # the base model's loop (core/kernel.py): compiled with numba, else plain Python
-        states, stage_x, bad = kernel.rk4_states(dyn.kernel_constants, h_step, u_stage + fin_offset, x0,
-                                                 row_end, limits, keep_stages)
+        fins = u_stage + fin_offset if fin_offset else u_stage
+        states, stage_x, bad = kernel.rk4_states(dyn.kernel_constants, h_step, fins, x0, row_end, limits, keep_stages)
         _check_loop_result(states, bad, times, lim, names)
         return states, stage_x if keep_stages else None
 
@@ -637,14 +638,14 @@ def _compiled_sensitivities(model: PitchPlaneModel, paths: Sequence[_Path], init
     n_p = model.n_parameters
     k = dyn.kernel_constants
     eq17 = model.parametrisation == 'eq17'
-    _, d_offset = model.output_offset(paths[0].p)
+    d_offset = model.output_offset(paths[0].p)[1] if model.offsets_outputs else None
     result = []
     for path, columns, start in zip(paths, initial_state_columns, initial_sensitivities):
         s0 = _initial_sensitivity(4, n_p, columns, start)
         sens = kernel.rk4_sensitivities(k, eq17, path.stage_x, path.u_stage, fin_offset, path.du_stage,
                                         dyn.fin_offset_derivative, path.grid.h_step, path.grid.row_end, s0,
                                         model.vehicle.length)
-        if d_offset.any():
+        if d_offset is not None and d_offset.any():
             sens[:, :, :n_p] += d_offset
         result.append(sens)
     return result
