@@ -215,26 +215,37 @@ def _explained_drops(a: np.ndarray, c: np.ndarray, inputs: np.ndarray, omegas: n
     and sin(omega t) by the transfer function ``h``: so the weighted cos and sin of each
     output (a basis of 4 columns) are projected once for all frequencies, as two large
     matrix products, and mapped through ``h`` afterwards (a product per frequency re-reads
-    ``q`` from memory each time: 2x slower on a 2-minute log's 753 frequencies)."""
+    ``q`` from memory each time: 2x slower on a 2-minute log's 753 frequencies).  With
+    the columns C = basis T = U S V^T, what they explain of ``left`` is U^T left =
+    S^-1 V^T T^T (basis^T left): basis^T left for every frequency is one large product,
+    and S, V come from the 4 x 4 R of C's QR (a product per frequency with the tall U
+    took 40 % of a 2-minute log's scan)."""
     n, cells = omegas.size, t.size
     h = c @ np.linalg.solve(1j * omegas[:, None, None] * np.eye(a.shape[0]) - a, inputs)  # (n, 2 outputs, 2 inputs)
     angle = t[:, None] * omegas[None, :]
     cos, sin = np.cos(angle), np.sin(angle)
     w0, w1 = (scale * (o == 0))[:, None], (scale * (o == 1))[:, None]
-    flat = np.stack([cos * w0, sin * w0, cos * w1, sin * w1], axis=2).reshape(cells, 4 * n)
+    flat = np.empty((cells, n, 4))
+    np.multiply(cos, w0, out=flat[:, :, 0])
+    np.multiply(sin, w0, out=flat[:, :, 1])
+    np.multiply(cos, w1, out=flat[:, :, 2])
+    np.multiply(sin, w1, out=flat[:, :, 3])
+    flat = flat.reshape(cells, 4 * n)
     flat -= q @ (q.T @ flat)
     basis = flat.reshape(cells, n, 4).transpose(1, 0, 2)  # (n, cells, 4)
+    projected = (flat.T @ left).reshape(n, 4, left.shape[1])  # basis^T left
     # Re(h e^{i omega t}) = Re h cos - Im h sin, Im(h e^{i omega t}) = Im h cos + Re h sin
     hr, hi = h.real, h.imag
     to_columns = np.empty((n, 4, 4))
     for k in (0, 1):
         to_columns[:, :, 2 * k] = np.stack([hr[:, 0, k], -hi[:, 0, k], hr[:, 1, k], -hi[:, 1, k]], axis=1)
         to_columns[:, :, 2 * k + 1] = np.stack([hi[:, 0, k], hr[:, 0, k], hi[:, 1, k], hr[:, 1, k]], axis=1)
-    cols = basis @ to_columns
-    u, sv, _ = np.linalg.svd(cols, full_matrices=False)
+    r = np.linalg.qr(basis @ to_columns, mode='r')  # (n, 4, 4): the columns' singular values and V
+    _, sv, vt = np.linalg.svd(r)
     keep = sv > np.finfo(float).eps * max(cells, 4) * sv[:, :1]
-    along = np.matmul(u.transpose(0, 2, 1), left)  # (n, 4, m)
-    return np.sum(np.where(keep[:, :, None], along, 0.0) ** 2, axis=1)
+    inverse = np.where(keep, 1.0 / np.where(keep, sv, 1.0), 0.0)
+    along = inverse[:, :, None] * (vt @ (to_columns.transpose(0, 2, 1) @ projected))  # U^T left, (n, 4, m)
+    return np.sum(along ** 2, axis=1)
 
 
 def absorption(model: PitchPlaneModel, fit: FitResult, records: Sequence[Record], effect: Effect,
