@@ -50,6 +50,17 @@ def first_order_servo(u, s, p):
     return (u - s) / p[0]
 
 
+def first_order_settle(values, decay, spans, tau):
+    """(fin angle, its derivative with respect to tau) of :class:`ActuatorLag`'s servo
+    after the held ``values`` (n + 1), from rest at the first, with ``decay`` = exp(-span /
+    tau) and ``spans`` (n) the intervals: exact for a zero-order hold."""
+    s, ds = values[0], 0.0
+    for i in range(len(decay)):
+        u, a, span = values[i], decay[i], spans[i]
+        s, ds = u + (s - u) * a, ds * a + (s - u) * a * span / tau**2
+    return s, ds
+
+
 def buoyancy_offset_forces(t, chi, theta, q, delta, p):
     """(heave force, pitch moment) of :class:`BuoyancyOffset` at one point."""
     return p[0] * math.cos(theta), 0.0
@@ -161,10 +172,9 @@ class ActuatorLag(Effect):
         first = max(int(np.searchsorted(times, times[-1] - SETTLED_AFTER * tau)) - 1, 0)
         times, values = times[first:], values[first:]
         spans = np.diff(times)
-        decay = np.exp(-spans / tau)
-        s, ds = float(values[0]), 0.0
-        for u, a, span in zip(values[:-1].tolist(), decay.tolist(), spans.tolist()):
-            s, ds = u + (s - u) * a, ds * a + (s - u) * a * span / tau**2
+        from . import kernel  # noqa: PLC0415 (kernel imports this module)
+
+        s, ds = kernel.settle_first_order(np.asarray(values, dtype=float), np.exp(-spans / tau), spans, tau)
         return s, np.array([ds])
 
     def scalar_servo(self, u, s, p):

@@ -66,6 +66,7 @@ from .effects import (
     buoyancy_offset_forces,
     buoyancy_offset_jacobian,
     first_order_servo,
+    first_order_settle,
     periodic_disturbance_forces,
     periodic_disturbance_jacobian,
     quadratic_drag_forces,
@@ -700,7 +701,8 @@ def _jit_loops(numba) -> tuple[object, ...]:
             jit(_with_globals(_states_segments_loop, _rk4_states_loop=states, _put_segment=inline(_put_segment))),
             jit(_with_globals(_sensitivities_segments_loop, _rk4_sensitivities_loop=sensitivities)),
             jit(_with_globals(_effects_segments_loop, _rk4_effects_loop=effects_states, _put_segment=inline(_put_segment))),
-            jit(_with_globals(_effects_sensitivities_segments_loop, _rk4_effects_sensitivities_loop=effects_sensitivities)))
+            jit(_with_globals(_effects_sensitivities_segments_loop, _rk4_effects_sensitivities_loop=effects_sensitivities)),
+            jit(first_order_settle))
 
 
 def _with_globals(function, **replacements):
@@ -845,6 +847,7 @@ def warm(compile: bool = True) -> str:
     loops[8](k, False, np.array([1], dtype=np.int64), np.zeros((1, 5)), np.array([10], dtype=np.int64), True, np.ones(1), 14,
              0.0, np.zeros(15), stages5, np.zeros((1, 4)), np.zeros((1, 3)), np.zeros((0, 3, 15)), np.array([0.05]), row_end,
              first, first_row, np.zeros((1, 5, 19)))
+    loops[9](np.zeros(2), np.ones(1), np.ones(1), 0.1)
     marker = _ready_marker()
     try:
         marker.parent.mkdir(parents=True, exist_ok=True)
@@ -920,6 +923,26 @@ def rk4_sensitivities(k: tuple, eq17: bool, stage_x: np.ndarray, u_stage: np.nda
     n_p = d_fin.shape[0]
     du = _no_command_derivative(n_p) if du_stage is None else np.ascontiguousarray(du_stage, dtype=float)
     return loops[1](k, bool(eq17), stage_x, u_stage, float(fin_offset), du, d_fin, h_step, row_end, s0, float(length))
+
+
+def settle_first_order(values: np.ndarray, decay: np.ndarray, spans: np.ndarray, tau: float) -> tuple[float, float]:
+    """:func:`~vehicle_sysid.core.effects.first_order_settle` compiled, or as Python over
+    lists (a servo's start is settled for every segment at every evaluation: a 2-minute
+    log's diagnosis settles some 9000 times, up to 60 tau of rows each).
+
+    Parameters
+    ----------
+    values : ndarray (n + 1,)
+        Held commands (rad).
+    decay, spans : ndarray (n,)
+        exp(-span / tau) and the intervals (s).
+    tau : float
+        Servo time constant (s).
+    """
+    loops = _loops()
+    if loops is not None:
+        return loops[9](values, decay, spans, float(tau))
+    return first_order_settle(values.tolist(), decay.tolist(), spans.tolist(), tau)
 
 
 @functools.lru_cache(maxsize=64)
