@@ -81,6 +81,7 @@ def test_the_speed_status_line_is_the_recorded_kernel_benchmark():
     compiled = recorded['numba']
     fit_cli = sorted(recorded['cli_fit_s']['auto'])[len(recorded['cli_fit_s']['auto']) // 2]
     text = ' '.join(README.split())
+    assert f"one 5-s simulation with its sensitivities {compiled['simulation_with_sensitivities_us']:.0f} us" in text
     assert f"the Table-1 fit takes {compiled['table1_fit_ms']:.0f} ms in a process" in text
     assert f"`vehicle-sysid fit` of the Table-1 data {fit_cli:.1f} s from process start" in text
     assert f"`diagnose` of a 30-s log about {compiled['diagnose_30s_s']['median']:.1f} s with 2 workers" in text
