@@ -94,6 +94,25 @@ def test_several_effects_sensitivities_compiled_stage_by_stage_are_those_of_the_
     assert np.max(np.abs(out - expected)) <= 1e-12 * np.max(np.abs(expected))
 
 
+def test_a_servo_settled_by_its_command_history_is_the_same_to_the_bit_either_way(backend):
+    # 9 s of 20-Hz commands: the recursion a lag's every segment start runs at every evaluation
+    rng = np.random.default_rng(4)
+    times = np.concatenate([[0.0], np.cumsum(rng.uniform(0.03, 0.07, 180))])
+    values = 0.05 * np.sign(np.sin(times * 1.7)) + 0.01 * rng.normal(size=times.size)
+    lag = make_effect('actuator_lag')
+    settled = []
+    for name in ('numba', 'numpy'):
+        backend(name)
+        settled.append(lag.settle(times, values, np.array([0.15])))
+    (s_compiled, ds_compiled), (s_numpy, ds_numpy) = settled
+    assert s_compiled == s_numpy and np.array_equal(ds_compiled, ds_numpy)
+    # and its derivative is d(fin)/d(tau): a central difference agrees
+    backend('numba')
+    step = 1e-6
+    up, down = (lag.settle(times, values, np.array([0.15 + d]))[0] for d in (step, -step))
+    assert ds_compiled[0] == pytest.approx((up - down) / (2 * step), rel=1e-6)
+
+
 def test_a_start_that_depends_on_the_parameters_is_carried_the_same_way(backend):
     model, p, times, elevator, x0 = _case(3, 'coefficients', None)
     start = np.random.default_rng(3).normal(0, 0.01, (4, model.n_parameters))

@@ -301,7 +301,7 @@ def _rk4_sensitivities_loop(k, eq17, stage_x, u_stage, fin_offset, du_stage, d_f
     (n_steps, 3, n_p) its derivative, or (0, 3, n_p) when it has none beyond ``d_fin``.
 
     Each step's four stage Jacobians are worked out first; then each column runs the four
-    stages with its S and K in registers (the columns are independent): 1.6x as fast as
+    stages with its S and K in registers (the columns are independent): 1.3x as fast as
     stage by stage over all columns through arrays, with the same operations in the same
     order (the same bits)."""
     n_cols, n_p = s0.shape[1], d_fin.shape[0]

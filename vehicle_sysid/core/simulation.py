@@ -135,7 +135,7 @@ def _check_limits(x: np.ndarray, t: float, limits: dict[str, float], names: Sequ
     # chi, theta, q are x[0..2]; the other states are only checked to be finite.
     xs = x.tolist()  # Python floats: a few element tests cost less than NumPy calls
     if abs(xs[0]) <= limits['chi'] and abs(xs[1]) <= limits['theta'] and abs(xs[2]) <= limits['q'] and math.isfinite(sum(xs)):
-        return  # the usual case, in one test (a finite sum that overflows falls through: fine); the checks below name the culprit
+        return  # the usual case, in one test; the checks below name the culprit (and pass a sum that only overflowed)
     for i, key in enumerate(('chi', 'theta', 'q')):
         if not abs(x[i]) <= limits[key]:  # also catches NaN
             msg = f'simulation diverged at t = {t:.3f} s: {names[i]} = {x[i]:.4g} beyond {limits[key]:.4g}'
