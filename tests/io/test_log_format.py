@@ -108,6 +108,9 @@ def test_a_speed_unlike_the_models_is_named():
     ('columns: {time: 1, elevator: 2, pitch: 3, depth: 4}\ndelimiter:\n  min_duration: 5.0\n',
      r"delimiter must be one of ',', ';', 'tab', 'whitespace', got \{"),
     ('columns: {time: 1, elevator: 2, pitch: 3, depth: 4}\nunits: {pitch: [deg]}\n', r'unit of pitch must be one of rad, deg, got \['),
+    # keys of mixed types could not be sorted for the message (TypeError; fuzzing, eighteenth session)
+    ('columns: {time: 1, elevator: 2, pitch: 3, depth: 4}\nsubmerged: {depth: 1, 0.5: 2}\n',
+     r"submerged needs exactly depth \(m\) and min_duration \(s\), got \[0.5, 'depth'\]"),
     ('columns: {time: 1, elevator: 2, pitch: 3, depth: 4}\nrows: 3\n', r"unknown key 'rows'"),
     ('columns: {time: 1, elevator: 2, pitch: 3, depth: 4, heading: 5}\n', r"columns: unknown quantity 'heading'"),
     ('columns: {time: 1, elevator: 2, pitch: 3, depth: 4}\nsubmerged: {depth: 1}\n', r'submerged needs exactly depth \(m\) and min_duration'),

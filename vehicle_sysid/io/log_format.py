@@ -116,7 +116,7 @@ def read_log_format(path: str | Path) -> LogFormat:
     if 'submerged' in data:
         sub = _mapping(data, 'submerged', where)
         if set(sub) != {'depth', 'min_duration'}:
-            raise ReaderError(f'{where}: submerged needs exactly depth (m) and min_duration (s), got {short(sorted(sub))}')
+            raise ReaderError(f'{where}: submerged needs exactly depth (m) and min_duration (s), got {short(sorted(sub, key=str))}')
         submerged = (_positive(sub['depth'], 'submerged depth', where), _positive(sub['min_duration'], 'submerged min_duration', where))
     return LogFormat(columns, _DELIMITERS[delimiter], header, comment, factors, signs, missing, resolution, submerged, where)
 
