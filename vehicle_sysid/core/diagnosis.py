@@ -691,8 +691,7 @@ def _best_significant(ctx: _Context, state: _Selection, judged: list[Candidate],
     # the likelihood-ratio test alone decides: BIC's penalty (ln N per parameter) refused
     # four-parameter effects that the test finds at p < 1e-4 in long logs (tuning cases
     # 136 and 162: quadratic_drag at LR 24-27, missed); BIC still orders and judges aliases
-    threshold = ctx.alpha / max(len(judged), 1)
-    passing = [c for c in judged if c.fit is not None and c.p_value < threshold]
+    passing = _passing_the_test(ctx, judged)
     if strict:
         passing = [c for c in passing if c.fit.converged and c.bic < state.summary.bic - VERY_STRONG]
     significant = [c for c in passing if not _degenerate(c, ctx)]
@@ -704,13 +703,18 @@ def _best_significant(ctx: _Context, state: _Selection, judged: list[Candidate],
     return best, [c for c in passing if c.name == 'actuator_lag' or not _degenerate(c, ctx)]
 
 
+def _passing_the_test(ctx: _Context, judged: list[Candidate]) -> list[Candidate]:
+    """The round's fitted candidates whose likelihood-ratio p-value is below alpha / (the round's candidates)."""
+    threshold = ctx.alpha / max(len(judged), 1)
+    return [c for c in judged if c.fit is not None and c.p_value < threshold]
+
+
 def _note_short_of_very_strong(ctx: _Context, state: _Selection, judged: list[Candidate]) -> None:
     """Say which candidates of a round behind a whitening effect passed the test but not
     the :data:`VERY_STRONG` bar: they are not named, but the user should know (held-out
     14067: an elevator bias at p 3e-4 beside a servo lag, BIC 6 lower, was the truth)."""
-    threshold = ctx.alpha / max(len(judged), 1)
-    short = sorted((c for c in judged if c.fit is not None and c.fit.converged and c.p_value < threshold
-                    and not _degenerate(c, ctx)), key=lambda c: c.p_value)
+    short = sorted((c for c in _passing_the_test(ctx, judged) if c.fit.converged and not _degenerate(c, ctx)),
+                   key=lambda c: c.p_value)
     chosen = ', '.join(e.name for e in state.chosen)
     for c in short:
         state.notes.append(f'{c.name} beside {chosen} passes the test (LR {c.statistic:.3g}, p = {c.p_value:.2g}) but lowers '
