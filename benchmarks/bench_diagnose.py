@@ -7,6 +7,8 @@
     python benchmarks/bench_diagnose.py --power 4          # each effect at 1, 1/2, 1/4, 1/8 of its size, seeds 1-4
     python benchmarks/bench_diagnose.py --random 100 --first 2000 --jobs 2 --out docs/diagnosis_heldout_2000.json
                                                            # randomised logs of vehicle_sysid.testing.diagnosis_cases
+    python benchmarks/bench_diagnose.py --seeds 60-199 14000-14099 15000-15099 --jobs 2 --out pool.json
+                                                           # several seed ranges at once (inclusive)
 
 The randomised cases (``--random``) are drawn from their seeds by
 :func:`vehicle_sysid.testing.diagnosis_cases.random_case` (two vehicles, 6-120 s, five
@@ -37,7 +39,7 @@ from dataclasses import asdict
 
 from vehicle_sysid.core.autopilot import DepthAutopilot, simulate_closed_loop
 from vehicle_sysid.core.coefficients import COEFFICIENT_NAMES, INERTIA_NAMES, SEED_TRUE
-from vehicle_sysid.core.diagnosis import diagnose
+from vehicle_sysid.core.diagnosis import DEFAULT_ALPHA, diagnose
 from vehicle_sysid.core.effects import EFFECT_LIBRARY, VISIBLE_EXAMPLES, make_effect
 from vehicle_sysid.core.excitation import make_excitation
 from vehicle_sysid.core.model import PitchPlaneModel
@@ -88,18 +90,27 @@ def main() -> None:
                         help='only the detection power: each effect at 1, 1/2, 1/4, 1/8 of its size over seeds 1..N')
     parser.add_argument('--random', type=int, default=0, metavar='N', help='diagnose N randomised cases (seeds --first ...)')
     parser.add_argument('--first', type=int, default=0, help='first seed of --random')
+    parser.add_argument('--seeds', nargs='+', metavar='A-B', help='randomised cases of these inclusive seed ranges (instead of --random)')
+    parser.add_argument('--alpha', type=float, default=DEFAULT_ALPHA, help='the diagnosis\'s level (randomised cases; default %(default)g)')
     parser.add_argument('--jobs', type=int, default=1, help='cases diagnosed at once (--random)')
     parser.add_argument('--out', help='JSON of every --random case and the rates')
     parser.add_argument('--two-effects', action='store_true', help='of the --random seeds, only the cases with two effects')
     parser.add_argument('-v', '--verbose', action='store_true', help='describe every --random case')
     args = parser.parse_args()
+    if args.seeds:
+        try:
+            seeds = [s for r in args.seeds for s in _seed_range(r)]
+        except ValueError as err:
+            parser.error(str(err))
+        randomised(seeds, args.jobs, args.out, args.verbose, args.alpha)
+        return
     if args.random:
         seeds = range(args.first, args.first + args.random)
         if args.two_effects:
             from vehicle_sysid.testing.diagnosis_cases import random_case
 
             seeds = [s for s in seeds if len(random_case(s).effect_names) == 2]
-        randomised(seeds, args.jobs, args.out, args.verbose)
+        randomised(seeds, args.jobs, args.out, args.verbose, args.alpha)
         return
     if args.power:
         power(args.power, args.workers, [args.effect] if args.effect else sorted(TRUTH))
@@ -130,20 +141,28 @@ def power(n_seeds: int, workers: int, effects: list[str]) -> None:
             print(f'{effect:<22} {scale:>6.3g}  {named:>5} of {n_seeds}  {explained:>4} of {n_seeds}   {"; ".join(misses)}', flush=True)
 
 
-def _judge(seed: int):
+def _seed_range(text: str) -> range:
+    """'A-B' (inclusive) or 'A' as a range of seeds."""
+    first, _, last = text.partition('-')
+    if not first.isdigit() or not (last.isdigit() or not last) or int(last or first) < int(first):
+        raise ValueError(f'--seeds: {text!r} is not a seed range A-B (A <= B, non-negative integers)')
+    return range(int(first), int(last or first) + 1)
+
+
+def _judge(seed: int, alpha: float = DEFAULT_ALPHA):
     from vehicle_sysid.testing.diagnosis_cases import judge_case, random_case
 
-    return judge_case(random_case(seed))
+    return judge_case(random_case(seed), alpha=alpha)
 
 
-def randomised(seeds: range | list[int], jobs: int, out: str | None, verbose: bool) -> None:
+def randomised(seeds: range | list[int], jobs: int, out: str | None, verbose: bool, alpha: float = DEFAULT_ALPHA) -> None:
     """Diagnose randomised cases; print one line each and the issue's rates."""
     from vehicle_sysid.testing.diagnosis_cases import random_case, rates, tally
 
     outcomes = []
     t0 = time.perf_counter()
     with ProcessPoolExecutor(jobs) as pool:
-        for c in pool.map(_judge, seeds):
+        for c in pool.map(_judge, seeds, [alpha] * len(seeds)):
             outcomes.append(c)
             shown = ', '.join(f'{n}{"" if c.visible.get(n) else "(invisible)"} LR {c.statistic.get(n, float("nan")):.3g}'
                               + (f' ({c.statistic_given.get(n, float("nan")):.3g} given the other)' if len(c.truth) > 1 else '')
@@ -165,7 +184,8 @@ def randomised(seeds: range | list[int], jobs: int, out: str | None, verbose: bo
     print(f'visibility given the other effect: correct {100 * r_given["correct_of_visible"]:.1f} %, wrong '
           f'{100 * r_given["wrong_of_visible"]:.1f} % ({", ".join(changed) or "no outcome changed"})')
     if out:
-        doc = {'seeds': [seeds.start, seeds.stop] if isinstance(seeds, range) else list(seeds), 'counts': counts, 'rates': r, 'wall_s': wall,
+        doc = {'seeds': [seeds.start, seeds.stop] if isinstance(seeds, range) else list(seeds), 'alpha': alpha,
+               'counts': counts, 'rates': r, 'wall_s': wall,
                'counts_given_other': counts_given, 'rates_given_other': r_given,
                'cases': [asdict(c) for c in outcomes]}
         with open(out, 'w') as fh:

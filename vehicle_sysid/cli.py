@@ -342,7 +342,8 @@ def cmd_diagnose(args: argparse.Namespace) -> int:
         options['priors'] = priors
     print(f'diagnosing {args.log}: base fit, residual tests, candidate effects ...', file=sys.stderr, flush=True)
     t0 = time.perf_counter()
-    d = diagnose(records, model, initial, candidates=candidates, alpha=args.alpha, max_effects=args.max_effects,
+    level = {} if args.alpha is None else {'alpha': args.alpha}
+    d = diagnose(records, model, initial, candidates=candidates, **level, max_effects=args.max_effects,
                  estimator_options=options or None, segment=args.segment if args.segment > 0 else None, workers=args.workers)
     elapsed = time.perf_counter() - t0
     print(_format_diagnosis(d))
@@ -663,7 +664,7 @@ def build_parser() -> argparse.ArgumentParser:
     diag.add_argument('--free', help='comma-separated coefficients to estimate (default: all 10; hold the added-mass terms '
                       'Z_wdot,Z_qdot,M_wdot,M_qdot at --init when known, or constant forces are absorbed by them)')
     diag.add_argument('--candidates', help='comma-separated library effects to consider (default: all)')
-    diag.add_argument('--alpha', type=float, default=0.05)
+    diag.add_argument('--alpha', type=float, help='whiteness and significance level (default 0.01)')
     diag.add_argument('--max-effects', type=int, default=3)
     diag.add_argument('--workers', type=int, default=2, help='processes refitting candidates in parallel (default 2)')
     diag.add_argument('--segment', type=float, default=5.0, help='fit the log as segments of this many seconds (0: whole)')

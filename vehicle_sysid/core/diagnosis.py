@@ -84,6 +84,12 @@ __all__ = ['Candidate', 'Diagnosis', 'diagnose', 'diagnosis_summary', 'raised_we
 
 VERDICTS = ('adequate', 'explained', 'unexplained')
 OUTPUTS = ('pitch', 'depth')
+#: The default whiteness and significance level.  Measured on 740 randomised logs
+#: (nineteenth session, docs/diagnosis.md "The default level"): at 0.05 an effect was named
+#: on 10 of 186 clean logs (5.4 %, over issue #11's 5 %), at 0.01 on 2; 88 % of the visible
+#: effects were named right at either level (each judging visibility by its own test): the
+#: effects between the two levels' thresholds are no longer claimed
+DEFAULT_ALPHA = 0.01
 #: A screened candidate is refitted to convergence when its BIC is within
 #: max(CONTENTION_FLOOR, CONTENTION_FRACTION x (current BIC - best screened BIC)) of the
 #: best screened one's.  The floor is Kass and Raftery's "very strong" BIC difference.
@@ -151,7 +157,7 @@ class Summary:
     bic: float
     p_value: dict[str, float]
     residuals: dict[str, ResidualAnalysis] = field(repr=False)
-    alpha: float = 0.05
+    alpha: float = DEFAULT_ALPHA
 
     @property
     def white(self) -> bool:
@@ -291,7 +297,7 @@ def diagnose(
     model: PitchPlaneModel | None = None,
     initial: Mapping[str, float] | None = None,
     candidates: Sequence[str | Effect] | None = None,
-    alpha: float = 0.05,
+    alpha: float = DEFAULT_ALPHA,
     max_effects: int = 3,
     max_lag: int = 20,
     estimator_options: Mapping[str, object] | None = None,
@@ -310,7 +316,7 @@ def diagnose(
     initial : mapping name -> value, optional
         Starting coefficients (the user's best guess); candidates are also refitted from here.
     candidates : names of library effects or Effect instances; default the whole library.
-    alpha : whiteness and significance level.
+    alpha : whiteness and significance level (default :data:`DEFAULT_ALPHA`, 0.01).
     max_effects : most effects added by forward selection.
     max_lag : most lags of the whiteness test.
     estimator_options : keyword arguments of :class:`OutputErrorEstimator` (``free``,

@@ -39,7 +39,7 @@ import numpy as np
 from scipy.special import chdtri  # inverse chi-square survival function
 
 from ..core.coefficients import COEFFICIENT_NAMES, INERTIA_NAMES, SEED_TRUE
-from ..core.diagnosis import Diagnosis, diagnose
+from ..core.diagnosis import DEFAULT_ALPHA, Diagnosis, diagnose
 from ..core.effects import EFFECT_LIBRARY, make_effect
 from ..core.errors import SysidError
 from ..core.estimation import OutputErrorEstimator
@@ -117,7 +117,7 @@ def random_case(seed: int, *, clean_probability: float = 0.25, two_probability: 
     return DiagnosisCase(seed, 'NPS AUV II' if nps else 'seed torpedo', scenario, free, initial)
 
 
-def judge_case(case: DiagnosisCase, alpha: float = 0.05, workers: int = 1, log: GeneratedLog | None = None) -> CaseOutcome:
+def judge_case(case: DiagnosisCase, alpha: float = DEFAULT_ALPHA, workers: int = 1, log: GeneratedLog | None = None) -> CaseOutcome:
     """Diagnose the case's log with the command line's defaults and score the answer
     (``unflyable``: the truth itself left its range, so there is no log to judge)."""
     if log is None:
