@@ -198,6 +198,13 @@ def test_diagnose_writes_the_documented_json_and_plot(tmp_path):
     assert png.stat().st_size > 20_000
 
 
+def test_diagnose_help_states_the_level_the_diagnosis_defaults_to():
+    from vehicle_sysid.core.diagnosis import DEFAULT_ALPHA
+
+    proc = run('diagnose', '--help')
+    assert proc.returncode == 0 and f'whiteness and significance level (default {DEFAULT_ALPHA:g})' in ' '.join(proc.stdout.split())
+
+
 def test_a_fit_stopped_by_the_iteration_cap_exits_3_and_still_writes_its_result(log_csv, tmp_path):
     out = tmp_path / 'capped.json'
     proc = run('fit', str(log_csv), '--weights', 'paper', '--max-iterations', '2', '--continuation', 'off', '--segments', 'off',
