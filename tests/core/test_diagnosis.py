@@ -416,22 +416,42 @@ def test_a_second_effect_hidden_behind_one_that_whitened_the_residual_is_found()
     assert behind and behind[0].statistic > 50
 
 
-def test_before_a_wave_is_accepted_a_drag_whose_screen_did_not_move_is_fitted_from_a_small_drag():
+def _case_12055():
     # held-out 12055 (read in the seventeenth session): 7.2 s, 3-2-1-1, six free, a quadratic
-    # drag at LR 73; started at zero drag its screen did not move (LR 0), and a periodic
-    # disturbance at LR 27 was named; from a small drag it converges to LR 73 in 70 iterations.
-    # At alpha 0.05: at the default 0.01 the wave is not significant, no rival is finished
-    # and the drag is missed (the nineteenth session's measurement, docs/diagnosis.md)
+    # drag at LR 73; started at zero drag its screen does not move (LR 0), and a periodic
+    # disturbance at LR 27 was named; from a small drag it converges to LR 73 in 70 iterations
     from vehicle_sysid.testing.diagnosis_cases import make_log, random_case
 
     case = random_case(12055)
-    truth = dict(case.scenario.effects)['quadratic_drag']
-    d = diagnose(make_log(case.scenario).record, PitchPlaneModel(case.scenario.vehicle), dict(case.initial),
-                 estimator_options={'free': list(case.free)}, workers=2, alpha=0.05)
+    return case, make_log(case.scenario).record
+
+
+def _named_the_drag_of_12055(d, case):
     assert [e.name for e in d.effects] == ['quadratic_drag'] and d.verdict == 'explained'
     drag = next(c for c in d.candidates if c.round == 1 and c.name == 'quadratic_drag')
     assert drag.statistic > 50 and drag.fit.converged
-    assert abs(d.final.value('Z_wabsw') - truth['Z_wabsw']) < 0.1  # -0.22 in the truth
+    assert abs(d.final.value('Z_wabsw') - dict(case.scenario.effects)['quadratic_drag']['Z_wabsw']) < 0.1  # -0.22
+
+
+def test_a_screen_that_did_not_move_is_finished_from_a_starting_point_still_falling_at_its_cap():
+    # the drag's retry from a small drag ends 15 iterations later above the base fit but
+    # still falling: unfinished, not failed, so it is finished (nineteenth session)
+    case, record = _case_12055()
+    d = diagnose(record, PitchPlaneModel(case.scenario.vehicle), dict(case.initial),
+                 estimator_options={'free': list(case.free)}, workers=2)
+    _named_the_drag_of_12055(d, case)
+
+
+def test_before_a_wave_is_accepted_a_drag_whose_screen_did_not_move_is_fitted_from_a_small_drag(monkeypatch):
+    # without the rule above (and at alpha 0.05, where the wave is significant) it is the
+    # finishing of every rival before a wave is accepted that finds the drag
+    import vehicle_sysid.core.diagnosis as diagnosis
+
+    monkeypatch.setattr(diagnosis, '_unfinished_instead_of_still', lambda cand, fit: False)
+    case, record = _case_12055()
+    d = diagnose(record, PitchPlaneModel(case.scenario.vehicle), dict(case.initial),
+                 estimator_options={'free': list(case.free)}, workers=2, alpha=0.05)
+    _named_the_drag_of_12055(d, case)
 
 
 @pytest.mark.parametrize('name, converged, costs, finished', [

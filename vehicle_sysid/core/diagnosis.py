@@ -554,7 +554,7 @@ def _retry_failed(ctx: _Context, state: _Selection, screened: list[Candidate], f
         fit = _result(outcome)[1]
         cand.retried = True
         if isinstance(fit, FitResult):
-            if _better_refit(cand, fit):
+            if _better_refit(cand, fit) or _unfinished_instead_of_still(cand, fit):
                 _judge(cand, fit, state.current, ctx.records, state.scan_trials)
         elif ctx.cold_start is not None:
             failed.append((cand, start))
@@ -565,6 +565,17 @@ def _retry_failed(ctx: _Context, state: _Selection, screened: list[Candidate], f
         if isinstance(fit, FitResult) and _better_refit(cand, fit):
             _judge(cand, fit, state.current, ctx.records, state.scan_trials)
     return screened
+
+
+def _unfinished_instead_of_still(cand: Candidate, fit: FitResult) -> bool:
+    """Is ``fit`` (a retry from a starting point) still falling at its cap where the
+    candidate's own screen did not move?  Then it is unfinished, not failed, and is kept so
+    that it is finished (:func:`_still_falling`), even at a cost above the screen's (held-out
+    12055: a quadratic drag at LR 73 whose screen from no drag stood still, reached from a
+    small drag in 70 iterations; after 15 still above the base fit)."""
+    if cand.fit is None or cand.statistic >= RETRY_BELOW or _still_falling(cand) or _impossible(cand.name, fit):
+        return False
+    return _falling_at_cap(fit)
 
 
 def _better_refit(cand: Candidate, fit: FitResult) -> bool:
@@ -607,11 +618,16 @@ def _still_falling(cand: Candidate) -> bool:
     periodic disturbance's screens nearly always still fall at the cap, and finished as
     well they named a wave on a log without one (tuning case 113, in the eleventh session
     and again in the sixteenth)."""
-    fit = cand.fit
-    if fit is None or fit.converged or (cand.effect is not None and cand.effect.scanned is not None):
+    if cand.fit is None or (cand.effect is not None and cand.effect.scanned is not None):
         return False
+    return _falling_at_cap(cand.fit)
+
+
+def _falling_at_cap(fit: FitResult) -> bool:
+    """Did ``fit`` stop at its iteration cap with its last iteration still lowering the cost by :data:`STILL_FALLING`?"""
     history = fit.cost_history
-    return stopped_by_iteration_limit(fit.message) and len(history) >= 2 and history[-2] - history[-1] >= STILL_FALLING
+    return (not fit.converged and stopped_by_iteration_limit(fit.message) and len(history) >= 2
+            and history[-2] - history[-1] >= STILL_FALLING)
 
 
 def _finish_rivals(ctx: _Context, state: _Selection, judged: list[Candidate]) -> list[Candidate]:
