@@ -85,10 +85,11 @@ __all__ = ['Candidate', 'Diagnosis', 'diagnose', 'diagnosis_summary', 'raised_we
 VERDICTS = ('adequate', 'explained', 'unexplained')
 OUTPUTS = ('pitch', 'depth')
 #: The default whiteness and significance level.  Measured on 740 randomised logs
-#: (nineteenth session, docs/diagnosis.md "A pool of 740 read logs, and the default level"): at 0.05 an effect was named
-#: on 10 of 186 clean logs (5.4 %, over issue #11's 5 %), at 0.01 on 2; 88 % of the visible
-#: effects were named right at either level (each judging visibility by its own test): the
-#: effects between the two levels' thresholds are no longer claimed
+#: (nineteenth session; docs/diagnosis.md, "A pool of 740 read logs, and the default
+#: level"): at 0.05 an effect was named on 10 of 186 clean logs (5.4 %, over issue #11's
+#: 5 %), at 0.01 on 2; 88 % of the visible effects were named right at either level (each
+#: judging visibility by its own test): the effects between the two levels' thresholds
+#: are no longer claimed
 DEFAULT_ALPHA = 0.01
 #: A screened candidate is refitted to convergence when its BIC is within
 #: max(CONTENTION_FLOOR, CONTENTION_FRACTION x (current BIC - best screened BIC)) of the
