@@ -506,8 +506,56 @@ def test_an_effect_a_later_one_makes_superfluous_is_dropped_by_backward_eliminat
     assert [e.name for e in state.chosen] == ['elevator_bias']
     assert [e.name for e in state.model.effects] == ['elevator_bias'] and 'delta_WB' not in state.current.parameter_names
     assert list(state.alternatives) == ['elevator_bias']
-    assert state.notes[0].startswith('buoyancy_offset dropped: not significant once elevator_bias was added (p = ')
+    assert state.notes[-1].startswith('buoyancy_offset dropped: not significant once elevator_bias was added (p = ')
+    # without the elevator bias the truth's bias-bent coefficients leave the pitch range, from
+    # the fit and from the base alike: said, not passed over in silence
+    assert state.notes[0].startswith('elevator_bias kept untested: the fit without it failed (the simulation from the '
+                                     'initial parameter set diverges (simulation diverged at t = ')
     assert state.current.cost <= fit.cost * 1.01  # nothing lost by dropping it
+
+
+def _two_offsets_chosen():
+    from vehicle_sysid.core.diagnosis import _Context, _estimator_options, _Selection
+    from vehicle_sysid.core.effects import make_effect
+    from vehicle_sysid.core.estimation import OutputErrorEstimator
+
+    records = split_record(_log_with('elevator_bias'), 5.0)
+    options = _estimator_options({**OPTIONS, 'intervals': 'none'}, records)
+    model = PitchPlaneModel(effects=[make_effect('buoyancy_offset'), make_effect('elevator_bias')])
+    fit = OutputErrorEstimator(model, **{**options, 'free': [*OPTIONS['free'], 'delta_WB', 'elevator_bias']}).fit(
+        records, dict(SEED_TRUE))
+    ctx = _Context(records, PitchPlaneModel(), options, list(EFFECT_LIBRARY), dict(SEED_TRUE), 0.05, 3, 20, 5, 100, None)
+    summary = ctx.summary(fit)
+    return ctx, _Selection(fit, summary, fit, model, summary, chosen=list(model.effects),
+                           alternatives={'buoyancy_offset': [], 'elevator_bias': []})
+
+
+def test_backward_elimination_refits_from_the_base_fit_where_the_current_one_diverges(monkeypatch):
+    import vehicle_sysid.core.diagnosis as diagnosis
+
+    def diverges(*args, **kwargs):
+        raise DataError('the simulation from the initial parameter set diverges (theta beyond its range); initial set: Z_w=-0.03')
+
+    monkeypatch.setattr(diagnosis, '_refit_within', diverges)
+    ctx, state = _two_offsets_chosen()
+    diagnosis._eliminate(ctx, state)
+    assert [e.name for e in state.chosen] == ['elevator_bias']
+    assert state.notes[-1].startswith('buoyancy_offset dropped: not significant once elevator_bias was added')
+
+
+def test_an_effect_whose_refit_without_it_fails_from_every_start_is_said_to_be_kept_untested(monkeypatch):
+    import vehicle_sysid.core.diagnosis as diagnosis
+
+    def diverges(*args, **kwargs):
+        raise DataError('the simulation from the initial parameter set diverges (theta beyond its range); initial set: Z_w=-0.03')
+
+    monkeypatch.setattr(diagnosis, '_refit_within', diverges)
+    monkeypatch.setattr(diagnosis, '_refit_from', diverges)
+    ctx, state = _two_offsets_chosen()
+    diagnosis._eliminate(ctx, state)
+    assert [e.name for e in state.chosen] == ['buoyancy_offset', 'elevator_bias']
+    assert state.notes == [f'{name} kept untested: the fit without it failed (the simulation from the initial parameter set '
+                           'diverges (theta beyond its range))' for name in ('buoyancy_offset', 'elevator_bias')]
 
 
 class FinOffsetCopy(ElevatorBias):

@@ -797,7 +797,7 @@ def _eliminate(ctx: _Context, state: _Selection) -> None:
     threshold = ctx.alpha / max(len(ctx.pool), 1)
     while len(state.chosen) >= 2:
         models = [ctx.base_model.with_effects([x for x in state.chosen if x is not e]) for e in state.chosen]
-        jobs = [(m, ctx.records, state.current, ctx.options, ctx.candidate_iterations) for m in models]
+        jobs = [(m, ctx.records, state.current, ctx.options, ctx.candidate_iterations, state.base) for m in models]
         tests = []
         for e, m, outcome in zip(state.chosen, models, ctx.submit(_refit_reduced, jobs)):
             fit = _result(outcome)
@@ -805,6 +805,9 @@ def _eliminate(ctx: _Context, state: _Selection) -> None:
                 test = likelihood_ratio(fit, state.current, ctx.records, len(e.parameter_names), e.scanned is not None,
                                         state.scan_trials)
                 tests.append((test.p_value, e, m, fit))
+            elif f'{e.name} kept untested' not in ' '.join(state.notes):
+                why = fit.split('; initial set')[0]  # the start's values are in the fit's own message
+                state.notes.append(f'{e.name} kept untested: the fit without it failed ({why})')
         if not tests:
             return
         p_value, weakest, model, fit = max(tests, key=lambda t: t[0])
@@ -818,12 +821,23 @@ def _eliminate(ctx: _Context, state: _Selection) -> None:
 
 
 def _refit_reduced(model: PitchPlaneModel, recs: Sequence[Record], current: FitResult, options: Mapping[str, object],
-                   iterations: int) -> FitResult | str:
-    """``model`` (the current one less an effect) refitted from the current fit, or why that failed."""
+                   iterations: int, base: FitResult) -> FitResult | str:
+    """``model`` (the current one less an effect) refitted from the current fit, or, where
+    that diverges (coefficients bent to the dropped effect: held-out 15050's pitch leaves its
+    range without the elevator bias), from the base fit's coefficients and initial states
+    with the current values of the effects kept; or why both failed."""
     try:
         return _refit_within(model, current, recs, options, max_iterations=iterations)
     except SysidError as err:
-        return str(err)
+        first = str(err)
+    values = {n: v for n, v in zip(current.parameter_names, current.values) if n in model.parameter_names}
+    values.update((n, v) for n, v in zip(base.parameter_names, base.values) if n in values)
+    free = [n for n in current.free if n in model.parameter_names]
+    try:
+        return _refit_from(model, recs, model.parameter_vector(values), base.initial_states, options, free=free,
+                           max_iterations=iterations)
+    except SysidError:
+        return first
 
 
 def _verdict(ctx: _Context, state: _Selection) -> Diagnosis:
