@@ -488,20 +488,11 @@ def test_a_lag_and_a_delay_shorter_than_the_rows_interval_are_aliases(row_interv
 
 
 def test_an_effect_a_later_one_makes_superfluous_is_dropped_by_backward_elimination():
-    from vehicle_sysid.core.diagnosis import _Context, _eliminate, _estimator_options, _Selection
-    from vehicle_sysid.core.effects import make_effect
-    from vehicle_sysid.core.estimation import OutputErrorEstimator
+    from vehicle_sysid.core.diagnosis import _eliminate
 
-    records = split_record(_log_with('elevator_bias'), 5.0)
-    options = _estimator_options({**OPTIONS, 'intervals': 'none'}, records)
     # chosen in this order by a forward selection: the buoyancy offset first, then the bias the truth has
-    model = PitchPlaneModel(effects=[make_effect('buoyancy_offset'), make_effect('elevator_bias')])
-    fit = OutputErrorEstimator(model, **{**options, 'free': [*OPTIONS['free'], 'delta_WB', 'elevator_bias']}).fit(
-        records, dict(SEED_TRUE))
-    ctx = _Context(records, PitchPlaneModel(), options, list(EFFECT_LIBRARY), dict(SEED_TRUE), 0.05, 3, 20, 5, 100, None)
-    summary = ctx.summary(fit)
-    state = _Selection(fit, summary, fit, model, summary, chosen=list(model.effects),
-                       alternatives={'buoyancy_offset': [], 'elevator_bias': []})
+    ctx, state = _two_offsets_chosen()
+    fit = state.current
     _eliminate(ctx, state)
     assert [e.name for e in state.chosen] == ['elevator_bias']
     assert [e.name for e in state.model.effects] == ['elevator_bias'] and 'delta_WB' not in state.current.parameter_names
@@ -530,13 +521,14 @@ def _two_offsets_chosen():
                            alternatives={'buoyancy_offset': [], 'elevator_bias': []})
 
 
+def _diverges(*args, **kwargs):
+    raise DataError('the simulation from the initial parameter set diverges (theta beyond its range); initial set: Z_w=-0.03')
+
+
 def test_backward_elimination_refits_from_the_base_fit_where_the_current_one_diverges(monkeypatch):
     import vehicle_sysid.core.diagnosis as diagnosis
 
-    def diverges(*args, **kwargs):
-        raise DataError('the simulation from the initial parameter set diverges (theta beyond its range); initial set: Z_w=-0.03')
-
-    monkeypatch.setattr(diagnosis, '_refit_within', diverges)
+    monkeypatch.setattr(diagnosis, '_refit_within', _diverges)
     ctx, state = _two_offsets_chosen()
     diagnosis._eliminate(ctx, state)
     assert [e.name for e in state.chosen] == ['elevator_bias']
@@ -546,11 +538,8 @@ def test_backward_elimination_refits_from_the_base_fit_where_the_current_one_div
 def test_an_effect_whose_refit_without_it_fails_from_every_start_is_said_to_be_kept_untested(monkeypatch):
     import vehicle_sysid.core.diagnosis as diagnosis
 
-    def diverges(*args, **kwargs):
-        raise DataError('the simulation from the initial parameter set diverges (theta beyond its range); initial set: Z_w=-0.03')
-
-    monkeypatch.setattr(diagnosis, '_refit_within', diverges)
-    monkeypatch.setattr(diagnosis, '_refit_from', diverges)
+    monkeypatch.setattr(diagnosis, '_refit_within', _diverges)
+    monkeypatch.setattr(diagnosis, '_refit_from', _diverges)
     ctx, state = _two_offsets_chosen()
     diagnosis._eliminate(ctx, state)
     assert [e.name for e in state.chosen] == ['buoyancy_offset', 'elevator_bias']
