@@ -795,6 +795,7 @@ def _eliminate(ctx: _Context, state: _Selection) -> None:
     is dropped, weakest first, while refitting without it is no worse by the
     likelihood-ratio test at alpha / (library size)."""
     threshold = ctx.alpha / max(len(ctx.pool), 1)
+    untested: set[str] = set()
     while len(state.chosen) >= 2:
         models = [ctx.base_model.with_effects([x for x in state.chosen if x is not e]) for e in state.chosen]
         jobs = [(m, ctx.records, state.current, ctx.options, ctx.candidate_iterations, state.base) for m in models]
@@ -805,7 +806,8 @@ def _eliminate(ctx: _Context, state: _Selection) -> None:
                 test = likelihood_ratio(fit, state.current, ctx.records, len(e.parameter_names), e.scanned is not None,
                                         state.scan_trials)
                 tests.append((test.p_value, e, m, fit))
-            elif f'{e.name} kept untested' not in ' '.join(state.notes):
+            elif e.name not in untested:
+                untested.add(e.name)
                 why = fit.split('; initial set')[0]  # the start's values are in the fit's own message
                 state.notes.append(f'{e.name} kept untested: the fit without it failed ({why})')
         if not tests:
@@ -830,9 +832,8 @@ def _refit_reduced(model: PitchPlaneModel, recs: Sequence[Record], current: FitR
         return _refit_within(model, current, recs, options, max_iterations=iterations)
     except SysidError as err:
         first = str(err)
-    values = {n: v for n, v in zip(current.parameter_names, current.values) if n in model.parameter_names}
+    values, free = _start_within(model, current)
     values.update((n, v) for n, v in zip(base.parameter_names, base.values) if n in values)
-    free = [n for n in current.free if n in model.parameter_names]
     try:
         return _refit_from(model, recs, model.parameter_vector(values), base.initial_states, options, free=free,
                            max_iterations=iterations)
@@ -1056,9 +1057,14 @@ def _refit_within(model: PitchPlaneModel, fit: FitResult, recs: Sequence[Record]
                   **overrides: object) -> FitResult:
     """``model`` refitted from ``fit``: its values and initial states, free as in it (the
     free parameters ``model`` has; the rest of ``fit.free`` are initial states)."""
-    values = {n: v for n, v in zip(fit.parameter_names, fit.values) if n in model.parameter_names}
-    free = [n for n in fit.free if n in model.parameter_names]
+    values, free = _start_within(model, fit)
     return _refit_from(model, recs, model.parameter_vector(values), fit.initial_states, options, free=free, **overrides)
+
+
+def _start_within(model: PitchPlaneModel, fit: FitResult) -> tuple[dict[str, float], list[str]]:
+    """``fit``'s values of ``model``'s parameters, and which of them were free in it."""
+    values = {n: v for n, v in zip(fit.parameter_names, fit.values) if n in model.parameter_names}
+    return values, [n for n in fit.free if n in model.parameter_names]
 
 
 def _judge(cand: Candidate, fit: FitResult, current: FitResult, recs: Sequence[Record], trials: float | None) -> None:
