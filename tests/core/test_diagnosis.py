@@ -27,6 +27,7 @@ from vehicle_sysid.core.diagnosis import (
     _best_significant,
     _better_refit,
     _degenerate,
+    _from_other_starts,
     _note_short_of_very_strong,
     diagnose,
     diagnosis_summary,
@@ -255,6 +256,56 @@ class _Ctx:
 def test_degenerate_parameter_values_make_an_effect_another_one(name, values, degenerate):
     candidate = Candidate(name, tuple(values), 0.0, 10.0, 1e-6, 1.0, 1.0, 1, fit=_Fit(**values))
     assert _degenerate(candidate, _Ctx()) is degenerate
+
+
+def _scored(name: str, statistic: float, p_value: float, **values) -> Candidate:
+    return Candidate(name, tuple(values), 0.0, statistic, p_value, 1.0, -statistic, 1, fit=_Fit(**values))
+
+
+@pytest.mark.parametrize('drag_statistic, named', [(275.0, 'periodic_disturbance'), (300.0, 'quadratic_drag')])
+def test_a_wave_slower_than_the_record_is_a_drift_named_only_where_no_sane_candidate_comes_near_it(drag_statistic, named):
+    # held-out 14017 (6.9 s): a 21-s "wave" at LR 580 beside a quadratic drag at 275; the
+    # contention margin is half the drift's 580: a drag at 300 would stand for it
+    ctx = SimpleNamespace(alpha=0.01, duration=6.9, options={'max_step': 0.05})
+    state = SimpleNamespace(summary=_summary(0.0, 0.0, bic=0.0))
+    drift = _scored('periodic_disturbance', 580.0, 1e-120, omega_wave=0.3)
+    drag = _scored('quadratic_drag', drag_statistic, 1e-55, Z_wabsw=-0.2)
+    best, significant = _best_significant(ctx, state, [drift, drag])
+    assert best.name == named
+    assert drag in significant and (drift in significant) is (named == 'periodic_disturbance')
+
+
+def test_a_wave_whose_period_exceeds_the_record_is_reported_as_a_drift():
+    # held-out 14017: ten free, 6.9 s, a wave of 11 s period (LR 580); a quadratic drag was named
+    from vehicle_sysid.testing.diagnosis_cases import make_log, random_case
+
+    case = random_case(14017)
+    d = diagnose(make_log(case.scenario).record, PitchPlaneModel(case.scenario.vehicle), dict(case.initial),
+                 estimator_options={'free': list(case.free)}, workers=2)
+    assert [e.name for e in d.effects] == ['periodic_disturbance'] and d.verdict == 'explained'
+    assert 'longer than the record (6.9 s): a slow drift over the record' in d.note
+
+
+def test_on_a_short_record_the_current_model_is_refitted_from_spread_starts():
+    # pool case 15050 (7.1 s, a pitch bias): the pitch-bias fit stood at -2 log L -1102.8,
+    # and an elevator bias at LR 29 was added for what one of 12 spread starts reaches alone
+    from vehicle_sysid.testing.diagnosis_cases import make_log, random_case
+
+    case = random_case(15050)
+    d = diagnose(make_log(case.scenario).record, PitchPlaneModel(case.scenario.vehicle), dict(case.initial),
+                 estimator_options={'free': list(case.free)}, workers=2)
+    assert [e.name for e in d.effects] == ['pitch_sensor_bias'] and d.verdict == 'explained'
+    assert abs(d.final.value('pitch_bias') - dict(case.scenario.effects)['pitch_sensor_bias']['pitch_bias']) < 0.005
+
+
+def test_on_a_record_of_twelve_seconds_or_more_the_fit_is_kept_without_other_starts():
+    def refused(*args):
+        raise AssertionError('no refit expected')
+
+    ctx = SimpleNamespace(duration=12.0, submit=refused)
+    state = SimpleNamespace(left_valley=object())
+    fit = object()
+    assert _from_other_starts(ctx, state, PitchPlaneModel(), fit) is fit and state.left_valley is None
 
 
 def test_a_rebased_fit_is_screened_again_even_when_its_residual_looks_white(monkeypatch):
