@@ -27,12 +27,16 @@
    fell (not a periodic disturbance's) -- are then refitted to convergence, so that the
    effect chosen and the effects it is compared with are judged converged; a servo lag
    and a delay, when either is significant, are each also refitted from the other's fit.
+   On records shorter than :data:`SHORT_RECORD` (fits with several valleys) the base fit,
+   every candidate and each accepted effect's fit are also refitted from
+   :data:`SHORT_STARTS` starts spread around them, the lowest cost kept.
 4. Each candidate is judged by the likelihood-ratio statistic for Gaussian errors with
    an unknown variance per output (:mod:`vehicle_sysid.core.evidence`),
    LR ~ chi^2(k) (for a periodic disturbance, whose frequency is searched for, the
    largest of T / (2 dt) chi^2(4) tries), and by BIC.  The best is *accepted* when its
    p-value is below alpha / (number of candidates) (Bonferroni; the test alone decides)
-   and its parameters are not degenerate (a "wave" longer than the record is a bias; a
+   and its parameters are not degenerate (a "wave" longer than the record is a bias, unless
+   no sane candidate comes near it: then it is named as a drift; a
    servo faster than the integrator step is a delay; a negative delay is none); a refit
    of the current model from the candidate's values guards against crediting the effect
    with what was only a better optimum (then the current fit is *rebased* and the round
