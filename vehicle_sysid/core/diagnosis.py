@@ -458,8 +458,10 @@ def _fit_base_on_segments(template: _Context, recs: list[Record], segment: float
             state = _fit_base(ctx, initial)
             if (estimator_options or {}).get('weights', 'noise') == 'noise':
                 ctx = _reweighted(ctx, state)
-            state.base = state.current = _from_other_starts(ctx, state, ctx.base_model, state.base)
-            state.before = state.summary = ctx.summary(state.base)
+            spread = _from_other_starts(ctx, state, ctx.base_model, state.base)
+            if spread is not state.base:
+                state.base = state.current = spread
+                state.before = state.summary = ctx.summary(spread)
         except SimulationDiverged as err:
             if segment is None or halving == MAX_HALVINGS:
                 raise
