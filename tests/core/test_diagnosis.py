@@ -276,7 +276,7 @@ def test_a_wave_slower_than_the_record_is_a_drift_named_only_where_no_sane_candi
 
 
 def test_a_wave_whose_period_exceeds_the_record_is_reported_as_a_drift():
-    # held-out 14017: ten free, 6.9 s, a wave of 11 s period (LR 580); a quadratic drag was named
+    # held-out 14017: ten free, 6.9 s, a wave of 11-s period (fitted: 21 s) at LR 580; a drag was named
     from vehicle_sysid.testing.diagnosis_cases import make_log, random_case
 
     case = random_case(14017)
