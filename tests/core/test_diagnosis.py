@@ -232,6 +232,22 @@ def test_a_screen_that_cannot_move_is_retried_from_the_effects_starting_points()
     assert lost.candidates[0].statistic < 1.0
 
 
+def test_a_buoyancy_offset_whose_screen_does_not_move_is_found_from_its_starting_points():
+    # pool case 16057 (83 s, six free, the autopilot alone): a buoyancy offset at LR 106; from
+    # no offset its screen converged where it started (LR 0; a small offset would move Z_de
+    # by 38 standard errors, says the absorption note), and a quadratic drag was named
+    from vehicle_sysid.testing.diagnosis_cases import make_log, random_case
+
+    case = random_case(16057)
+    d = diagnose(make_log(case.scenario).record, PitchPlaneModel(case.scenario.vehicle), dict(case.initial),
+                 estimator_options={'free': list(case.free)}, workers=2)
+    assert [e.name for e in d.effects] == ['buoyancy_offset'] and d.verdict == 'explained'
+    offset = next(c for c in d.candidates if c.round == 1 and c.name == 'buoyancy_offset')
+    assert offset.retried and offset.statistic > 50
+    truth = dict(case.scenario.effects)['buoyancy_offset']['delta_WB']  # 0.0011 s^-2
+    assert d.final.value('delta_WB') == pytest.approx(truth, rel=0.2)
+
+
 class _Fit:
     def __init__(self, **values):
         self._values = values

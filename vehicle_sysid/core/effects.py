@@ -257,6 +257,7 @@ class BuoyancyOffset(Effect):
     name = 'buoyancy_offset'
     parameter_names = ('delta_WB',)
     default_parameters = (0.0,)
+    starting_points = ((0.001,), (-0.001,))
     description = 'weight minus buoyancy differs from the declared value (heave force at the CB)'
 
     def forces(self, t, x, delta, p, vehicle):
