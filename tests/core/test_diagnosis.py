@@ -66,6 +66,15 @@ def _package_log(truth: PitchPlaneModel, p: np.ndarray, autopilot, seed: int = 3
                                 noise_std=NOISE, seed=seed, depth_change_at=1.0).record
 
 
+def _diagnosed_case(seed: int, workers: int = 2):
+    """The randomised benchmark's case ``seed`` and its diagnosis, as bench_diagnose.py runs it."""
+    from vehicle_sysid.testing.diagnosis_cases import random_case
+
+    case = random_case(seed)
+    return case, diagnose(make_log(case.scenario).record, PitchPlaneModel(case.scenario.vehicle), dict(case.initial),
+                          estimator_options={'free': list(case.free)}, workers=workers)
+
+
 def test_every_library_effect_has_a_tracing_test():
     assert set(TRUTH) == set(EFFECT_LIBRARY)
 
@@ -236,11 +245,7 @@ def test_a_buoyancy_offset_whose_screen_does_not_move_is_found_from_its_starting
     # pool case 16057 (83 s, six free, the autopilot alone): a buoyancy offset at LR 106; from
     # no offset its screen converged where it started (LR 0; a small offset would move Z_de
     # by 38 standard errors, says the absorption note), and a quadratic drag was named
-    from vehicle_sysid.testing.diagnosis_cases import make_log, random_case
-
-    case = random_case(16057)
-    d = diagnose(make_log(case.scenario).record, PitchPlaneModel(case.scenario.vehicle), dict(case.initial),
-                 estimator_options={'free': list(case.free)}, workers=2)
+    case, d = _diagnosed_case(16057)
     assert [e.name for e in d.effects] == ['buoyancy_offset'] and d.verdict == 'explained'
     offset = next(c for c in d.candidates if c.round == 1 and c.name == 'buoyancy_offset')
     assert offset.retried and offset.statistic > 50
@@ -293,11 +298,7 @@ def test_a_wave_slower_than_the_record_is_a_drift_named_only_where_no_sane_candi
 
 def test_a_wave_whose_period_exceeds_the_record_is_reported_as_a_drift():
     # held-out 14017: ten free, 6.9 s, a wave of 11-s period (fitted: 21 s) at LR 580; a drag was named
-    from vehicle_sysid.testing.diagnosis_cases import make_log, random_case
-
-    case = random_case(14017)
-    d = diagnose(make_log(case.scenario).record, PitchPlaneModel(case.scenario.vehicle), dict(case.initial),
-                 estimator_options={'free': list(case.free)}, workers=2)
+    case, d = _diagnosed_case(14017)
     assert [e.name for e in d.effects] == ['periodic_disturbance'] and d.verdict == 'explained'
     assert 'longer than the record (6.9 s): a slow drift over the record' in d.note
 
@@ -305,11 +306,7 @@ def test_a_wave_whose_period_exceeds_the_record_is_reported_as_a_drift():
 def test_on_a_short_record_the_current_model_is_refitted_from_spread_starts():
     # pool case 15050 (7.1 s, a pitch bias): the pitch-bias fit stood at -2 log L -1102.8,
     # and an elevator bias at LR 29 was added for what one of 12 spread starts reaches alone
-    from vehicle_sysid.testing.diagnosis_cases import make_log, random_case
-
-    case = random_case(15050)
-    d = diagnose(make_log(case.scenario).record, PitchPlaneModel(case.scenario.vehicle), dict(case.initial),
-                 estimator_options={'free': list(case.free)}, workers=2)
+    case, d = _diagnosed_case(15050)
     assert [e.name for e in d.effects] == ['pitch_sensor_bias'] and d.verdict == 'explained'
     assert abs(d.final.value('pitch_bias') - dict(case.scenario.effects)['pitch_sensor_bias']['pitch_bias']) < 0.005
 
@@ -459,11 +456,7 @@ def test_held_out_14067_says_that_an_elevator_bias_beside_its_servo_lag_passes_t
     # read in the eighteenth session (twelfth held-out set): 113.5 s, six free, a 0.038-s
     # servo lag and a 0.025-rad elevator bias; the lag whitens the residual, the bias beside
     # it is at p 3e-4 with BIC 6 lower: not named, and the note says so
-    from vehicle_sysid.testing.diagnosis_cases import make_log, random_case
-
-    case = random_case(14067)
-    d = diagnose(make_log(case.scenario).record, PitchPlaneModel(case.scenario.vehicle), dict(case.initial),
-                 estimator_options={'free': list(case.free)}, workers=2)
+    case, d = _diagnosed_case(14067)
     assert [e.name for e in d.effects] == ['actuator_lag'] and d.verdict == 'explained'
     assert 'elevator_bias beside actuator_lag passes the test' in d.note and 'not named; more data would tell' in d.note
 
@@ -471,11 +464,7 @@ def test_held_out_14067_says_that_an_elevator_bias_beside_its_servo_lag_passes_t
 def test_a_second_effect_hidden_behind_one_that_whitened_the_residual_is_found():
     # held-out 10093 (read in the seventeenth session): 23 s, autopilot only, six free; a
     # quadratic drag whitens the residual and a 0.073-s delay beside it lowers -2 log L by 114
-    from vehicle_sysid.testing.diagnosis_cases import make_log, random_case
-
-    case = random_case(10093)
-    d = diagnose(make_log(case.scenario).record, PitchPlaneModel(case.scenario.vehicle), dict(case.initial),
-                 estimator_options={'free': list(case.free)}, workers=2)
+    case, d = _diagnosed_case(10093)
     assert [e.name for e in d.effects] == ['quadratic_drag', 'actuator_delay']
     assert d.verdict == 'explained'
     assert abs(d.final.value('delay') - 0.073) < 0.015
@@ -727,12 +716,8 @@ def test_the_chosen_effects_fit_stopped_by_its_iteration_cap_is_finished_before_
 def test_a_servo_lag_whose_own_screen_ends_in_the_delays_valley_is_refitted_from_the_delays_fit():
     # held-out case 7056 (read after it was run): a 0.074-s servo lag on 10-Hz rows, 14 s of
     # steps; the lag's screens ended at tau 0.018 s and the delay (0.064 s) was named alone
-    from vehicle_sysid.testing.diagnosis_cases import random_case
-
-    case = random_case(7056)
+    case, d = _diagnosed_case(7056, workers=1)
     assert case.effect_names == ('actuator_lag',)
-    d = diagnose(make_log(case.scenario).record, PitchPlaneModel(case.scenario.vehicle), dict(case.initial),
-                 estimator_options={'free': list(case.free)})
     assert d.effect == 'actuator_lag', [(c.name, c.statistic) for c in d.candidates]
     k = d.final.parameter_names.index('tau_servo')
     true_tau = dict(case.scenario.effects)['actuator_lag']['tau_servo']

@@ -121,7 +121,8 @@ MAX_HALVINGS = 2
 #: records shorter than this (seconds, all together) have fits with several valleys: the
 #: current model is refitted there from :data:`SHORT_STARTS` perturbed starts (pool case
 #: 15050, 7.1 s: the pitch-bias model reached -1126.8 from one of 12 perturbed starts where
-#: the diagnosis's fit stood at -1102.8, and an elevator bias was added for the difference)
+#: the diagnosis's fit stood at -1102.8, and an elevator bias was added for the difference;
+#: up to 30 s it was measured worse and six times slower: docs/diagnosis.md)
 SHORT_RECORD = 12.0
 SHORT_STARTS = 8
 #: relative spread (standard deviation) of those starts around the fit's values
@@ -737,13 +738,14 @@ def _best_significant(ctx: _Context, state: _Selection, judged: list[Candidate],
     if strict:
         passing = [c for c in passing if c.fit.converged and c.bic < state.summary.bic - VERY_STRONG]
     significant = [c for c in passing if not _degenerate(c, ctx)]
-    significant += _unrivalled_drift(ctx, passing, significant)
+    drift = _unrivalled_drift(ctx, passing, significant)
+    significant += drift
     if not significant:
         return None, []
     best = min(significant, key=lambda c: (c.p_value, c.bic))
     # a servo fitted too fast for the integrator is refused, but it still says that the
     # fins' timing is off: it stays among the aliases of a delay (a negative delay does not)
-    return best, [c for c in passing if c.name == 'actuator_lag' or c in significant or not _degenerate(c, ctx)]
+    return best, [c for c in passing if c.name == 'actuator_lag' or any(c is d for d in drift) or not _degenerate(c, ctx)]
 
 
 def _unrivalled_drift(ctx: _Context, passing: list[Candidate], significant: list[Candidate]) -> list[Candidate]:
