@@ -23,19 +23,23 @@ def _set(node_name: str, parameter: str, value: float, get_back: bool = True):
         getter = client_node.create_client(GetParameters, f'/{node_name}/get_parameters')
         assert setter.wait_for_service(timeout_sec=30) and getter.wait_for_service(timeout_sec=5)
         change = Parameter(name=parameter, value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=value))
-        # 30 s: on a loaded machine a 10-s wait once ended before the node answered (CI)
-        future = setter.call_async(SetParameters.Request(parameters=[change]))
-        rclpy.spin_until_future_complete(client_node, future, timeout_sec=30)
-        assert future.done(), f'/{node_name}/set_parameters did not answer in 30 s'
-        [result] = future.result().results
-        future = getter.call_async(GetParameters.Request(names=[parameter]))
-        rclpy.spin_until_future_complete(client_node, future, timeout_sec=30)
-        assert future.done(), f'/{node_name}/get_parameters did not answer in 30 s'
-        [held] = future.result().values
+        [result] = _answer(client_node, setter, SetParameters.Request(parameters=[change])).results
+        [held] = _answer(client_node, getter, GetParameters.Request(names=[parameter])).values
         client_node.destroy_node()
         return result, held.double_value
     finally:
         rclpy.shutdown()
+
+
+def _answer(client_node, client, request):
+    """The service's response to ``request``, waited for up to 30 s (on a loaded machine a
+    10-s wait once ended before the node answered, in CI)."""
+    import rclpy
+
+    future = client.call_async(request)
+    rclpy.spin_until_future_complete(client_node, future, timeout_sec=30)
+    assert future.done(), f'{client.srv_name} did not answer in 30 s'
+    return future.result()
 
 
 @pytest.mark.parametrize('node_name, parameter, value', [('identifier', 'max_gap', 2.0), ('autopilot', 'excitation_amplitude', 0.1)])
