@@ -22,6 +22,7 @@ import pytest
 from vehicle_sysid.core.autopilot import simulate_closed_loop
 from vehicle_sysid.core.coefficients import COEFFICIENT_NAMES, INERTIA_NAMES, SEED_TRUE
 from vehicle_sysid.core.diagnosis import (
+    CONSTANT_OFFSETS,
     Candidate,
     Summary,
     _best_significant,
@@ -251,6 +252,20 @@ def test_a_buoyancy_offset_whose_screen_does_not_move_is_found_from_its_starting
     assert offset.retried and offset.statistic > 50
     truth = dict(case.scenario.effects)['buoyancy_offset']['delta_WB']  # 0.0011 s^-2
     assert d.final.value('delta_WB') == pytest.approx(truth, rel=0.2)
+
+
+def test_before_a_constant_offset_is_named_the_other_offsets_are_refitted_from_their_starting_points():
+    # held-out 18161 (97 s, read in the twenty-first session): a 0.063-deg pitch-sensor bias at
+    # LR 19; its screen converged after one damped step at LR 0.5 (the Gauss-Newton step still
+    # promised 16) and a buoyancy offset at LR 15 was named; from a 0.01-rad start it reaches LR 17
+    case, d = _diagnosed_case(18161)
+    assert [e.name for e in d.effects] == ['pitch_sensor_bias'] and d.verdict == 'explained'
+    offsets = {c.name: c.statistic for c in d.candidates if c.round == 1 and c.name in CONSTANT_OFFSETS}
+    assert offsets['pitch_sensor_bias'] > 15 > offsets['elevator_bias']
+    # the buoyancy offset comes within the BIC margin: it is said to be an alternative
+    assert d.alternatives['pitch_sensor_bias'] == ['buoyancy_offset']
+    truth = dict(case.scenario.effects)['pitch_sensor_bias']['pitch_bias']  # 0.0011 rad
+    assert d.final.value('pitch_bias') == pytest.approx(truth, abs=0.001)
 
 
 class _Fit:

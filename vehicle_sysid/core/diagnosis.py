@@ -651,10 +651,14 @@ def _falling_at_cap(fit: FitResult) -> bool:
             and history[-2] - history[-1] >= STILL_FALLING)
 
 
-def _finish_rivals(ctx: _Context, state: _Selection, judged: list[Candidate]) -> list[Candidate]:
+def _finish_rivals(ctx: _Context, state: _Selection, judged: list[Candidate],
+                   among: Sequence[str] | None = None) -> list[Candidate]:
     """Before a searched frequency is accepted, every other candidate at its best: an
     unconverged fit finished to convergence, and that one and one that did not move (LR
-    below :data:`RETRY_BELOW`) also refitted from its effect's starting points.
+    below :data:`RETRY_BELOW`) also refitted from its effect's starting points.  With
+    ``among`` (names), only those candidates, each also refitted from its starting points
+    wherever its fit stopped (a screen that "converged" after one damped step can stand far
+    below its effect's valley: held-out 18161's pitch-sensor bias at LR 0.5, 17 from 0.01 rad).
 
     A periodic disturbance is the library's most flexible effect; on a short record it
     fits much of what another effect leaves, and a 5-iteration screen of that other
@@ -665,10 +669,10 @@ def _finish_rivals(ctx: _Context, state: _Selection, judged: list[Candidate]) ->
     finish = ctx.with_iterations(ctx.candidate_iterations)
     kept = [n for n in state.current.free if n in state.model.parameter_names]
     rivals = [c for c in judged if c.effect is not None and c.effect.scanned is None and c.fit is not None
-              and not _degenerate(c, ctx)]
+              and not _degenerate(c, ctx) and (among is None or c.name in among)]
     unfinished = [c for c in rivals if not c.fit.converged]
     unmoved = [(c, dict(zip(c.effect.parameter_names, start))) for c in rivals
-               if c.statistic < RETRY_BELOW or not c.fit.converged for start in c.effect.starting_points]
+               if among is not None or c.statistic < RETRY_BELOW or not c.fit.converged for start in c.effect.starting_points]
     finished = ctx.submit(_finish_candidate, [(c, state.current, state.model, ctx.records, finish, state.scan_trials)
                                               for c in unfinished])
     restarted = ctx.submit(_warm_refit, [(c.effect, state.current, state.model, ctx.records, finish,
@@ -717,10 +721,16 @@ def _cross_start_timing(ctx: _Context, state: _Selection, judged: list[Candidate
 def _round_best(ctx: _Context, state: _Selection, judged: list[Candidate],
                 strict: bool) -> tuple[Candidate | None, list[Candidate], list[Candidate]]:
     """:func:`_best_significant` of the round, and its candidates; a searched frequency is
-    the best only once every other candidate was at its best (:func:`_finish_rivals`)."""
+    the best only once every other candidate was at its best, a constant offset once the
+    other offsets were (:func:`_finish_rivals`)."""
     best, significant = _best_significant(ctx, state, judged, strict)
     if best is not None and best.effect is not None and best.effect.scanned is not None:
         judged = _finish_rivals(ctx, state, judged)
+        best, significant = _best_significant(ctx, state, judged, strict)
+    elif best is not None and best.name in CONSTANT_OFFSETS:
+        # the three offsets are told apart by the likelihood each reaches at its best, not
+        # by which screen happened to find its valley (held-out 18121, 18128, 18161)
+        judged = _finish_rivals(ctx, state, judged, among=CONSTANT_OFFSETS)
         best, significant = _best_significant(ctx, state, judged, strict)
     return best, significant, judged
 
@@ -975,6 +985,11 @@ def _absorbed(ctx: _Context, state: _Selection) -> list[Absorption]:
 
 
 # ---------------------------------------------------------------------------- steps' helpers
+#: The library's constant offsets: a fin zero, a pitch-sensor zero and a weight-buoyancy
+#: difference each shift the trim, and with the coefficients free one fit can find
+#: another's valley first
+CONSTANT_OFFSETS = ('elevator_bias', 'pitch_sensor_bias', 'buoyancy_offset')
+
 #: Effects that shape the fin's response in time: below the log's row interval the
 #: product represents both only approximately (the delay as an average over each RK4
 #: step, the servo by RK4), so the likelihood difference between them there is the models'.
