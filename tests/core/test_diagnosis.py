@@ -242,6 +242,17 @@ def test_a_screen_that_cannot_move_is_retried_from_the_effects_starting_points()
     assert lost.candidates[0].statistic < 1.0
 
 
+def test_a_servo_lag_the_current_fit_mimics_is_retried_from_the_users_start():
+    # pool case 15080 (103 s, ten free): a 0.099-s servo lag at LR 295; from the base fit
+    # every start of tau ends at 0.018 s with the cost above the base fit's (the coefficients
+    # bent to mimic the lag), and a quadratic drag at LR 117 was named
+    case, d = _diagnosed_case(15080)
+    assert [e.name for e in d.effects] == ['actuator_lag'] and d.verdict == 'explained'
+    lag = next(c for c in d.candidates if c.round == 1 and c.name == 'actuator_lag')
+    assert lag.retried and lag.statistic > 250
+    assert d.final.value('tau_servo') == pytest.approx(dict(case.scenario.effects)['actuator_lag']['tau_servo'], abs=0.01)
+
+
 def test_a_buoyancy_offset_whose_screen_does_not_move_is_found_from_its_starting_points():
     # pool case 16057 (83 s, six free, the autopilot alone): a buoyancy offset at LR 106; from
     # no offset its screen converged where it started (LR 0; a small offset would move Z_de

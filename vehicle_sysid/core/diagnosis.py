@@ -561,30 +561,27 @@ def _screen_round(ctx: _Context, state: _Selection) -> list[Candidate]:
 def _retry_failed(ctx: _Context, state: _Selection, screened: list[Candidate], frees: dict[str, list[str]]) -> list[Candidate]:
     """Screens that failed, did not move or ended at an impossible value (a negative delay),
     refitted from the effect's other starting points with a longer screen: from the current
-    fit, and where that fails (a fit bent to mimic the effect can diverge with it) from the
-    user's start; the best refit of each effect stands for it, a possible value before an
-    impossible one."""
+    fit, and where that fails (a fit bent to mimic the effect can diverge with it), or for a
+    servo lag or a delay, from the user's start; the best refit of each effect stands for
+    it, a possible value before an impossible one."""
     longer = ctx.with_iterations(RETRY_LENGTH * ctx.screen_iterations)
     jobs = [(cand, dict(zip(cand.effect.parameter_names, start))) for cand in screened
             if cand.effect is not None and (cand.fit is None or cand.statistic < RETRY_BELOW or _impossible(cand.name, cand.fit))
             for start in cand.effect.starting_points]
     warm = ctx.submit(_warm_refit, [(c.effect, state.current, state.model, ctx.records, longer, frees[c.name], ctx.weights, start)
                                     for c, start in jobs])
-    failed = []
-    for (cand, start), outcome in zip(jobs, warm):
-        fit = _result(outcome)[1]
-        cand.retried = True
-        if isinstance(fit, FitResult):
-            if _better_refit(cand, fit) or _unfinished_instead_of_still(cand, fit):
-                _judge(cand, fit, state.current, ctx.records, state.scan_trials)
-        elif ctx.cold_start is not None:
-            failed.append((cand, start))
+    warm = [_result(w)[1] for w in warm]
+    # from the user's start where the warm retry failed, and always for the fin's timing: the
+    # current fit bent its coefficients to mimic it (pool case 15080, 103 s: a servo lag at
+    # LR 295 from the user's start, at LR 0 from the current fit whatever tau it started at)
+    cold_jobs = [] if ctx.cold_start is None else [
+        (c, start) for (c, start), w in zip(jobs, warm) if c.name in TIMING_EFFECTS or not isinstance(w, FitResult)]
     cold = ctx.submit(_cold_refit, [(c.effect, state.model, {**state.earlier, **start}, ctx.records, longer, frees[c.name],
-                                     ctx.cold_start) for c, start in failed])
-    for (cand, _), outcome in zip(failed, cold):
-        fit = _result(outcome)
-        if isinstance(fit, FitResult) and _better_refit(cand, fit):
-            _judge(cand, fit, state.current, ctx.records, state.scan_trials)
+                                     ctx.cold_start) for c, start in cold_jobs])
+    for (cand, _), outcome in [*zip(jobs, warm), *zip(cold_jobs, map(_result, cold))]:
+        cand.retried = True
+        if isinstance(outcome, FitResult) and (_better_refit(cand, outcome) or _unfinished_instead_of_still(cand, outcome)):
+            _judge(cand, outcome, state.current, ctx.records, state.scan_trials)
     return screened
 
 
