@@ -718,8 +718,8 @@ def _cross_start_timing(ctx: _Context, state: _Selection, judged: list[Candidate
 def _round_best(ctx: _Context, state: _Selection, judged: list[Candidate],
                 strict: bool) -> tuple[Candidate | None, list[Candidate], list[Candidate]]:
     """:func:`_best_significant` of the round, and its candidates; a searched frequency is
-    the best only once every other candidate was at its best, a constant offset once the
-    other offsets were (:func:`_finish_rivals`)."""
+    the best only once every other candidate was at its best, a constant offset once all
+    three offsets were (:func:`_finish_rivals`)."""
     best, significant = _best_significant(ctx, state, judged, strict)
     if best is not None and best.effect is not None and best.effect.scanned is not None:
         judged = _finish_rivals(ctx, state, judged)
