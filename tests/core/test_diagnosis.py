@@ -279,6 +279,32 @@ def test_before_a_constant_offset_is_named_the_other_offsets_are_refitted_from_t
     assert d.final.value('pitch_bias') == pytest.approx(truth, abs=0.001)
 
 
+def test_a_candidate_just_short_of_the_test_is_an_alternative_when_bic_cannot_tell_it_from_the_one_named():
+    # held-out 19021 (8.5 s, read in the twenty-second session): an elevator bias and a pitch
+    # bias, each too small to pass alone; a buoyancy offset passed at LR 10.3 (threshold 10.1)
+    # and the elevator bias, at 9.7 with a BIC 0.6 higher, was not said to be its alternative
+    case, d = _diagnosed_case(19021)
+    assert [e.name for e in d.effects] == ['buoyancy_offset']
+    round_1 = {c.name: c for c in d.candidates if c.round == 1}
+    named, bias = round_1['buoyancy_offset'], round_1['elevator_bias']
+    threshold = 0.01 / len(round_1)  # alpha over the round's candidates (Bonferroni)
+    assert named.p_value < threshold <= bias.p_value  # the threshold lies between them
+    assert bias.bic - named.bic < 6 and bias.bic < d.before.bic
+    assert 'elevator_bias' in d.alternatives['buoyancy_offset']
+
+
+def test_a_candidate_no_better_than_the_current_model_is_not_an_alternative():
+    # held-out 19069 (6.3 s at 5 Hz, an invisible pitch bias): a quadratic drag is named at
+    # LR 21.6, its BIC only 4 below the base model's (four parameters cost 4 ln N); a delay at
+    # LR 2.5 comes within 6 of it, but with a BIC above the base model's it is no alias
+    case, d = _diagnosed_case(19069)
+    assert [e.name for e in d.effects] == ['quadratic_drag']
+    round_1 = {c.name: c for c in d.candidates if c.round == 1}
+    delay = round_1['actuator_delay']
+    assert delay.statistic < 5 and delay.bic > d.before.bic and delay.bic - round_1['quadratic_drag'].bic < 6
+    assert d.alternatives['quadratic_drag'] == []
+
+
 class _Fit:
     def __init__(self, **values):
         self._values = values

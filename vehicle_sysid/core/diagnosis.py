@@ -40,10 +40,11 @@
    servo faster than the integrator step is a delay; a negative delay is none); a refit
    of the current model from the candidate's values guards against crediting the effect
    with what was only a better optimum (then the current fit is *rebased* and the round
-   repeated, even when the rebased residual looks white, without using up an effect).  The other significant candidates that the data cannot tell
-   from it -- converged refits whose BIC is within 6 of its own (no "strong" evidence
-   either way), and a servo lag and a delay both shorter than the log's row interval --
-   are its ``alternatives``.
+   repeated, even when the rebased residual looks white, without using up an effect).  The
+   candidates that the data cannot tell from it -- refits whose BIC is within 6 of its own
+   (no "strong" evidence either way), significant ones or ones short of the test whose BIC
+   still improves on the current model's, and a servo lag and a delay both shorter than
+   the log's row interval -- are its ``alternatives``.
 5. Forward selection repeats 3-4 on the augmented model while the residual is coloured,
    until nothing is significant, or ``max_effects`` are in; then backward elimination
    drops, weakest first, a chosen effect that is no longer significant given the others.
@@ -193,8 +194,8 @@ class Diagnosis:
     candidates : evidence for every candidate of every round
     model : the model with ``effects`` added
     records : the segments fitted
-    alternatives : for each chosen effect, the significant candidates of its round that
-        the data cannot tell from it (BIC within 6)
+    alternatives : for each chosen effect, the candidates of its round that the data
+        cannot tell from it (BIC within 6, and below the model's it was added to)
     note : what went wrong or what to beware of, in words ('' when nothing)
     absorbed : library effects that the final fit's free coefficients can mimic: a size
         too small to detect would move the coefficients named by > 2 standard errors
@@ -401,7 +402,7 @@ def diagnose(
                 repeat = True
                 continue
             _finish_chosen(ctx, state, best)
-            _accept(ctx, state, best, significant)
+            _accept(ctx, state, best, significant, judged)
         _eliminate(ctx, state)
         return _verdict(ctx, state)
     finally:
@@ -876,17 +877,42 @@ def _finish_chosen(ctx: _Context, state: _Selection, best: Candidate) -> None:
         _judge(best, fit, state.current, ctx.records, state.scan_trials)
 
 
-def _accept(ctx: _Context, state: _Selection, best: Candidate, significant: list[Candidate]) -> None:
-    """Add ``best`` to the model; the significant candidates the data cannot tell from it are its alternatives."""
+def _accept(ctx: _Context, state: _Selection, best: Candidate, significant: list[Candidate],
+            judged: list[Candidate]) -> None:
+    """Add ``best`` to the model, with the candidates the data cannot tell from it as its alternatives."""
     state.chosen.append(best.effect)
     if best.name == 'periodic_disturbance' and _degenerate(best, ctx):  # a drift (_unrivalled_drift)
         state.notes.append(f'{best.name}: a period of {2 * math.pi / abs(best.fit.value("omega_wave")):.3g} s, longer than'
                            f' the record ({ctx.duration:.3g} s): a slow drift over the record, not a wave it can resolve')
-    state.alternatives[best.name] = [c.name for c in significant if c is not best and (
-        _below_resolution(ctx, best, c) or (c.bic - best.bic < BIC_INDISTINGUISHABLE and not _degenerate(c, ctx)))]
+    state.alternatives[best.name] = _aliases(ctx, state, best, significant, judged)
     state.model = state.model.with_effects([best.effect])
     state.current = _from_other_starts(ctx, state, state.model, best.fit)
     state.summary = ctx.summary(state.current)
+
+
+def _aliases(ctx: _Context, state: _Selection, best: Candidate, significant: list[Candidate],
+             judged: list[Candidate]) -> list[str]:
+    """The candidates of ``best``'s round that the data cannot tell from it: significant ones
+    with a BIC within :data:`BIC_INDISTINGUISHABLE` of its (or a lag and a delay both below
+    the row interval), and ones short of the test whose BIC is as near and still below the
+    current model's.
+
+    The test's threshold falling between two such candidates is chance, not evidence
+    (held-out 19021, 8.5 s: a buoyancy offset at LR 10.3 named, an elevator bias at 9.7
+    under the threshold of 10.1 and its BIC 0.6 higher, was the truth; 19175: a delay at
+    15.8 named, the true servo lag at 10.0)."""
+    names: list[str] = []
+    for c in sorted(significant, key=lambda c: c.bic) + sorted(judged, key=lambda c: c.bic):
+        if c is best or c.name == best.name or c.name in names or c.fit is None or not math.isfinite(c.bic):
+            continue
+        near = c.bic - best.bic < BIC_INDISTINGUISHABLE and not _degenerate(c, ctx)
+        if any(c is s for s in significant):
+            alias = _below_resolution(ctx, best, c) or near
+        else:
+            alias = near and c.bic < state.summary.bic
+        if alias:
+            names.append(c.name)
+    return names
 
 
 def _eliminate(ctx: _Context, state: _Selection) -> None:
