@@ -29,7 +29,7 @@ from vehicle_sysid.core.diagnosis import (
     _better_refit,
     _degenerate,
     _from_other_starts,
-    _note_short_of_very_strong,
+    _note_short_of_strong,
     diagnose,
     diagnosis_summary,
 )
@@ -476,11 +476,11 @@ def _fitted(name: str, p_value: float, bic: float, converged: bool) -> Candidate
     return cand
 
 
-def test_behind_an_effect_that_left_the_residual_white_only_very_strong_converged_evidence_is_accepted():
+def test_behind_an_effect_that_left_the_residual_white_only_strong_converged_evidence_is_accepted():
     ctx = SimpleNamespace(alpha=0.05, duration=30.0, options={'max_step': 0.05})
     state = SimpleNamespace(summary=_summary(0.9, 0.9, bic=100.0))
-    # all three pass the test at 0.05 / 3; behind a whitening effect BIC must also fall by > 10
-    strong, weak, unfinished = _fitted('strong', 1e-5, 88.0, True), _fitted('weak', 1e-9, 92.0, True), _fitted('unfinished', 1e-12, 40.0, False)
+    # all three pass the test at 0.05 / 3; behind a whitening effect BIC must also fall by > 6
+    strong, weak, unfinished = _fitted('strong', 1e-5, 92.0, True), _fitted('weak', 1e-9, 95.0, True), _fitted('unfinished', 1e-12, 40.0, False)
     best, significant = _best_significant(ctx, state, [strong, weak, unfinished], strict=True)
     assert best is strong and significant == [strong]
     best, _ = _best_significant(ctx, state, [weak, unfinished], strict=True)
@@ -490,17 +490,17 @@ def test_behind_an_effect_that_left_the_residual_white_only_very_strong_converge
     assert best is unfinished
 
 
-def test_behind_a_white_residual_a_significant_candidate_short_of_very_strong_evidence_is_said_in_the_note():
+def test_behind_a_white_residual_a_significant_candidate_short_of_strong_evidence_is_said_in_the_note():
     ctx = SimpleNamespace(alpha=0.05, duration=30.0, options={'max_step': 0.05})
     state = SimpleNamespace(summary=_summary(0.9, 0.9, bic=100.0), chosen=[SimpleNamespace(name='actuator_lag')], notes=[])
-    # both pass the test at 0.05 / 3 and miss the bar of 10; the unconverged one is not said
+    # both pass the test at 0.05 / 3 and miss the bar of 6; the unconverged one is not said
     weak, weaker, unfinished = (_fitted('elevator_bias', 3e-4, 94.0, True), _fitted('pitch_sensor_bias', 1e-3, 97.0, True),
                                 _fitted('buoyancy_offset', 1e-6, 99.0, False))
     cleared = _fitted('quadratic_drag', 0.5, 99.5, True)  # fails the test: not said
-    _note_short_of_very_strong(ctx, state, [weak, weaker, unfinished, cleared])
+    _note_short_of_strong(ctx, state, [weak, weaker, unfinished, cleared])
     assert len(state.notes) == 2
     assert state.notes[0].startswith('elevator_bias beside actuator_lag passes the test (LR ')
-    assert 'p = 0.0003) but lowers BIC by 6.0, short of the 10 asked for behind a white residual: not named' in state.notes[0]
+    assert 'p = 0.0003) but lowers BIC by 6.0, short of the 6 asked for behind a white residual: not named' in state.notes[0]
     assert state.notes[1].startswith('pitch_sensor_bias beside actuator_lag') and 'lowers BIC by 3.0' in state.notes[1]
 
 

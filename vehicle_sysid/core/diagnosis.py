@@ -133,11 +133,13 @@ START_SPREAD = 0.3
 LAG_BELOW_STEP = 0.5
 #: After an effect has left the residual white, one more round is screened, and there an
 #: effect is accepted only on a converged fit whose BIC is below the current fit's by more
-#: than this: Kass and Raftery's "very strong" evidence (a test at alpha alone named
-#: second effects that fit what a strong first effect's imperfect representation leaves,
-#: LR 29-33 beside first effects of LR 270-8200 on tuning case 87 and 5012, and chance at
-#: the Bonferroni level on 5038)
-VERY_STRONG = 10.0
+#: than this: Kass and Raftery's "strong" evidence, the margin by which the data tell two
+#: models apart (:data:`BIC_INDISTINGUISHABLE`).  The test at alpha alone named second
+#: effects that fit what a strong first effect's imperfect representation leaves, LR 29-33
+#: beside first effects of LR 270-8200 on tuning case 87 and 5012, and chance at the
+#: Bonferroni level on 5038; "very strong" (10) also refused true seconds 6-10 lower
+#: (pool 10065, 13018, 16137: a buoyancy offset beside a wave, servo lags beside offsets)
+STRONG = BIC_INDISTINGUISHABLE
 #: White-noise draws through the first frequency scan, which tell how many independent
 #: tries the periodic disturbance's search is worth (:func:`_scanned_frequency`)
 NULL_DRAWS = 200
@@ -396,7 +398,7 @@ def diagnose(
             state.evidence.extend(judged)
             if best is None:
                 if strict:
-                    _note_short_of_very_strong(ctx, state, judged)
+                    _note_short_of_strong(ctx, state, judged)
                 break
             if _rebase(ctx, state, best, len(judged)):
                 repeat = True
@@ -738,13 +740,13 @@ def _best_significant(ctx: _Context, state: _Selection, judged: list[Candidate],
     """The best candidate passing the Bonferroni test with sane parameters, and all that
     pass (a refused servo lag among them: see below).  ``strict`` (the round behind an
     effect that left the residual white): only converged fits whose BIC improves on the
-    current fit's by more than :data:`VERY_STRONG` pass."""
+    current fit's by more than :data:`STRONG` pass."""
     # the likelihood-ratio test alone decides: BIC's penalty (ln N per parameter) refused
     # four-parameter effects that the test finds at p < 1e-4 in long logs (tuning cases
     # 136 and 162: quadratic_drag at LR 24-27, missed); BIC still orders and judges aliases
     passing = _passing_the_test(ctx, judged)
     if strict:
-        passing = [c for c in passing if c.fit.converged and c.bic < state.summary.bic - VERY_STRONG]
+        passing = [c for c in passing if c.fit.converged and c.bic < state.summary.bic - STRONG]
     significant = [c for c in passing if not _degenerate(c, ctx)]
     drift = _unrivalled_drift(ctx, passing, significant)
     significant += drift
@@ -779,16 +781,16 @@ def _passing_the_test(ctx: _Context, judged: list[Candidate]) -> list[Candidate]
     return [c for c in judged if c.fit is not None and c.p_value < threshold]
 
 
-def _note_short_of_very_strong(ctx: _Context, state: _Selection, judged: list[Candidate]) -> None:
+def _note_short_of_strong(ctx: _Context, state: _Selection, judged: list[Candidate]) -> None:
     """Say which candidates of a round behind a whitening effect passed the test but not
-    the :data:`VERY_STRONG` bar: they are not named, but the user should know (held-out
+    the :data:`STRONG` bar: they are not named, but the user should know (held-out
     14067: an elevator bias at p 3e-4 beside a servo lag, BIC 6 lower, was the truth)."""
     short = sorted((c for c in _passing_the_test(ctx, judged) if c.fit.converged and not _degenerate(c, ctx)),
                    key=lambda c: c.p_value)
     chosen = ', '.join(e.name for e in state.chosen)
     for c in short:
         state.notes.append(f'{c.name} beside {chosen} passes the test (LR {c.statistic:.3g}, p = {c.p_value:.2g}) but lowers '
-                           f'BIC by {state.summary.bic - c.bic:.1f}, short of the {VERY_STRONG:g} asked for behind a white '
+                           f'BIC by {state.summary.bic - c.bic:.1f}, short of the {STRONG:g} asked for behind a white '
                            'residual: not named; more data would tell')
 
 
