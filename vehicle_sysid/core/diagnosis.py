@@ -894,22 +894,22 @@ def _accept(ctx: _Context, state: _Selection, best: Candidate, significant: list
 
 def _aliases(ctx: _Context, state: _Selection, best: Candidate, significant: list[Candidate],
              judged: list[Candidate]) -> list[str]:
-    """The candidates of ``best``'s round that the data cannot tell from it: significant ones
-    with a BIC within :data:`BIC_INDISTINGUISHABLE` of its (or a lag and a delay both below
-    the row interval), and ones short of the test whose BIC is as near and still below the
-    current model's.
+    """The candidates of ``best``'s round that the data cannot tell from it, best BIC first:
+    significant ones with a BIC within :data:`BIC_INDISTINGUISHABLE` of its own (or a lag
+    and a delay both below the row interval), and ones short of the test whose BIC is as
+    near and still below the current model's.
 
     The test's threshold falling between two such candidates is chance, not evidence
     (held-out 19021, 8.5 s: a buoyancy offset at LR 10.3 named, an elevator bias at 9.7
     under the threshold of 10.1 and its BIC 0.6 higher, was the truth; 19175: a delay at
     15.8 named, the true servo lag at 10.0)."""
     names: list[str] = []
-    for c in sorted(significant, key=lambda c: c.bic) + sorted(judged, key=lambda c: c.bic):
-        if c is best or c.name == best.name or c.name in names or c.fit is None or not math.isfinite(c.bic):
+    for c in sorted((c for c in judged if c.fit is not None and math.isfinite(c.bic)), key=lambda c: c.bic):
+        if c.name == best.name or c.name in names:
             continue
         near = c.bic - best.bic < BIC_INDISTINGUISHABLE and not _degenerate(c, ctx)
         if any(c is s for s in significant):
-            alias = _below_resolution(ctx, best, c) or near
+            alias = near or _below_resolution(ctx, best, c)
         else:
             alias = near and c.bic < state.summary.bic
         if alias:
