@@ -279,6 +279,19 @@ def test_before_a_constant_offset_is_named_the_other_offsets_are_refitted_from_t
     assert d.final.value('pitch_bias') == pytest.approx(truth, abs=0.001)
 
 
+def test_a_delay_is_started_again_from_the_servo_lags_time_once_the_lag_gained_from_the_delays():
+    # held-out 21069 (12.3 s at 40 Hz, six free): a 0.034-s delay at LR 145; both timing
+    # screens ended near the 0.025-s row interval; the lag, started at the delay's time,
+    # reached 0.037 s and LR 138 and was named, while the delay, started at the lag's old
+    # time, stayed at LR 106; a second pass starts it at 0.037 s
+    case, d = _diagnosed_case(21069)
+    assert [e.name for e in d.effects] == ['actuator_delay'] and d.verdict == 'explained'
+    timing = {c.name: c for c in d.candidates if c.round == 1 and c.name in ('actuator_lag', 'actuator_delay')}
+    assert timing['actuator_delay'].statistic > timing['actuator_lag'].statistic > 130
+    truth = dict(case.scenario.effects)['actuator_delay']['delay']  # 0.034 s
+    assert d.final.value('delay') == pytest.approx(truth, abs=0.005)
+
+
 def test_a_candidate_just_short_of_the_test_is_an_alternative_when_bic_cannot_tell_it_from_the_one_named():
     # held-out 19021 (8.5 s, read in the twenty-second session): an elevator bias and a pitch
     # bias, each too small to pass alone; a buoyancy offset passed at LR 10.3 (threshold 10.1)

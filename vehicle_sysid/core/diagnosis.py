@@ -700,6 +700,16 @@ def _cross_start_timing(ctx: _Context, state: _Selection, judged: list[Candidate
     threshold = ctx.alpha / max(len(judged), 1)
     if not any(c.p_value < threshold and not _degenerate(c, ctx) for c in by_name.values()):
         return
+    # twice: where one gains from the other's time, the other may gain from its new one
+    # (held-out 21069: the lag, started at the delay's 0.025 s, reached 0.037 s and LR 138;
+    # the delay, started at the lag's old 0.025 s, stayed at LR 106; from 0.037 s: 145)
+    for _ in range(2):
+        if not _cross_start_once(ctx, state, by_name):
+            return
+
+
+def _cross_start_once(ctx: _Context, state: _Selection, by_name: dict[str, Candidate]) -> bool:
+    """One pass of :func:`_cross_start_timing`; did either fit improve?"""
     finish = ctx.with_iterations(ctx.candidate_iterations)
     jobs, targets = [], []
     for name, other in (('actuator_lag', 'actuator_delay'), ('actuator_delay', 'actuator_lag')):
@@ -712,10 +722,13 @@ def _cross_start_timing(ctx: _Context, state: _Selection, judged: list[Candidate
         free = [n for n in target.fit.free if n in model.parameter_names]
         jobs.append((model, ctx.records, start, source.fit.initial_states, finish, free))
         targets.append(target)
+    improved = False
     for target, outcome in zip(targets, ctx.submit(_refit_or_why, jobs)):
         fit = _result(outcome)
         if isinstance(fit, FitResult) and _better_refit(target, fit):
             _judge(target, fit, state.current, ctx.records, state.scan_trials)
+            improved = True
+    return improved
 
 
 def _round_best(ctx: _Context, state: _Selection, judged: list[Candidate],
