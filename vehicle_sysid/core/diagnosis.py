@@ -700,21 +700,22 @@ def _cross_start_timing(ctx: _Context, state: _Selection, judged: list[Candidate
     threshold = ctx.alpha / max(len(judged), 1)
     if not any(c.p_value < threshold and not _degenerate(c, ctx) for c in by_name.values()):
         return
-    # twice: where one gains from the other's time, the other may gain from its new one
+    # a second pass from each fit the first improved: the other may gain from its new time
     # (held-out 21069: the lag, started at the delay's 0.025 s, reached 0.037 s and LR 138;
     # the delay, started at the lag's old 0.025 s, stayed at LR 106; from 0.037 s: 145)
-    for _ in range(2):
-        if not _cross_start_once(ctx, state, by_name):
-            return
+    improved = _cross_start_once(ctx, state, by_name, set(TIMING_EFFECTS))
+    if improved:
+        _cross_start_once(ctx, state, by_name, improved)
 
 
-def _cross_start_once(ctx: _Context, state: _Selection, by_name: dict[str, Candidate]) -> bool:
-    """One pass of :func:`_cross_start_timing`; did either fit improve?"""
+def _cross_start_once(ctx: _Context, state: _Selection, by_name: dict[str, Candidate], sources: set[str]) -> set[str]:
+    """One pass of :func:`_cross_start_timing`, started from the fits named in ``sources``:
+    the names of the fits it improved."""
     finish = ctx.with_iterations(ctx.candidate_iterations)
     jobs, targets = [], []
     for name, other in (('actuator_lag', 'actuator_delay'), ('actuator_delay', 'actuator_lag')):
         source, target = by_name[other], by_name[name]
-        if _degenerate(source, ctx):
+        if other not in sources or _degenerate(source, ctx):
             continue
         model = state.model.with_effects([target.effect])
         values = {n: v for n, v in zip(source.fit.parameter_names, source.fit.values) if n in model.parameter_names}
@@ -722,12 +723,12 @@ def _cross_start_once(ctx: _Context, state: _Selection, by_name: dict[str, Candi
         free = [n for n in target.fit.free if n in model.parameter_names]
         jobs.append((model, ctx.records, start, source.fit.initial_states, finish, free))
         targets.append(target)
-    improved = False
+    improved: set[str] = set()
     for target, outcome in zip(targets, ctx.submit(_refit_or_why, jobs)):
         fit = _result(outcome)
         if isinstance(fit, FitResult) and _better_refit(target, fit):
             _judge(target, fit, state.current, ctx.records, state.scan_trials)
-            improved = True
+            improved.add(target.name)
     return improved
 
 
