@@ -292,6 +292,18 @@ def test_a_delay_is_started_again_from_the_servo_lags_time_once_the_lag_gained_f
     assert d.final.value('delay') == pytest.approx(truth, abs=0.005)
 
 
+def test_a_drag_whose_pitch_damping_adds_energy_is_refused_and_the_wave_it_stood_for_is_named():
+    # held-out 17047 (NPS AUV II, 6.8 s, a wave of 1.96 rad/s, six free): a drag reached LR 351
+    # with M_q|q| = +0.29 +- 0.055, pitch "damping" that feeds the motion, and was named
+    case, d = _diagnosed_case(17047)
+    assert [e.name for e in d.effects] == ['periodic_disturbance'] and d.verdict == 'explained'
+    drag = next(c for c in d.candidates if c.round == 1 and c.name == 'quadratic_drag')
+    assert drag.p_value < 1e-6 and drag.fit.value('M_qabsq') > 2 * drag.fit.std[drag.fit.parameter_names.index('M_qabsq')]
+    assert 'quadratic_drag (LR' in d.note and 'M_qabsq = +' in d.note and 'would add energy' in d.note
+    truth = dict(case.scenario.effects)['periodic_disturbance']['omega_wave']
+    assert d.final.value('omega_wave') == pytest.approx(truth, rel=0.05)
+
+
 def test_a_candidate_just_short_of_the_test_is_an_alternative_when_bic_cannot_tell_it_from_the_one_named():
     # held-out 19021 (8.5 s, read in the twenty-second session): an elevator bias and a pitch
     # bias, each too small to pass alone; a buoyancy offset passed at LR 10.3 (threshold 10.1)
@@ -319,8 +331,11 @@ def test_a_candidate_no_better_than_the_current_model_is_not_an_alternative():
 
 
 class _Fit:
-    def __init__(self, **values):
+    def __init__(self, std=None, **values):
         self._values = values
+        self.parameter_names = tuple(values)
+        self.values = np.array(list(values.values()), dtype=float)
+        self.std = np.array([(std or {}).get(n, np.inf) for n in values], dtype=float)
 
     def value(self, name):
         return self._values[name]
@@ -338,9 +353,21 @@ class _Ctx:
     ('actuator_lag', {'tau_servo': 0.03}, False),
     ('actuator_delay', {'delay': 0.001}, False),
     ('actuator_delay', {'delay': -0.005}, True),             # the fins acting on a command not yet issued
+    # a drag whose pitch damping M_q|q| is 2.5 standard errors above zero adds energy: no drag
+    ('quadratic_drag', {'Z_wabsw': -0.5, 'M_wabsw': 0.2, 'Z_qabsq': -0.05, 'M_qabsq': 0.05,
+                        'std': {'Z_wabsw': 0.1, 'M_qabsq': 0.02}}, True),
+    ('quadratic_drag', {'Z_wabsw': 0.3, 'M_wabsw': 0.2, 'Z_qabsq': -0.05, 'M_qabsq': -0.02,
+                        'std': {'Z_wabsw': 0.1, 'M_qabsq': 0.01}}, True),    # heave damping 3 above zero
+    ('quadratic_drag', {'Z_wabsw': 0.3, 'M_wabsw': 0.2, 'Z_qabsq': -0.05, 'M_qabsq': 0.03,
+                        'std': {'Z_wabsw': 0.2, 'M_qabsq': 0.02}}, False),   # 1.5 above: within chance
+    ('quadratic_drag', {'Z_wabsw': -0.5, 'M_wabsw': -3.0, 'Z_qabsq': 0.4, 'M_qabsq': -0.02,
+                        'std': {'Z_wabsw': 0.1, 'M_qabsq': 0.01}}, False),   # the cross terms' signs are free
+    ('quadratic_drag', {'Z_wabsw': 4.0, 'M_wabsw': 0.2, 'Z_qabsq': -0.05, 'M_qabsq': 1.0}, False),  # undetermined
 ])
 def test_degenerate_parameter_values_make_an_effect_another_one(name, values, degenerate):
-    candidate = Candidate(name, tuple(values), 0.0, 10.0, 1e-6, 1.0, 1.0, 1, fit=_Fit(**values))
+    values = dict(values)
+    std = values.pop('std', None)
+    candidate = Candidate(name, tuple(values), 0.0, 10.0, 1e-6, 1.0, 1.0, 1, fit=_Fit(std, **values))
     assert _degenerate(candidate, _Ctx()) is degenerate
 
 

@@ -37,7 +37,8 @@
    p-value is below alpha / (number of candidates) (Bonferroni; the test alone decides)
    and its parameters are not degenerate (a "wave" longer than the record is a bias, unless
    no sane candidate comes near it: then it is named as a drift; a
-   servo faster than the integrator step is a delay; a negative delay is none); a refit
+   servo faster than the integrator step is a delay; a negative delay is none; a drag
+   whose heave or pitch damping is significantly positive adds energy, and is none); a refit
    of the current model from the candidate's values guards against crediting the effect
    with what was only a better optimum (then the current fit is *rebased* and the round
    repeated, even when the rebased residual looks white, without using up an effect).  The
@@ -131,6 +132,15 @@ START_SPREAD = 0.3
 #: A servo time constant below this fraction of the integrator step is a delay in disguise
 #: (RK4 no longer represents the lag: see ActuatorLag).
 LAG_BELOW_STEP = 0.5
+#: A quadratic drag whose heave or pitch damping (Z_w|w|, M_q|q|) lies above zero by more
+#: than this many standard errors adds energy to the motion it should oppose, which no
+#: hull's cross-flow drag does: its four parameters then stand for another effect (held-out
+#: 21176 and 17047, M_q|q| 3.8 and 5.3 standard errors above zero, where a wave was the
+#: truth) and the fit is refused as no drag.  Two one-sided standard errors refuse a true
+#: drag's fit by chance 2.3 % of the time.
+ANTI_DAMPING_SE = 2.0
+#: The drag's damping terms, which must not be positive (the cross terms' signs depend on the hull).
+DAMPING_TERMS = ('Z_wabsw', 'M_qabsq')
 #: After an effect has left the residual white, one more round is screened, and there an
 #: effect is accepted only on a converged fit whose BIC is below the current fit's by more
 #: than this: Kass and Raftery's "strong" evidence, the margin by which the data tell two
@@ -396,6 +406,7 @@ def diagnose(
             _candidates_from_other_starts(ctx, state, judged)
             best, significant, judged = _round_best(ctx, state, judged, strict)
             state.evidence.extend(judged)
+            _note_anti_damping(ctx, state, judged)
             if best is None:
                 if strict:
                     _note_short_of_strong(ctx, state, judged)
@@ -562,11 +573,11 @@ def _screen_round(ctx: _Context, state: _Selection) -> list[Candidate]:
 
 
 def _retry_failed(ctx: _Context, state: _Selection, screened: list[Candidate], frees: dict[str, list[str]]) -> list[Candidate]:
-    """Screens that failed, did not move or ended at an impossible value (a negative delay),
-    refitted from the effect's other starting points with a longer screen: from the current
-    fit, and where that fails (a fit bent to mimic the effect can diverge with it), or for a
-    servo lag or a delay, from the user's start; the best refit of each effect stands for
-    it, a possible value before an impossible one."""
+    """Screens that failed, did not move or ended at an impossible value (a negative delay,
+    an energy-adding drag), refitted from the effect's other starting points with a longer
+    screen: from the current fit, and where that fails (a fit bent to mimic the effect can
+    diverge with it), or for a servo lag or a delay, from the user's start; the best refit
+    of each effect stands for it, a possible value before an impossible one."""
     longer = ctx.with_iterations(RETRY_LENGTH * ctx.screen_iterations)
     jobs = [(cand, dict(zip(cand.effect.parameter_names, start))) for cand in screened
             if cand.effect is not None and (cand.fit is None or cand.statistic < RETRY_BELOW or _impossible(cand.name, cand.fit))
@@ -793,6 +804,14 @@ def _passing_the_test(ctx: _Context, judged: list[Candidate]) -> list[Candidate]
     """The round's fitted candidates whose likelihood-ratio p-value is below alpha / (the round's candidates)."""
     threshold = ctx.alpha / max(len(judged), 1)
     return [c for c in judged if c.fit is not None and c.p_value < threshold]
+
+
+def _note_anti_damping(ctx: _Context, state: _Selection, judged: list[Candidate]) -> None:
+    """Say which drag of the round passed the test but was refused for damping with the wrong sign."""
+    for c in _passing_the_test(ctx, judged):
+        if c.name == 'quadratic_drag' and _impossible(c.name, c.fit):
+            state.notes.append(f'{c.name} (LR {c.statistic:.3g}) refused: {", ".join(_anti_damping(c.fit))} would add '
+                               'energy to the motion a drag opposes - it stands for another effect')
 
 
 def _note_short_of_strong(ctx: _Context, state: _Selection, judged: list[Candidate]) -> None:
@@ -1061,8 +1080,24 @@ def _degenerate(candidate: Candidate, ctx: _Context) -> bool:
 def _impossible(name: str, fit: FitResult) -> bool:
     """A value no vehicle has: a negative delay (the fins acting on a command not yet
     issued; tuning cases 87 and 186, one more round after a whitening effect: -0.038 and
-    -0.005 s at LR 33 and 14 beside the right effect, where the truth had no delay)."""
-    return name == 'actuator_delay' and fit.value('delay') < 0.0
+    -0.005 s at LR 33 and 14 beside the right effect, where the truth had no delay), or a
+    drag that damps with the wrong sign (:data:`ANTI_DAMPING_SE`)."""
+    if name == 'actuator_delay':
+        return fit.value('delay') < 0.0
+    if name == 'quadratic_drag':
+        return bool(_anti_damping(fit))
+    return False
+
+
+def _anti_damping(fit: FitResult) -> list[str]:
+    """The drag's damping terms fitted above zero by more than :data:`ANTI_DAMPING_SE` standard errors."""
+    out = []
+    for term in DAMPING_TERMS:
+        i = fit.parameter_names.index(term)
+        value, std = float(fit.values[i]), float(fit.std[i])
+        if math.isfinite(std) and value > ANTI_DAMPING_SE * std:
+            out.append(f'{term} = {value:+.3g} +- {std:.2g}')
+    return out
 
 
 def _result(outcome):
