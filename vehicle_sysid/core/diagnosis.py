@@ -749,14 +749,18 @@ def _round_best(ctx: _Context, state: _Selection, judged: list[Candidate],
     the best only once every other candidate was at its best, a constant offset once all
     three offsets were (:func:`_finish_rivals`)."""
     best, significant = _best_significant(ctx, state, judged, strict)
-    if best is not None and best.effect is not None and best.effect.scanned is not None:
-        judged = _finish_rivals(ctx, state, judged)
-        best, significant = _best_significant(ctx, state, judged, strict)
-    elif best is not None and best.name in CONSTANT_OFFSETS:
+    if best is None:
+        return best, significant, judged
+    if best.effect is not None and best.effect.scanned is not None:
+        rivals = None  # all of them
+    elif best.name in CONSTANT_OFFSETS:
         # the three offsets are told apart by the likelihood each reaches at its best, not
         # by which screen happened to find its valley (held-out 18121, 18128, 18161)
-        judged = _finish_rivals(ctx, state, judged, among=CONSTANT_OFFSETS)
-        best, significant = _best_significant(ctx, state, judged, strict)
+        rivals = CONSTANT_OFFSETS
+    else:
+        return best, significant, judged
+    judged = _finish_rivals(ctx, state, judged, among=rivals)
+    best, significant = _best_significant(ctx, state, judged, strict)
     return best, significant, judged
 
 
