@@ -52,7 +52,7 @@ def test_the_ten_free_row_is_the_recorded_coverage_run():
 
 
 def test_the_status_lines_are_the_recorded_diagnosis_running_and_bound_results():
-    firsts = (2000, 3000, 5000, 6000, 7000, 8000, 9000, 10000, 11000, 12000, 13000, 14000, 15000, 16000, 17000, 18000, 19000, 21000)
+    firsts = (2000, 3000, 5000, 6000, 7000, 8000, 9000, 10000, 11000, 12000, 13000, 14000, 15000, 16000, 17000, 18000, 19000, 21000, 22000)
     sets = [_docs(f"diagnosis_heldout_{first}.json") for first in firsts]
     text = ' '.join(README.split())
 
