@@ -137,7 +137,8 @@ LAG_BELOW_STEP = 0.5
 #: hull's cross-flow drag does: its four parameters then stand for another effect (held-out
 #: 21176 and 17047, M_q|q| 3.8 and 5.3 standard errors above zero, where a wave was the
 #: truth) and the fit is refused as no drag.  Two one-sided standard errors refuse a true
-#: drag's fit by chance 2.3 % of the time.
+#: drag's fit by chance 2.3 % of the time for each term, under 4.6 % for the two (on the
+#: pool's 940 read logs a true drag refused in one round was named in the next on 4 of 6).
 ANTI_DAMPING_SE = 2.0
 #: The drag's damping terms, which must not be positive (the cross terms' signs depend on the hull).
 DAMPING_TERMS = ('Z_wabsw', 'M_qabsq')
