@@ -382,7 +382,7 @@ def test_a_wave_slower_than_the_record_is_a_drift_named_only_where_no_sane_candi
     ctx = SimpleNamespace(alpha=0.01, duration=6.9, options={'max_step': 0.05})
     state = SimpleNamespace(summary=_summary(0.0, 0.0, bic=0.0))
     drift = _scored('periodic_disturbance', 580.0, 1e-120, omega_wave=0.3)
-    drag = _scored('quadratic_drag', drag_statistic, 1e-55, Z_wabsw=-0.2)
+    drag = _scored('quadratic_drag', drag_statistic, 1e-55, Z_wabsw=-0.2, M_wabsw=0.1, Z_qabsq=-0.02, M_qabsq=-0.01)
     best, significant = _best_significant(ctx, state, [drift, drag])
     assert best.name == named
     assert drag in significant and (drift in significant) is (named == 'periodic_disturbance')
