@@ -814,8 +814,9 @@ def _passing_the_test(ctx: _Context, judged: list[Candidate]) -> list[Candidate]
 def _note_anti_damping(ctx: _Context, state: _Selection, judged: list[Candidate]) -> None:
     """Say which drag of the round passed the test but was refused for damping with the wrong sign."""
     for c in _passing_the_test(ctx, judged):
-        if c.name == 'quadratic_drag' and _impossible(c.name, c.fit):
-            state.notes.append(f'{c.name} (LR {c.statistic:.3g}) refused: {", ".join(_anti_damping(c.fit))} would add '
+        terms = _anti_damping(c.fit) if c.name == 'quadratic_drag' else []
+        if terms:
+            state.notes.append(f'{c.name} (LR {c.statistic:.3g}) refused: {", ".join(terms)} would add '
                                'energy to the motion a drag opposes - it stands for another effect')
 
 
@@ -1097,7 +1098,8 @@ def _impossible(name: str, fit: FitResult) -> bool:
 def _anti_damping(fit: FitResult) -> list[str]:
     """The drag's damping terms fitted above zero by more than :data:`ANTI_DAMPING_SE` standard errors."""
     out = []
-    for term in DAMPING_TERMS:
+    # a user's own effect may take the library's name with other parameters: nothing to check
+    for term in (t for t in DAMPING_TERMS if t in fit.parameter_names):
         i = fit.parameter_names.index(term)
         value, std = float(fit.values[i]), float(fit.std[i])
         if math.isfinite(std) and value > ANTI_DAMPING_SE * std:
