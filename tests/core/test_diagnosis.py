@@ -695,6 +695,25 @@ def test_an_effect_whose_refit_without_it_fails_from_every_start_is_said_to_be_k
                            'diverges (theta beyond its range))' for name in ('buoyancy_offset', 'elevator_bias')]
 
 
+def test_backward_elimination_tests_against_a_fit_of_the_smaller_model_from_a_round_before(monkeypatch):
+    import vehicle_sysid.core.diagnosis as diagnosis
+    from vehicle_sysid.core.effects import make_effect
+    from vehicle_sysid.core.estimation import OutputErrorEstimator
+
+    ctx, state = _two_offsets_chosen()
+    # the first round's elevator-bias candidate: the model without the buoyancy offset, fitted
+    alone = PitchPlaneModel(effects=[make_effect('elevator_bias')])
+    fit = OutputErrorEstimator(alone, **{**ctx.options, 'free': [*OPTIONS['free'], 'elevator_bias']}).fit(
+        ctx.records, dict(SEED_TRUE))
+    state.evidence.append(Candidate('elevator_bias', ('elevator_bias',), 0.0, 0.0, 1.0, fit.cost, 0.0, 1, fit))
+    monkeypatch.setattr(diagnosis, '_refit_within', _diverges)
+    monkeypatch.setattr(diagnosis, '_refit_from', _diverges)
+    diagnosis._eliminate(ctx, state)
+    assert [e.name for e in state.chosen] == ['elevator_bias'] and state.current is fit
+    assert state.notes[0].startswith('elevator_bias kept untested: the fit without it failed')  # no fit of that model known
+    assert state.notes[1].startswith('buoyancy_offset dropped: not significant once elevator_bias was added (p = ')
+
+
 class FinOffsetCopy(ElevatorBias):
     """The library's elevator bias under another name: data cannot tell the two apart."""
 

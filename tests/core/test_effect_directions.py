@@ -7,7 +7,7 @@ import pytest
 
 from vehicle_sysid.core.coefficients import COEFFICIENT_NAMES, INERTIA_NAMES, SEED_TRUE
 from vehicle_sysid.core.diagnosis import diagnose
-from vehicle_sysid.core.effect_directions import periodic_frequency, periodic_scan
+from vehicle_sysid.core.effect_directions import FrequencyScan, periodic_frequency, periodic_scan
 from vehicle_sysid.core.model import PitchPlaneModel
 from vehicle_sysid.core.noise import noise_weights
 from vehicle_sysid.testing.logs import Scenario, make_log
@@ -97,3 +97,30 @@ def test_the_scans_white_noise_draws_leave_its_answer_and_give_one_statistic_eac
     assert 8 < float(np.median(scan.null_statistics)) < 30 < drop
     again = periodic_scan(PitchPlaneModel(), d.base, d.records, weights, grid, null_draws=40, seed=1)
     assert np.array_equal(again.null_statistics, scan.null_statistics)  # seeded: the same diagnosis each run
+
+
+def test_the_scans_peaks_are_its_largest_local_maxima_a_resolution_apart():
+    omegas = np.arange(0.5, 3.01, 0.25)
+    #                 0.5  0.75 1.0  1.25 1.5  1.75 2.0  2.25 2.5  2.75 3.0
+    drops = np.array([100, 121, 118, 105, 120, 119, 110, 40, 95, 30, 10.0])
+    scan = FrequencyScan(0.75, 121.0, np.zeros(0), omegas, drops)
+    # 1.0 and 1.75 are beside larger drops (not peaks); 2.5 is a peak but below 0.8 of 121
+    assert scan.peaks(0.5, 3, 0.8) == [0.75, 1.5]
+    assert scan.peaks(0.5, 3, 0.7) == [0.75, 1.5, 2.5]
+    assert scan.peaks(0.5, 1, 0.7) == [0.75]
+    assert scan.peaks(1.0, 3, 0.7) == [0.75, 2.5]  # 1.5 is within one spacing of 0.75
+
+
+def test_a_scan_that_fitted_no_frequency_has_no_peaks():
+    nothing = FrequencyScan(0.5, -1.0, np.zeros(0), np.array([0.5, 1.0]), np.full(2, -np.inf))
+    assert nothing.peaks(0.1, 3, 0.8) == []
+    assert FrequencyScan(0.5, -1.0, np.zeros(0)).peaks(0.1, 3, 0.8) == []
+
+
+def test_the_scan_keeps_the_drop_of_every_frequency_it_tried(slow_wave_fit):
+    w, d = slow_wave_fit
+    grid = np.arange(2 * math.pi / 60.0, 6.0, 0.5 * math.pi / 60.0)
+    scan = periodic_scan(PitchPlaneModel(), d.base, d.records, noise_weights(d.records), grid)
+    assert np.array_equal(scan.omegas, grid) and scan.drops.shape == grid.shape
+    assert scan.drops.max() == scan.drop and scan.omegas[np.argmax(scan.drops)] == scan.omega
+    assert abs(scan.peaks(2 * math.pi / 60.0, 3, 0.8)[0] - w) < 0.05

@@ -304,6 +304,8 @@ class _Selection:
     white_rounds: int = 0
     #: on short records, the current model's first fit, where a spread start found a lower cost
     left_valley: FitResult | None = None
+    #: the current fit after each effect was added (a model backward elimination tests again)
+    accepted: list[FitResult] = field(default_factory=list)
 
     def more(self, ctx: _Context) -> bool:
         """May another round be screened (effects left to add, rounds left)?"""
@@ -929,6 +931,7 @@ def _accept(ctx: _Context, state: _Selection, best: Candidate, significant: list
     state.model = state.model.with_effects([best.effect])
     state.current = _from_other_starts(ctx, state, state.model, best.fit)
     state.summary = ctx.summary(state.current)
+    state.accepted.append(state.current)
 
 
 def _aliases(ctx: _Context, state: _Selection, best: Candidate, significant: list[Candidate],
@@ -959,8 +962,9 @@ def _aliases(ctx: _Context, state: _Selection, best: Candidate, significant: lis
 def _eliminate(ctx: _Context, state: _Selection) -> None:
     """Backward elimination once two or more effects were chosen: an effect chosen early
     can stand in for one found later (a delay taken for part of a quadratic drag), and
-    is dropped, weakest first, while refitting without it is no worse by the
-    likelihood-ratio test at alpha / (library size)."""
+    is dropped, weakest first, while the model without it (refitted, or fitted in a
+    round before: :func:`_likeliest_known`) is no worse by the likelihood-ratio test at
+    alpha / (library size)."""
     threshold = ctx.alpha / max(len(ctx.pool), 1)
     untested: set[str] = set()
     while len(state.chosen) >= 2:
@@ -968,7 +972,7 @@ def _eliminate(ctx: _Context, state: _Selection) -> None:
         jobs = [(m, ctx.records, state.current, ctx.options, ctx.candidate_iterations, state.base) for m in models]
         tests = []
         for e, m, outcome in zip(state.chosen, models, ctx.submit(_refit_reduced, jobs)):
-            fit = _result(outcome)
+            fit = _likeliest_known(m, _result(outcome), state, ctx.records)
             if isinstance(fit, FitResult):
                 test = likelihood_ratio(fit, state.current, ctx.records, len(e.parameter_names), e.scanned is not None,
                                         state.scan_trials)
@@ -987,6 +991,21 @@ def _eliminate(ctx: _Context, state: _Selection) -> None:
         state.current, state.model, state.summary = fit, model, ctx.summary(fit)
         kept = ', '.join(e.name for e in state.chosen)
         state.notes.append(f'{weakest.name} dropped: not significant once {kept} was added (p = {p_value:.2g})')
+
+
+def _likeliest_known(model: PitchPlaneModel, refit: FitResult | str, state: _Selection,
+                     recs: Sequence[Record]) -> FitResult | str:
+    """``refit`` of ``model``, or an earlier fit of that model (the current one when an
+    effect was added, a candidate's of a round) where it is likelier, or where ``refit``
+    failed (``refit``'s reason when there is none): the test is against the best the
+    selection found (pool case 133: the fit without a second effect diverged from the fit
+    with it, while the round before had fitted that model)."""
+    names = tuple(model.parameter_names)
+    known = [f for f in [*state.accepted, *(c.fit for c in state.evidence)]
+             if f is not None and tuple(f.parameter_names) == names]
+    if isinstance(refit, FitResult):
+        known.append(refit)
+    return min(known, key=lambda f: minus_two_log_likelihood(f, recs)) if known else refit
 
 
 def _refit_reduced(model: PitchPlaneModel, recs: Sequence[Record], current: FitResult, options: Mapping[str, object],
@@ -1133,11 +1152,23 @@ def _candidate_effects(pool: Sequence[str | Effect], summary: Summary | None, ch
     return [e for e in effects if e.name not in used and not taken & set(e.parameter_names)]
 
 
+#: The periodic disturbance is refitted from this many of the frequency scan's largest
+#: peaks, one frequency resolution 2 pi / T apart, each dropping the cost by at least
+#: :data:`SCAN_PEAK_FRACTION` of the largest: the scan is linearised about the current fit,
+#: and on a short log with the coefficients free it can be flat over a band (pool case 87,
+#: 7.9 s: a drag named where the wave refitted from the scan's best frequency fell short;
+#: 16011, 156: a wave refitted in a poorer valley left a residual that a drag or two offsets
+#: then filled); the refits' likelihood decides between the peaks
+SCAN_PEAKS = 3
+SCAN_PEAK_FRACTION = 0.8
+
+
 def _scanned_frequency(ctx: _Context, state: _Selection) -> list[float]:
-    """The periodic disturbance's best frequency by the matched filter
-    (:func:`~vehicle_sysid.core.effect_directions.periodic_frequency`) on a grid from one
+    """The periodic disturbance's best frequencies by the matched filter
+    (:func:`~vehicle_sysid.core.effect_directions.periodic_scan`) on a grid from one
     period per record to the measurements' Nyquist rate (at most 10 rad/s), spaced at a
-    quarter of the record's frequency resolution 2 pi / T; none when it is not a candidate."""
+    quarter of the record's frequency resolution 2 pi / T: its :data:`SCAN_PEAKS` largest
+    peaks; none when it is not a candidate."""
     if 'periodic_disturbance' not in ctx.pool or any(e.name == 'periodic_disturbance' for e in state.chosen):
         return []
     spacing = min(float(np.median(np.diff(r.time[np.isfinite(r.measurements).any(axis=1)]))) for r in ctx.records)
@@ -1155,7 +1186,7 @@ def _scanned_frequency(ctx: _Context, state: _Selection) -> list[float]:
         return []
     if draws:
         state.scan_trials = _measured_trials(scan.null_statistics, ctx.records, (high - low) * ctx.duration / (2 * math.pi))
-    return [scan.omega]
+    return scan.peaks(2 * math.pi / ctx.duration, SCAN_PEAKS, SCAN_PEAK_FRACTION) or [scan.omega]
 
 
 def _measured_trials(null_statistics: np.ndarray, records: Sequence[Record], grid_trials: float) -> float:

@@ -29,7 +29,7 @@ forward sensitivity equations).  For an effect added to the model:
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Sequence
 
 import numpy as np
@@ -143,11 +143,30 @@ class FrequencyScan:
         - drop)) over its N cells: what the search finds when there is no wave, with the
         variance estimated from the residual as the likelihood ratio estimates it (which
         inflates the statistic of a short log with many free parameters).
+    omegas, drops : ndarray (n,)
+        The frequencies scanned (rad/s) and the drop at each (-inf where none could be fitted).
     """
 
     omega: float
     drop: float
     null_statistics: np.ndarray
+    omegas: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    drops: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    def peaks(self, spacing: float, count: int, fraction: float) -> list[float]:
+        """The frequencies (rad/s) of the scan's largest local maxima, largest first: at
+        most ``count``, each at least ``spacing`` from a larger one and with a drop of at
+        least ``fraction`` of the largest; none when no frequency could be fitted."""
+        if not self.drops.size or not np.isfinite(self.drops).any():
+            return []
+        d, found = self.drops, []
+        for k in np.argsort(-d, kind='stable'):
+            if len(found) == count or not d[k] >= fraction * self.drop:
+                break
+            local = (k == 0 or d[k] >= d[k - 1]) and (k == d.size - 1 or d[k] >= d[k + 1])
+            if local and all(abs(self.omegas[k] - w) >= spacing for w in found):
+                found.append(float(self.omegas[k]))
+        return found
 
 
 def periodic_scan(model: PitchPlaneModel, fit: FitResult, records: Sequence[Record], weights: tuple[float, float],
@@ -194,9 +213,9 @@ def periodic_scan(model: PitchPlaneModel, fit: FitResult, records: Sequence[Reco
         sums = np.sum(left[:, 1:] ** 2, axis=0)
         null = t.size * np.log(sums / np.maximum(sums - drops[:, 1:].max(axis=0), 1e-300 * sums))
     if not drops.size or not np.isfinite(drops[:, 0].max()):
-        return FrequencyScan(float(omegas[0]), -1.0, null)
+        return FrequencyScan(float(omegas[0]), -1.0, null, omegas, drops[:, 0] if drops.size else np.zeros(0))
     k = int(np.argmax(drops[:, 0]))  # the first of equal drops, as a scan in order keeps it
-    return FrequencyScan(float(omegas[k]), float(drops[k, 0]), null)
+    return FrequencyScan(float(omegas[k]), float(drops[k, 0]), null, omegas, drops[:, 0])
 
 
 #: measured cells times frequencies handled in one batch of :func:`periodic_scan`
