@@ -1155,10 +1155,11 @@ def _candidate_effects(pool: Sequence[str | Effect], summary: Summary | None, ch
 #: The periodic disturbance is refitted from this many of the frequency scan's largest
 #: peaks, one frequency resolution 2 pi / T apart, each dropping the cost by at least
 #: :data:`SCAN_PEAK_FRACTION` of the largest: the scan is linearised about the current fit,
-#: and on a short log with the coefficients free it can be flat over a band (pool case 87,
-#: 7.9 s: a drag named where the wave refitted from the scan's best frequency fell short;
-#: 16011, 156: a wave refitted in a poorer valley left a residual that a drag or two offsets
-#: then filled); the refits' likelihood decides between the peaks
+#: and on a short log with the coefficients free it can be flat over a band, its best
+#: frequency not the wave's (pool case 87, 7.9 s: the wave refitted from it ended at 2.9
+#: rad/s at LR 43 and a drag was named; from another peak it reaches 0.52 rad/s, the
+#: truth's 0.46, at LR 164; 16011: 2.32 for 1.75 rad/s, and a drag filled what it left);
+#: the refits' likelihood decides between the peaks
 SCAN_PEAKS = 3
 SCAN_PEAK_FRACTION = 0.8
 
