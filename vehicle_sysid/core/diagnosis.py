@@ -20,9 +20,10 @@
    (``screen_iterations``) with the effect added, warm-started at the current fit and
    from the user's initial coefficients (the current fit has often bent its coefficients
    to mimic the effect, and there the effect's direction is flat).  A screen that failed
-   or did not move (likelihood-ratio statistic below 0.01) is retried from the
-   effect's other ``starting_points`` with a longer screen, so a valley the default
-   start does not see is not lost.  The *contenders* -- candidates whose screened BIC is
+   or did not move (likelihood-ratio statistic below 0.01; from the current fit, whatever
+   the one from the user's start did) is retried from the effect's other
+   ``starting_points`` with a longer screen, a start whose simulation diverges also at a
+   fifth of its size, so a valley the default start does not see is not lost.  The *contenders* -- candidates whose screened BIC is
    within a margin of the best one's, and any screen its cap cut off while its cost still
    fell (not a periodic disturbance's) -- are then refitted to convergence, so that the
    effect chosen and the effects it is compared with are judged converged; a servo lag
@@ -108,6 +109,9 @@ CONTENTION_FRACTION = 0.5
 RETRY_BELOW = 0.01
 #: A retried screen runs this many times ``screen_iterations``.
 RETRY_LENGTH = 3
+#: A retry's starting point whose simulation from the current fit diverges is tried again
+#: at this fraction of its size
+SHRUNK_START = 0.2
 #: The effect chosen, when its finishing refit stopped at ``candidate_iterations``, is
 #: refitted from there with this many times as many more (a fit that did not converge is
 #: no answer: "explained" needs a converged final fit).
@@ -172,6 +176,9 @@ class Candidate:
     effect: Effect | None = field(repr=False, default=None)
     message: str = ''
     retried: bool = False
+    #: the screen from the current fit failed or did not move (whatever the one from the
+    #: user's start did): retried from the effect's starting points
+    stuck: bool = False
 
 
 @dataclass
@@ -576,18 +583,29 @@ def _screen_round(ctx: _Context, state: _Selection) -> list[Candidate]:
 
 
 def _retry_failed(ctx: _Context, state: _Selection, screened: list[Candidate], frees: dict[str, list[str]]) -> list[Candidate]:
-    """Screens that failed, did not move or ended at an impossible value (a negative delay,
-    an energy-adding drag), refitted from the effect's other starting points with a longer
-    screen: from the current fit, and where that fails (a fit bent to mimic the effect can
-    diverge with it), or for a servo lag or a delay, from the user's start; the best refit
-    of each effect stands for it, a possible value before an impossible one."""
+    """Screens that failed, did not move (from the current fit: :attr:`Candidate.stuck`) or
+    ended at an impossible value (a negative delay, an energy-adding drag), refitted from
+    the effect's other starting points with a longer screen: from the current fit, and
+    where that fails (a fit bent to mimic the effect can diverge with it) from the start
+    at :data:`SHRUNK_START` of its size and from the user's start, for a servo lag or a
+    delay always from the user's start too; the best refit of each effect stands for it,
+    a possible value before an impossible one."""
     longer = ctx.with_iterations(RETRY_LENGTH * ctx.screen_iterations)
     jobs = [(cand, dict(zip(cand.effect.parameter_names, start))) for cand in screened
-            if cand.effect is not None and (cand.fit is None or cand.statistic < RETRY_BELOW or _impossible(cand.name, cand.fit))
+            if cand.effect is not None and (cand.fit is None or cand.statistic < RETRY_BELOW or cand.stuck
+                                            or _impossible(cand.name, cand.fit))
             for start in cand.effect.starting_points]
     warm = ctx.submit(_warm_refit, [(c.effect, state.current, state.model, ctx.records, longer, frees[c.name], ctx.weights, start)
                                     for c, start in jobs])
     warm = [_result(w)[1] for w in warm]
+    # where the start made the current fit's simulation leave its range, from a start
+    # nearer the fit too (held-out 23087, 101 s: a buoyancy offset of 0.0003 s^-2 absorbed
+    # by the coefficients, its screen still at zero, both starts of +-0.001 diverging; from
+    # +-0.0002 it reaches LR 26, the truth's value, where the pitch bias named had 21)
+    shrunk_jobs = [(c, {n: SHRUNK_START * v for n, v in start.items()})
+                   for (c, start), w in zip(jobs, warm) if not isinstance(w, FitResult)]
+    shrunk = ctx.submit(_warm_refit, [(c.effect, state.current, state.model, ctx.records, longer, frees[c.name], ctx.weights,
+                                       start) for c, start in shrunk_jobs])
     # from the user's start where the warm retry failed, and always for the fin's timing: the
     # current fit bent its coefficients to mimic it (pool case 15080, 103 s: a servo lag at
     # LR 295 from the user's start, at LR 0 from the current fit whatever tau it started at)
@@ -595,7 +613,8 @@ def _retry_failed(ctx: _Context, state: _Selection, screened: list[Candidate], f
         (c, start) for (c, start), w in zip(jobs, warm) if c.name in TIMING_EFFECTS or not isinstance(w, FitResult)]
     cold = ctx.submit(_cold_refit, [(c.effect, state.model, {**state.earlier, **start}, ctx.records, longer, frees[c.name],
                                      ctx.cold_start) for c, start in cold_jobs])
-    for (cand, _), outcome in [*zip(jobs, warm), *zip(cold_jobs, map(_result, cold))]:
+    shrunk = [_result(w)[1] for w in shrunk]
+    for (cand, _), outcome in [*zip(jobs, warm), *zip(shrunk_jobs, shrunk), *zip(cold_jobs, map(_result, cold))]:
         cand.retried = True
         if isinstance(outcome, FitResult) and (_better_refit(cand, outcome) or _unfinished_instead_of_still(cand, outcome)):
             _judge(cand, outcome, state.current, ctx.records, state.scan_trials)
@@ -1348,6 +1367,8 @@ def _candidate_from(effect: Effect, round_no: int, corr: float, outcomes: Sequen
         _judge(cand, min(fits, key=lambda f: f.cost), current, recs, trials)
     else:
         cand.message = '; '.join(o for o in outcomes if isinstance(o, str))
+    warm = outcomes[0]
+    cand.stuck = not isinstance(warm, FitResult) or likelihood_ratio(current, warm, recs, 1).statistic < RETRY_BELOW
     return cand
 
 
