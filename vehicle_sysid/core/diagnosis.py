@@ -23,9 +23,10 @@
    or did not move (likelihood-ratio statistic below 0.01; from the current fit, whatever
    the one from the user's start did) is retried from the effect's other
    ``starting_points`` with a longer screen, a start whose simulation diverges also at a
-   fifth of its size, so a valley the default start does not see is not lost.  The *contenders* -- candidates whose screened BIC is
-   within a margin of the best one's, and any screen its cap cut off while its cost still
-   fell (not a periodic disturbance's) -- are then refitted to convergence, so that the
+   fifth of its size, so a valley the default start does not see is not lost.  The
+   *contenders* -- candidates whose screened BIC is within a margin of the best one's,
+   and any screen its cap cut off while its cost still fell (not a periodic
+   disturbance's) -- are then refitted to convergence, so that the
    effect chosen and the effects it is compared with are judged converged; a servo lag
    and a delay, when either is significant, are each also refitted from the other's fit.
    On records shorter than :data:`SHORT_RECORD` (fits with several valleys) the base fit,
