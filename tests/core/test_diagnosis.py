@@ -302,6 +302,34 @@ def test_a_screen_from_the_fit_that_failed_or_did_not_move_is_stuck_whatever_the
     assert failed.stuck and failed.statistic > 100  # judged by the other start, retried all the same
 
 
+@pytest.mark.parametrize('name, threshold', [('elevator_bias', 0.0101), ('actuator_delay', 0.0101), ('quadratic_drag', 0.931)])
+def test_a_screen_did_not_move_below_the_same_chi_square_probability_whatever_its_parameter_count(name, threshold):
+    from scipy.stats import chi2
+
+    from vehicle_sysid.core.diagnosis import UNMOVED_PROBABILITY, _unmoved
+    from vehicle_sysid.core.effects import make_effect
+
+    effect = make_effect(name)
+    quantile = chi2.ppf(UNMOVED_PROBABILITY, len(effect.parameter_names))
+    assert quantile == pytest.approx(threshold, abs=0.001)  # LR 0.01 for one parameter, 0.93 for a drag's four
+    assert _unmoved(effect, 0.99 * quantile) and not _unmoved(effect, 1.01 * quantile)
+
+
+def test_held_out_23534_retries_a_four_parameter_drag_whose_screen_moved_by_a_twentieth():
+    # held-out 23534 (71.6 s at 5 Hz, autopilot only, six free, read in the twenty-fourth
+    # session): a quadratic drag at LR 923 whose screen from the base fit moved by LR 0.05,
+    # above the one-parameter threshold of 0.01, so it was never retried and the verdict
+    # was "unexplained" with nothing named
+    case, d = _diagnosed_case(23534)
+    assert [e.name for e in d.effects] == ['quadratic_drag'] and d.verdict == 'explained'
+    drag = next(c for c in d.candidates if c.round == 1 and c.name == 'quadratic_drag')
+    assert drag.stuck and drag.retried and drag.statistic > 900
+    # ten free at 5 Hz: the drag's four coefficients are not determined one by one
+    # (Z_w|w| -0.29 +- 27 for -0.48), so each is asserted within two of its standard errors
+    for name, truth in dict(case.scenario.effects)['quadratic_drag'].items():
+        assert abs(d.final.value(name) - truth) < 2 * d.final.as_dict()[name]['std'], name
+
+
 def test_before_a_constant_offset_is_named_the_other_offsets_are_refitted_from_their_starting_points():
     # held-out 18161 (97 s, read in the twenty-first session): a 0.063-deg pitch-sensor bias at
     # LR 19; its screen converged after one damped step at LR 0.5 (the Gauss-Newton step still

@@ -104,9 +104,17 @@ DEFAULT_ALPHA = 0.01
 #: best screened one's.  The floor is Kass and Raftery's "very strong" BIC difference.
 CONTENTION_FLOOR = 10.0
 CONTENTION_FRACTION = 0.5
-#: A screen whose likelihood-ratio statistic stays below this did not move (the
-#: convergence tolerance of a fit): retried.  Under "no effect" chi^2(1) < 0.01 has
-#: probability 8 %, so clean logs rarely pay for retries.
+#: A screen did not move when its likelihood-ratio statistic stays below the chi-square
+#: quantile of this probability for its effect's parameter count: LR 0.01 for one
+#: parameter, 0.93 for a drag's four (held-out 23534, 71.6 s: a drag at LR 923 whose
+#: screen moved by 0.05, never retried under one threshold of 0.01 for every effect).
+#: Under "no effect" a screen stays below it with this probability whatever the effect,
+#: so clean logs rarely pay for retries.
+UNMOVED_PROBABILITY = 0.08
+#: Where a rival's or a retry's screen "did not move" (its likelihood-ratio statistic
+#: below this) before a wave is accepted or a still-falling retry is kept, one threshold for
+#: every effect: the drag's 0.93 there restarted drags beside waves on the 940 read logs
+#: (14017: a drag named for a wave) and cost 29 % more time (twenty-fifth session)
 RETRY_BELOW = 0.01
 #: A retried screen runs this many times ``screen_iterations``.
 RETRY_LENGTH = 3
@@ -583,6 +591,12 @@ def _screen_round(ctx: _Context, state: _Selection) -> list[Candidate]:
     return _retry_failed(ctx, state, screened, dict(zip([e.name for e in effects], frees)))
 
 
+def _unmoved(effect: Effect, statistic: float) -> bool:
+    """Did a refit adding ``effect`` stay where it started (LR ``statistic`` below
+    :data:`UNMOVED_PROBABILITY`'s chi-square quantile for the effect's parameter count)?"""
+    return statistic < chdtri(len(effect.parameter_names), 1.0 - UNMOVED_PROBABILITY)
+
+
 def _retry_failed(ctx: _Context, state: _Selection, screened: list[Candidate], frees: dict[str, list[str]]) -> list[Candidate]:
     """Screens that failed, did not move (from the current fit: :attr:`Candidate.stuck`) or
     ended at an impossible value (a negative delay, an energy-adding drag), refitted from
@@ -593,7 +607,7 @@ def _retry_failed(ctx: _Context, state: _Selection, screened: list[Candidate], f
     a possible value before an impossible one."""
     longer = ctx.with_iterations(RETRY_LENGTH * ctx.screen_iterations)
     jobs = [(cand, dict(zip(cand.effect.parameter_names, start))) for cand in screened
-            if cand.effect is not None and (cand.fit is None or cand.statistic < RETRY_BELOW or cand.stuck
+            if cand.effect is not None and (cand.fit is None or _unmoved(cand.effect, cand.statistic) or cand.stuck
                                             or _impossible(cand.name, cand.fit))
             for start in cand.effect.starting_points]
     warm = ctx.submit(_warm_refit, [(c.effect, state.current, state.model, ctx.records, longer, frees[c.name], ctx.weights, start)
@@ -1369,7 +1383,7 @@ def _candidate_from(effect: Effect, round_no: int, corr: float, outcomes: Sequen
     else:
         cand.message = '; '.join(o for o in outcomes if isinstance(o, str))
     warm = outcomes[0]
-    cand.stuck = not isinstance(warm, FitResult) or likelihood_ratio(current, warm, recs, 1).statistic < RETRY_BELOW
+    cand.stuck = not isinstance(warm, FitResult) or _unmoved(effect, likelihood_ratio(current, warm, recs, 1).statistic)
     return cand
 
 
