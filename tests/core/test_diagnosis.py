@@ -316,7 +316,7 @@ def test_a_screen_did_not_move_below_the_same_chi_square_probability_whatever_it
 
 
 def test_held_out_23534_retries_a_four_parameter_drag_whose_screen_moved_by_a_twentieth():
-    # held-out 23534 (71.6 s at 5 Hz, autopilot only, six free, read in the twenty-fourth
+    # held-out 23534 (71.6 s at 5 Hz, autopilot only, ten free, read in the twenty-fourth
     # session): a quadratic drag at LR 923 whose screen from the base fit moved by LR 0.05,
     # above the one-parameter threshold of 0.01, so it was never retried and the verdict
     # was "unexplained" with nothing named

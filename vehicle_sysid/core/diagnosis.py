@@ -20,8 +20,9 @@
    (``screen_iterations``) with the effect added, warm-started at the current fit and
    from the user's initial coefficients (the current fit has often bent its coefficients
    to mimic the effect, and there the effect's direction is flat).  A screen that failed
-   or did not move (likelihood-ratio statistic below 0.01; from the current fit, whatever
-   the one from the user's start did) is retried from the effect's other
+   or did not move (likelihood-ratio statistic below chi-square's 8 % quantile for the
+   effect's parameter count, 0.01 for one; from the current fit, whatever the one from
+   the user's start did) is retried from the effect's other
    ``starting_points`` with a longer screen, a start whose simulation diverges also at a
    fifth of its size, so a valley the default start does not see is not lost.  The
    *contenders* -- candidates whose screened BIC is within a margin of the best one's,
