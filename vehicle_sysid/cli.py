@@ -369,7 +369,8 @@ def _format_diagnosis(d) -> str:
              + (f'; {d.note}' if d.note else '')]
     for name, others in d.alternatives.items():
         if others:
-            lines.append(f'  {name}: these data cannot tell it from {", ".join(others)} (BIC within 6: no strong evidence either way)')
+            lines.append(f'  {name}: these data cannot tell it from {", ".join(others)}'
+                         ' (BIC within 6, or a BIC gap the Vuong test does not find significant)')
     lines.append(f'weighted as noise of pitch {d.weights[0] ** -0.5:.3g} rad, depth {d.weights[1] ** -0.5:.3g} m (1 sigma)')
     lines.append(f'{"":<22}{"before":>14}{"after":>14}')
     lines.append(f'{"cost (Eq. 8)":<22}{b.cost:>14.5g}{a.cost:>14.5g}')

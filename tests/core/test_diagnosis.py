@@ -280,9 +280,26 @@ def test_a_buoyancy_offset_stuck_from_the_fit_is_retried_though_the_users_start_
     assert [e.name for e in d.effects] == ['buoyancy_offset'] and d.verdict == 'explained'
     offset = next(c for c in d.candidates if c.round == 1 and c.name == 'buoyancy_offset')
     assert offset.stuck and offset.retried and offset.statistic > 24
-    assert d.alternatives['buoyancy_offset'] == ['pitch_sensor_bias']  # BIC cannot tell them apart here
+    # the bias's BIC is 4.6 above, the delay's 12.5 above but only 1.3 standard errors (Vuong)
+    assert d.alternatives['buoyancy_offset'] == ['pitch_sensor_bias', 'actuator_delay']
     truth = dict(case.scenario.effects)['buoyancy_offset']['delta_WB']
     assert d.final.value('delta_WB') == pytest.approx(truth, rel=0.25)
+
+
+@pytest.mark.parametrize('seed, named, truth', [(23684, 'buoyancy_offset', 'pitch_sensor_bias'),
+                                                 (23666, 'actuator_delay', 'actuator_lag')])
+def test_a_truth_whose_bic_is_over_six_higher_but_within_the_vuong_level_is_an_alternative(seed, named, truth):
+    # held-out 23684 (89 s, ten free): a pitch-sensor bias at LR 97.7 beside a buoyancy
+    # offset at 104.5, BIC 6.8 apart - beyond the fixed margin of 6, yet the two predictions
+    # differ so little that this is 1.2 standard errors of the BIC difference; 23666 (17 s):
+    # a servo lag 6.8 above a delay, 1.6 standard errors.  Both were wrong with no alternative
+    from vehicle_sysid.core.evidence import vuong_statistic
+
+    _, d = _diagnosed_case(seed)
+    assert [e.name for e in d.effects] == [named] and truth in d.alternatives[named]
+    first = {c.name: c for c in d.candidates if c.round == 1}
+    assert 6.0 < first[truth].bic - first[named].bic < 8.0
+    assert 0.0 < vuong_statistic(first[named].fit, first[truth].fit, d.records) < 2.326  # the normal 99 % quantile
 
 
 def test_a_screen_from_the_fit_that_failed_or_did_not_move_is_stuck_whatever_the_users_start_did():

@@ -13,6 +13,7 @@ from vehicle_sysid.core.evidence import (
     measurement_count,
     minus_two_log_likelihood,
     scanned_p_value,
+    vuong_statistic,
 )
 from vehicle_sysid.core.model import PitchPlaneModel
 
@@ -53,6 +54,76 @@ def test_likelihood_ratio_is_the_drop_and_its_chi_square_tail(fits):
     assert test.p_value == pytest.approx(math.exp(-drop / 2) * (1 + drop / 2), rel=1e-9)  # chi^2(4) tail
     assert likelihood_ratio(better, worse, [record], dof=4).statistic == 0.0  # a worse fit counts as no gain
     assert likelihood_ratio(better, worse, [record], dof=4).p_value == 1.0
+
+
+def _prediction_fit(outputs: np.ndarray, free: int = 2):
+    """A stand-in for a FitResult: what vuong_statistic reads (trajectories' outputs, free)."""
+    from types import SimpleNamespace
+
+    return SimpleNamespace(trajectories=[SimpleNamespace(outputs=outputs)], free=[f'p{k}' for k in range(free)])
+
+
+def _noisy_record(truth: np.ndarray, noise: np.ndarray):
+    from vehicle_sysid.core.record import Record
+
+    t = np.arange(truth.shape[0]) * 0.1
+    return Record(t, np.zeros(t.size), truth[:, 0] + noise[:, 0], truth[:, 1] + noise[:, 1])
+
+
+def _vuong_draws(offset_a: float, offset_b: float, draws: int = 400, rho: float = 0.0) -> np.ndarray:
+    """Vuong statistics of two fixed predictions, the truth plus offset_a (resp. offset_b)
+    times two different unit-RMS shapes, on seeded draws of noise of unit variance
+    (AR(1) with coefficient ``rho``)."""
+    rng = np.random.default_rng(7)
+    n = 600
+    t = np.arange(n) * 0.1
+    truth = np.column_stack([np.sin(0.7 * t), np.cos(0.3 * t)])
+    shape_a = np.column_stack([np.sqrt(2) * np.sin(2.1 * t), np.zeros(n)])
+    shape_b = np.column_stack([np.zeros(n), np.sqrt(2) * np.cos(1.3 * t)])
+    z = np.empty(draws)
+    for k in range(draws):
+        e = rng.standard_normal((n, 2))
+        for i in range(1, n):
+            e[i] = rho * e[i - 1] + np.sqrt(1 - rho ** 2) * e[i]
+        record = _noisy_record(truth, 0.1 * e)
+        z[k] = vuong_statistic(_prediction_fit(truth + offset_a * shape_a), _prediction_fit(truth + offset_b * shape_b), [record])
+    return z
+
+
+@pytest.mark.parametrize('rho', [0.0, 0.5])
+def test_vuong_statistic_of_two_models_equally_far_from_the_truth_is_standard_normal(rho):
+    # 400 draws: the mean's standard error is 0.05, and 5 % of draws above 1.645 has a
+    # binomial standard error of 1.1 %; AR(1) noise at 0.5 is what the prewhitening is for
+    z = _vuong_draws(0.05, 0.05, rho=rho)
+    assert abs(np.mean(z)) < 0.2
+    assert 0.85 < np.std(z) < 1.15
+    assert 0.02 < np.mean(z > 1.645) < 0.08
+
+
+def test_vuong_statistic_under_strongly_correlated_noise_errs_towards_cannot_tell():
+    # AR(1) at 0.9: the whitening's coefficient is read off the product of noise and
+    # prediction difference, and overstates the variance (spread 0.65): fewer claims of a
+    # difference than the level, never more
+    assert np.mean(_vuong_draws(0.05, 0.05, rho=0.9) > 1.645) < 0.05
+
+
+def test_vuong_statistic_grows_with_how_much_closer_one_model_is():
+    # the truth against a model off by 0.2 (0.5) noise sigmas in pitch over 600 rows:
+    # -2 log L about 24 (134) worse, z near sqrt(24) / 2 = 2.4 (6); negative when the
+    # worse one comes first
+    near, far = _vuong_draws(0.0, 0.02, draws=60), _vuong_draws(0.0, 0.05, draws=60)
+    assert 1.8 < np.median(near) < 3.0 and 5.0 < np.median(far) < 7.0
+    assert np.mean(far > 1.645) == 1.0
+    assert np.median(_vuong_draws(0.05, 0.0, draws=60)) < -5.0
+
+
+def test_vuong_statistic_penalises_the_extra_parameters_as_bic_does():
+    rng = np.random.default_rng(3)
+    truth = np.zeros((300, 2))
+    record = _noisy_record(truth, 0.1 * rng.standard_normal((300, 2)))
+    same, other = _prediction_fit(truth, free=1), _prediction_fit(truth + 1e-3, free=4)
+    assert vuong_statistic(same, other, [record]) > 0  # equal fits: fewer parameters preferred
+    assert vuong_statistic(same, _prediction_fit(truth, free=4), [record]) == 0.0  # identical predictions: nothing tells them apart
 
 
 def test_a_searched_frequency_has_one_independent_try_per_fourier_frequency():

@@ -46,9 +46,11 @@
    with what was only a better optimum (then the current fit is *rebased* and the round
    repeated, even when the rebased residual looks white, without using up an effect).  The
    candidates that the data cannot tell from it -- refits whose BIC is within 6 of its own
-   (no "strong" evidence either way), significant ones or ones short of the test whose BIC
-   still improves on the current model's, and a servo lag and a delay both shorter than
-   the log's row interval -- are its ``alternatives``.
+   (no "strong" evidence either way) or above it by fewer standard errors than the normal
+   quantile at 1 - alpha (Vuong's statistic: the predictions differ too little for the
+   gap to be evidence), significant ones or ones short of the test whose BIC still
+   improves on the current model's, and a servo lag and a delay both shorter than the
+   log's row interval -- are its ``alternatives``.
 5. Forward selection repeats 3-4 on the augmented model while the residual is coloured,
    until nothing is significant, or ``max_effects`` are in; then backward elimination
    drops, weakest first, a chosen effect that is no longer significant given the others.
@@ -74,7 +76,7 @@ from dataclasses import dataclass, field, replace
 from typing import Callable, Mapping, Sequence
 
 import numpy as np
-from scipy.special import chdtri  # inverse chi-square survival function (scipy.stats takes 1 s to import)
+from scipy.special import chdtri, ndtri  # inverse chi-square survival function, normal quantile (scipy.stats takes 1 s to import)
 
 from . import kernel
 from .effect_base import Effect
@@ -82,7 +84,16 @@ from .effect_directions import Absorption, absorption, periodic_scan, residual_c
 from .effects import EFFECT_LIBRARY, make_effect
 from .errors import DataError, ModelError, SimulationDiverged, SysidError
 from .estimation import FitResult, OutputErrorEstimator, paper_weights
-from .evidence import BIC_INDISTINGUISHABLE, bic, effective_trials, frequency_trials, likelihood_ratio, minus_two_log_likelihood, output_sums
+from .evidence import (
+    BIC_INDISTINGUISHABLE,
+    bic,
+    effective_trials,
+    frequency_trials,
+    likelihood_ratio,
+    minus_two_log_likelihood,
+    output_sums,
+    vuong_statistic,
+)
 from .model import PitchPlaneModel
 from .noise import noise_weights
 from .record import Record, split_record
@@ -225,7 +236,8 @@ class Diagnosis:
     model : the model with ``effects`` added
     records : the segments fitted
     alternatives : for each chosen effect, the candidates of its round that the data
-        cannot tell from it (BIC within 6, and below the model's it was added to)
+        cannot tell from it (BIC within 6 or Vuong's statistic below the normal quantile
+        at 1 - alpha, and below the model's it was added to)
     note : what went wrong or what to beware of, in words ('' when nothing)
     absorbed : library effects that the final fit's free coefficients can mimic: a size
         too small to detect would move the coefficients named by > 2 standard errors
@@ -972,9 +984,9 @@ def _accept(ctx: _Context, state: _Selection, best: Candidate, significant: list
 def _aliases(ctx: _Context, state: _Selection, best: Candidate, significant: list[Candidate],
              judged: list[Candidate]) -> list[str]:
     """The candidates of ``best``'s round that the data cannot tell from it, best BIC first:
-    significant ones with a BIC within :data:`BIC_INDISTINGUISHABLE` of its own (or a lag
-    and a delay both below the row interval), and ones short of the test whose BIC is as
-    near and still below the current model's.
+    significant ones :func:`_indistinguishable` from it (or a lag and a delay both below
+    the row interval), and ones short of the test as near whose BIC is still below the
+    current model's.
 
     The test's threshold falling between two such candidates is chance, not evidence
     (held-out 19021, 8.5 s: a buoyancy offset at LR 10.3 named, an elevator bias at 9.7
@@ -984,7 +996,7 @@ def _aliases(ctx: _Context, state: _Selection, best: Candidate, significant: lis
     for c in sorted((c for c in judged if c.fit is not None and math.isfinite(c.bic)), key=lambda c: c.bic):
         if c.name == best.name or c.name in names:
             continue
-        near = c.bic - best.bic < BIC_INDISTINGUISHABLE and not _degenerate(c, ctx)
+        near = _indistinguishable(ctx, best, c) and not _degenerate(c, ctx)
         if any(c is s for s in significant):
             alias = near or _below_resolution(ctx, best, c)
         else:
@@ -992,6 +1004,19 @@ def _aliases(ctx: _Context, state: _Selection, best: Candidate, significant: lis
         if alias:
             names.append(c.name)
     return names
+
+
+def _indistinguishable(ctx: _Context, best: Candidate, other: Candidate) -> bool:
+    """Can the data not tell ``other`` from ``best``: a BIC within :data:`BIC_INDISTINGUISHABLE`,
+    or one whose Vuong statistic (how many standard errors ``best``'s BIC is the lower) is
+    short of the normal quantile at 1 - alpha, the level every effect is claimed at?
+
+    A fixed BIC margin ignores how much the two models' predictions differ: held-out 23684
+    (89 s): a pitch-sensor bias (the truth) 6.8 above a buoyancy offset, 1.2 standard errors;
+    23666 (17 s): a servo lag (the truth) 6.8 above a delay, 1.6 standard errors."""
+    if other.bic - best.bic < BIC_INDISTINGUISHABLE:
+        return True
+    return vuong_statistic(best.fit, other.fit, ctx.records) < ndtri(1 - ctx.alpha)
 
 
 def _eliminate(ctx: _Context, state: _Selection) -> None:

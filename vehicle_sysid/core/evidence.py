@@ -15,6 +15,12 @@ Two fits of the same model to different data (a new window, everything before it
 compared by the Wald statistic of their difference, d^T (C_a + C_b)^+ d, chi-square with
 the rank of C_a + C_b degrees of freedom when both estimate the same values: directions
 the data leave undetermined (huge variances) then count for nothing, as they should.
+
+Two fits of models that are not nested (a servo lag and a delay, two constant offsets)
+are compared by Vuong's statistic (Vuong 1989): the BIC-penalised log-likelihood ratio
+over its standard error, estimated from the rows' log-likelihood differences (with
+Newey and West's weights, as output-error residuals are correlated in time); near zero
+when the data cannot tell which model is closer to them, standard normal then.
 """
 
 from __future__ import annotations
@@ -31,7 +37,7 @@ from .record import Record
 
 __all__ = ['minus_two_log_likelihood', 'output_sums', 'measurement_count', 'bic', 'LikelihoodRatio', 'likelihood_ratio',
            'frequency_trials', 'scanned_p_value', 'effective_trials', 'NULL_QUANTILE',
-           'WaldDifference', 'wald_difference', 'BIC_INDISTINGUISHABLE']
+           'WaldDifference', 'wald_difference', 'BIC_INDISTINGUISHABLE', 'vuong_statistic']
 
 #: BIC difference below which the evidence for one model over another is not "strong"
 #: (Kass and Raftery 1995: 0-2 not worth more than a bare mention, 2-6 positive, 6-10
@@ -60,6 +66,74 @@ def output_sums(result: FitResult, records: Sequence[Record]) -> list[tuple[floa
 def minus_two_log_likelihood(result: FitResult, records: Sequence[Record]) -> float:
     """-2 log L of ``result`` on ``records`` (constants dropped), a variance per output."""
     return sum(n * math.log(max(ss / n, 1e-300)) for ss, n in output_sums(result, records) if n)
+
+
+def _row_log_likelihoods(result: FitResult, records: Sequence[Record]) -> list[np.ndarray]:
+    """Per record: each row's Gaussian log-likelihood (constants dropped), summed over the
+    outputs it measures, each output's variance the fit's own SS_o / N_o; summed over
+    every row this is -(-2 log L + N) / 2."""
+    variances = [max(ss / n, 1e-300) if n else 1.0 for ss, n in output_sums(result, records)]
+    rows = []
+    for rec, tr in zip(records, result.trajectories):
+        residual = tr.outputs[:, :2] - rec.measurements[:, :2]
+        ok = np.isfinite(residual)
+        terms = -0.5 * (np.log(variances) + np.where(ok, residual, 0.0) ** 2 / np.array(variances))
+        rows.append(np.where(ok, terms, 0.0).sum(axis=1))
+    return rows
+
+
+def _lag_one_correlation(series: np.ndarray) -> float:
+    total = float(series @ series)
+    return float(series[1:] @ series[:-1]) / total if total > 0 else 0.0
+
+
+def _bartlett_sum(series: np.ndarray) -> float:
+    """Newey and West's Bartlett-weighted sum of autocovariances times n, Andrews' (1991)
+    AR(1) plug-in bandwidth 1.1447 (a n)^(1/3), a = 4 rho^2 / ((1 - rho)^2 (1 + rho)^2)."""
+    n = series.size
+    total = float(series @ series)
+    rho = min(max(_lag_one_correlation(series), 0.0), 0.97)
+    a = 4 * rho ** 2 / ((1 - rho) ** 2 * (1 + rho) ** 2)
+    lags = min(int(1.1447 * (a * n) ** (1 / 3)), n - 1)
+    for k in range(1, lags + 1):
+        total += 2 * (1 - k / (lags + 1)) * float(series[k:] @ series[:-k])
+    return max(total, 0.0)
+
+
+def _long_run_variance(series: np.ndarray) -> float:
+    """n times the variance of the mean of a centred, serially correlated series: whitened
+    by its AR(1) fit, the rest by :func:`_bartlett_sum`, coloured again (Andrews and
+    Monahan 1992).  Output-error residuals are correlated over seconds; Newey-West's
+    weights alone left the statistic's spread at 1.12 for AR(1) noise at 0.5
+    (tests/core/test_evidence.py)."""
+    if series.size < 3:
+        return float(series @ series)
+    rho = min(max(_lag_one_correlation(series), -0.97), 0.97)
+    whitened = series[1:] - rho * series[:-1]
+    return _bartlett_sum(whitened) / (1 - rho) ** 2 * series.size / whitened.size
+
+
+def vuong_statistic(better: FitResult, other: FitResult, records: Sequence[Record]) -> float:
+    """How many standard errors ``better``'s BIC lies below ``other``'s (two fits of
+    non-nested models to ``records``): (BIC_other - BIC_better) / 2 over the Newey-West
+    standard error of the sum of the rows' log-likelihood differences.
+
+    Standard normal when the two models are equally close to the data's truth, so a value
+    below the normal quantile at 1 - alpha says that these data cannot tell them apart at
+    level alpha.  The row differences are summed within each record and centred over all;
+    0 when the two fits predict the same at every row: nothing in the data tells them apart.
+    """
+    a, b = _row_log_likelihoods(better, records), _row_log_likelihoods(other, records)
+    differences = [x - y for x, y in zip(a, b)]
+    rows = sum(d.size for d in differences)
+    if not rows:
+        return 0.0
+    mean = sum(float(d.sum()) for d in differences) / rows
+    variance = sum(_long_run_variance(d - mean) for d in differences)
+    penalised = (bic(other, records) - bic(better, records)) / 2
+    if not variance > 0:
+        return 0.0
+    return penalised / math.sqrt(variance)
 
 
 def measurement_count(records: Sequence[Record]) -> int:
