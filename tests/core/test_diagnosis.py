@@ -292,7 +292,7 @@ def test_a_truth_whose_bic_is_over_six_higher_but_within_the_vuong_level_is_an_a
     # held-out 23684 (89 s, ten free): a pitch-sensor bias at LR 97.7 beside a buoyancy
     # offset at 104.5, BIC 6.8 apart - beyond the fixed margin of 6, yet the two predictions
     # differ so little that this is 1.2 standard errors of the BIC difference; 23666 (17 s):
-    # a servo lag 6.8 above a delay, 1.6 standard errors.  Both were wrong with no alternative
+    # a servo lag 6.8 above a delay, 1.9 standard errors.  Both were wrong with no alternative
     from vehicle_sysid.core.evidence import vuong_statistic
 
     _, d = _diagnosed_case(seed)
@@ -355,8 +355,10 @@ def test_before_a_constant_offset_is_named_the_other_offsets_are_refitted_from_t
     assert [e.name for e in d.effects] == ['pitch_sensor_bias'] and d.verdict == 'explained'
     offsets = {c.name: c.statistic for c in d.candidates if c.round == 1 and c.name in CONSTANT_OFFSETS}
     assert offsets['pitch_sensor_bias'] > 15 > offsets['elevator_bias']
-    # the buoyancy offset comes within the BIC margin: it is said to be an alternative
-    assert d.alternatives['pitch_sensor_bias'] == ['buoyancy_offset']
+    # the buoyancy offset comes within the BIC margin: it is said to be an alternative; so is
+    # a quadratic drag, 18 above in BIC by its three more parameters' penalty alone (its LR
+    # is 22): 2.2 standard errors, short of the 99 % level
+    assert d.alternatives['pitch_sensor_bias'] == ['buoyancy_offset', 'quadratic_drag']
     truth = dict(case.scenario.effects)['pitch_sensor_bias']['pitch_bias']  # 0.0011 rad
     assert d.final.value('pitch_bias') == pytest.approx(truth, abs=0.001)
 

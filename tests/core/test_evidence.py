@@ -70,41 +70,31 @@ def _noisy_record(truth: np.ndarray, noise: np.ndarray):
     return Record(t, np.zeros(t.size), truth[:, 0] + noise[:, 0], truth[:, 1] + noise[:, 1])
 
 
-def _vuong_draws(offset_a: float, offset_b: float, draws: int = 400, rho: float = 0.0) -> np.ndarray:
+def _vuong_draws(offset_a: float, offset_b: float, draws: int = 400, shared: float = 0.0) -> np.ndarray:
     """Vuong statistics of two fixed predictions, the truth plus offset_a (resp. offset_b)
-    times two different unit-RMS shapes, on seeded draws of noise of unit variance
-    (AR(1) with coefficient ``rho``)."""
+    times two different unit-RMS shapes, on seeded draws of white noise of sigma 0.1; with
+    ``shared``, both predictions also miss the same slow swing of that amplitude."""
     rng = np.random.default_rng(7)
     n = 600
     t = np.arange(n) * 0.1
     truth = np.column_stack([np.sin(0.7 * t), np.cos(0.3 * t)])
     shape_a = np.column_stack([np.sqrt(2) * np.sin(2.1 * t), np.zeros(n)])
     shape_b = np.column_stack([np.zeros(n), np.sqrt(2) * np.cos(1.3 * t)])
+    missed = shared * np.column_stack([np.sin(0.2 * t), np.sin(0.15 * t)])
     z = np.empty(draws)
     for k in range(draws):
-        e = rng.standard_normal((n, 2))
-        for i in range(1, n):
-            e[i] = rho * e[i - 1] + np.sqrt(1 - rho ** 2) * e[i]
-        record = _noisy_record(truth, 0.1 * e)
+        record = _noisy_record(truth + missed, 0.1 * rng.standard_normal((n, 2)))
         z[k] = vuong_statistic(_prediction_fit(truth + offset_a * shape_a), _prediction_fit(truth + offset_b * shape_b), [record])
     return z
 
 
-@pytest.mark.parametrize('rho', [0.0, 0.5])
-def test_vuong_statistic_of_two_models_equally_far_from_the_truth_is_standard_normal(rho):
+def test_vuong_statistic_of_two_models_equally_far_from_the_truth_is_standard_normal():
     # 400 draws: the mean's standard error is 0.05, and 5 % of draws above 1.645 has a
-    # binomial standard error of 1.1 %; AR(1) noise at 0.5 is what the prewhitening is for
-    z = _vuong_draws(0.05, 0.05, rho=rho)
+    # binomial standard error of 1.1 %
+    z = _vuong_draws(0.05, 0.05)
     assert abs(np.mean(z)) < 0.2
     assert 0.85 < np.std(z) < 1.15
     assert 0.02 < np.mean(z > 1.645) < 0.08
-
-
-def test_vuong_statistic_under_strongly_correlated_noise_errs_towards_cannot_tell():
-    # AR(1) at 0.9: the whitening's coefficient is read off the product of noise and
-    # prediction difference, and overstates the variance (spread 0.65): fewer claims of a
-    # difference than the level, never more
-    assert np.mean(_vuong_draws(0.05, 0.05, rho=0.9) > 1.645) < 0.05
 
 
 def test_vuong_statistic_grows_with_how_much_closer_one_model_is():
@@ -115,6 +105,16 @@ def test_vuong_statistic_grows_with_how_much_closer_one_model_is():
     assert 1.8 < np.median(near) < 3.0 and 5.0 < np.median(far) < 7.0
     assert np.mean(far > 1.645) == 1.0
     assert np.median(_vuong_draws(0.05, 0.0, draws=60)) < -5.0
+
+
+def test_a_misfit_both_models_share_does_not_count_as_noise():
+    # both fits miss a slow swing of 3 noise sigmas (their residuals correlated over
+    # seconds): the likelihood's own gap shrinks, as the swing inflates both fits' variances
+    # (-2 log L 600 ln(1 + 0.0025 / 0.055) = 27 in place of 134), to z near sqrt(27) / 2 = 2.6;
+    # the spread of the rows' differences, taken as noise, made it 0.8 (tuning case 164: a
+    # BIC gap of 1858 became 2.3 standard errors)
+    shared = _vuong_draws(0.0, 0.05, draws=60, shared=0.3)
+    assert 2.0 < np.median(shared) < 3.2
 
 
 def test_vuong_statistic_penalises_the_extra_parameters_as_bic_does():

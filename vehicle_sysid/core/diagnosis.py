@@ -1013,7 +1013,7 @@ def _indistinguishable(ctx: _Context, best: Candidate, other: Candidate) -> bool
 
     A fixed BIC margin ignores how much the two models' predictions differ: held-out 23684
     (89 s): a pitch-sensor bias (the truth) 6.8 above a buoyancy offset, 1.2 standard errors;
-    23666 (17 s): a servo lag (the truth) 6.8 above a delay, 1.6 standard errors."""
+    23666 (17 s): a servo lag (the truth) 6.8 above a delay, 1.9 standard errors."""
     if other.bic - best.bic < BIC_INDISTINGUISHABLE:
         return True
     return vuong_statistic(best.fit, other.fit, ctx.records) < ndtri(1 - ctx.alpha)

@@ -17,10 +17,9 @@ the rank of C_a + C_b degrees of freedom when both estimate the same values: dir
 the data leave undetermined (huge variances) then count for nothing, as they should.
 
 Two fits of models that are not nested (a servo lag and a delay, two constant offsets)
-are compared by Vuong's statistic (Vuong 1989): the BIC-penalised log-likelihood ratio
-over its standard error, estimated from the rows' log-likelihood differences (with
-Newey and West's weights, as output-error residuals are correlated in time); near zero
-when the data cannot tell which model is closer to them, standard normal then.
+are compared by a Vuong-type statistic: the BIC-penalised log-likelihood ratio over the
+standard error the measurement noise gives it; near zero when the data cannot tell which
+model is closer to them.
 """
 
 from __future__ import annotations
@@ -68,72 +67,42 @@ def minus_two_log_likelihood(result: FitResult, records: Sequence[Record]) -> fl
     return sum(n * math.log(max(ss / n, 1e-300)) for ss, n in output_sums(result, records) if n)
 
 
-def _row_log_likelihoods(result: FitResult, records: Sequence[Record]) -> list[np.ndarray]:
-    """Per record: each row's Gaussian log-likelihood (constants dropped), summed over the
-    outputs it measures, each output's variance the fit's own SS_o / N_o; summed over
-    every row this is -(-2 log L + N) / 2."""
-    variances = [max(ss / n, 1e-300) if n else 1.0 for ss, n in output_sums(result, records)]
-    rows = []
-    for rec, tr in zip(records, result.trajectories):
-        residual = tr.outputs[:, :2] - rec.measurements[:, :2]
-        ok = np.isfinite(residual)
-        terms = -0.5 * (np.log(variances) + np.where(ok, residual, 0.0) ** 2 / np.array(variances))
-        rows.append(np.where(ok, terms, 0.0).sum(axis=1))
-    return rows
-
-
-def _lag_one_correlation(series: np.ndarray) -> float:
-    total = float(series @ series)
-    return float(series[1:] @ series[:-1]) / total if total > 0 else 0.0
-
-
-def _bartlett_sum(series: np.ndarray) -> float:
-    """Newey and West's Bartlett-weighted sum of autocovariances times n, Andrews' (1991)
-    AR(1) plug-in bandwidth 1.1447 (a n)^(1/3), a = 4 rho^2 / ((1 - rho)^2 (1 + rho)^2)."""
-    n = series.size
-    total = float(series @ series)
-    rho = min(max(_lag_one_correlation(series), 0.0), 0.97)
-    a = 4 * rho ** 2 / ((1 - rho) ** 2 * (1 + rho) ** 2)
-    lags = min(int(1.1447 * (a * n) ** (1 / 3)), n - 1)
-    for k in range(1, lags + 1):
-        total += 2 * (1 - k / (lags + 1)) * float(series[k:] @ series[:-k])
-    return max(total, 0.0)
-
-
-def _long_run_variance(series: np.ndarray) -> float:
-    """n times the variance of the mean of a centred, serially correlated series: whitened
-    by its AR(1) fit, the rest by :func:`_bartlett_sum`, coloured again (Andrews and
-    Monahan 1992).  Output-error residuals are correlated over seconds; Newey-West's
-    weights alone left the statistic's spread at 1.12 for AR(1) noise at 0.5
-    (tests/core/test_evidence.py)."""
-    if series.size < 3:
-        return float(series @ series)
-    rho = min(max(_lag_one_correlation(series), -0.97), 0.97)
-    whitened = series[1:] - rho * series[:-1]
-    return _bartlett_sum(whitened) / (1 - rho) ** 2 * series.size / whitened.size
+def _output_variances(result: FitResult, records: Sequence[Record]) -> list[float]:
+    """Per output (pitch, depth): the fit's residual variance SS_o / N_o, the likelihood's own."""
+    return [max(ss / n, 1e-300) if n else 1.0 for ss, n in output_sums(result, records)]
 
 
 def vuong_statistic(better: FitResult, other: FitResult, records: Sequence[Record]) -> float:
     """How many standard errors ``better``'s BIC lies below ``other``'s (two fits of
-    non-nested models to ``records``): (BIC_other - BIC_better) / 2 over the Newey-West
-    standard error of the sum of the rows' log-likelihood differences.
+    non-nested models to ``records``): (BIC_other - BIC_better) / 2 over the standard
+    error that the measurement noise gives the log-likelihood difference.
 
-    Standard normal when the two models are equally close to the data's truth, so a value
-    below the normal quantile at 1 - alpha says that these data cannot tell them apart at
-    level alpha.  The row differences are summed within each record and centred over all;
-    0 when the two fits predict the same at every row: nothing in the data tells them apart.
+    The records' inputs are given, so what another run of the same manoeuvre would change
+    is the noise alone: to first order the difference's variance is
+    sum_o sigma_o^2 sum_i (r_a,i / s_a,o^2 - r_b,i / s_b,o^2)^2, r the fits' residuals,
+    s^2 their variances, the noise's sigma_o^2 taken as the better fit's (about sum_i (y_a - y_b)^2 / sigma^2:
+    how far apart the two fits' predictions are in noise units), white noise as the
+    likelihood itself assumes.  Vuong's (1989) estimate of it from the spread of the rows'
+    log-likelihood differences counts a misfit both models share as noise: with a strong
+    second effect still missing, the differences of a 46-s log were correlated over
+    seconds and a BIC gap of 1858 became 2.3 standard errors (tuning case 164).
+
+    Standard normal when the two fits are equally close to the data; below the normal
+    quantile at 1 - alpha the data cannot tell them apart at level alpha.  0 when the two
+    fits predict the same at every row: nothing in the data tells them apart.
     """
-    a, b = _row_log_likelihoods(better, records), _row_log_likelihoods(other, records)
-    differences = [x - y for x, y in zip(a, b)]
-    rows = sum(d.size for d in differences)
-    if not rows:
-        return 0.0
-    mean = sum(float(d.sum()) for d in differences) / rows
-    variance = sum(_long_run_variance(d - mean) for d in differences)
-    penalised = (bic(other, records) - bic(better, records)) / 2
+    s_a, s_b = _output_variances(better, records), _output_variances(other, records)
+    variance = 0.0
+    for rec, ta, tb in zip(records, better.trajectories, other.trajectories):
+        for o in (0, 1):
+            meas = rec.measurements[:, o]
+            ok = np.isfinite(meas)
+            # sigma_o^2 (r_a / s_a^2 - r_b / s_b^2)^2 with sigma_o^2 = s_a^2
+            spread = (ta.outputs[ok, o] - meas[ok]) - s_a[o] / s_b[o] * (tb.outputs[ok, o] - meas[ok])
+            variance += float(spread @ spread) / s_a[o]
     if not variance > 0:
         return 0.0
-    return penalised / math.sqrt(variance)
+    return (bic(other, records) - bic(better, records)) / 2 / math.sqrt(variance)
 
 
 def measurement_count(records: Sequence[Record]) -> int:
