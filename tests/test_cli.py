@@ -232,7 +232,9 @@ def test_diagnose_names_an_undeclared_fin_offset_with_two_workers(tmp_path, auto
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.startswith('verdict: explained (effects: elevator_bias)')
     doc = json.loads(out.read_text())
-    assert doc['effect'] == 'elevator_bias' and doc['alternatives'] == {'elevator_bias': []}
+    # a delay fits 23.8 above in BIC, 1.8 of the standard errors the noise gives that gap:
+    # short of the 99 % level, so said to be an alternative (evidence.vuong_statistic)
+    assert doc['effect'] == 'elevator_bias' and doc['alternatives'] == {'elevator_bias': ['actuator_delay']}
     fitted = doc['coefficients']['elevator_bias']
     assert abs(fitted['value'] - 0.02) <= 3 * fitted['std']
     assert doc['cost_after'] < doc['cost_before']
