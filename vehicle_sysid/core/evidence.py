@@ -67,11 +67,6 @@ def minus_two_log_likelihood(result: FitResult, records: Sequence[Record]) -> fl
     return sum(n * math.log(max(ss / n, 1e-300)) for ss, n in output_sums(result, records) if n)
 
 
-def _output_variances(result: FitResult, records: Sequence[Record]) -> list[float]:
-    """Per output (pitch, depth): the fit's residual variance SS_o / N_o, the likelihood's own."""
-    return [max(ss / n, 1e-300) if n else 1.0 for ss, n in output_sums(result, records)]
-
-
 def vuong_statistic(better: FitResult, other: FitResult, records: Sequence[Record]) -> float:
     """How many standard errors ``better``'s BIC lies below ``other``'s (two fits of
     non-nested models to ``records``): (BIC_other - BIC_better) / 2 over the standard
@@ -80,8 +75,8 @@ def vuong_statistic(better: FitResult, other: FitResult, records: Sequence[Recor
     The records' inputs are given, so what another run of the same manoeuvre would change
     is the noise alone: to first order the difference's variance is
     sum_o sigma_o^2 sum_i (r_a,i / s_a,o^2 - r_b,i / s_b,o^2)^2, r the fits' residuals,
-    s^2 their variances, the noise's sigma_o^2 taken as the better fit's (about sum_i (y_a - y_b)^2 / sigma^2:
-    how far apart the two fits' predictions are in noise units), white noise as the
+    s^2 their variances, the noise's sigma_o^2 taken as the better fit's (about
+    sum_i (y_a - y_b)^2 / sigma^2: how far apart the two fits' predictions are in noise units), white noise as the
     likelihood itself assumes.  Vuong's (1989) estimate of it from the spread of the rows'
     log-likelihood differences counts a misfit both models share as noise: with a strong
     second effect still missing, the differences of a 46-s log were correlated over
@@ -91,15 +86,12 @@ def vuong_statistic(better: FitResult, other: FitResult, records: Sequence[Recor
     quantile at 1 - alpha the data cannot tell them apart at level alpha.  0 when the two
     fits predict the same at every row: nothing in the data tells them apart.
     """
-    s_a, s_b = _output_variances(better, records), _output_variances(other, records)
     variance = 0.0
-    for rec, ta, tb in zip(records, better.trajectories, other.trajectories):
-        for o in (0, 1):
-            meas = rec.measurements[:, o]
-            ok = np.isfinite(meas)
-            # sigma_o^2 (r_a / s_a^2 - r_b / s_b^2)^2 with sigma_o^2 = s_a^2
-            spread = (ta.outputs[ok, o] - meas[ok]) - s_a[o] / s_b[o] * (tb.outputs[ok, o] - meas[ok])
-            variance += float(spread @ spread) / s_a[o]
+    for r_a, r_b in zip(_output_residuals(better, records), _output_residuals(other, records)):
+        if r_a.size:
+            s_a, s_b = max(r_a @ r_a / r_a.size, 1e-300), max(r_b @ r_b / r_b.size, 1e-300)
+            spread = r_a - s_a / s_b * r_b  # sigma^2 (r_a / s_a - r_b / s_b)^2 with sigma^2 = s_a
+            variance += float(spread @ spread) / s_a
     if not variance > 0:
         return 0.0
     return (bic(other, records) - bic(better, records)) / 2 / math.sqrt(variance)
