@@ -63,6 +63,29 @@ def test_singular_mass_matrix_is_a_clear_error(model):
         model.at(p)
 
 
+@pytest.mark.parametrize('parametrisation', ['coefficients', 'eq17'])
+def test_the_physical_margin_is_positive_exactly_where_the_mass_matrix_is_physical(parametrisation):
+    model = PitchPlaneModel(SEED_TORPEDO, parametrisation=parametrisation)
+    coefficients = PitchPlaneModel(SEED_TORPEDO)
+    rng = np.random.default_rng(7)
+    inside = outside = 0
+    for _ in range(400):
+        # added mass spread far enough (up to 3 times the true terms, either sign) to leave the set often
+        drawn = {**SEED_TRUE, **{n: SEED_TRUE[n] * rng.uniform(-3, 3) for n in ('Z_wdot', 'Z_qdot', 'M_wdot', 'M_qdot')}}
+        p = coefficients.parameter_vector(drawn)
+        if parametrisation == 'eq17':
+            p = model.parameter_vector(dict(zip(model.parameter_names, coefficients.eq17_from_coefficients(drawn))))
+        margin, violation = model.physical_margin(p), model.physical_violation(p)
+        assert (margin > 0) == (violation is None), (drawn, margin, violation)
+        inside, outside = inside + (margin > 0), outside + (margin <= 0)
+    assert inside > 50 and outside > 50  # both sides were drawn
+    # at the truth: the least of m11 and the two determinants, in kg^2 (the symmetric part's)
+    m = coefficients.mass_matrix(SEED_TRUE)
+    symmetric = m[0, 0] * m[1, 1] - ((m[0, 1] + m[1, 0]) / 2) ** 2
+    expected = min(m[0, 0], symmetric, np.linalg.det(m))
+    assert coefficients.physical_margin(coefficients.parameter_vector(SEED_TRUE)) == pytest.approx(expected, rel=1e-12)
+
+
 def test_unknown_parameter_is_named(model):
     with pytest.raises(ModelError, match="unknown parameter 'Z_ww'"):
         model.parameter_vector(Z_ww=1.0)

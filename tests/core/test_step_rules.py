@@ -7,8 +7,16 @@ from vehicle_sysid.core.coefficients import SEED_TRUE
 from vehicle_sysid.core.estimation import OutputErrorEstimator
 from vehicle_sysid.core.excitation import make_excitation
 from vehicle_sysid.core.model import PitchPlaneModel
-from vehicle_sysid.core.problem import Evaluation
-from vehicle_sysid.core.step_rules import ColumnBlocks, _AugmentedSolver, _BlockSolver, gauss_newton_gap
+from vehicle_sysid.core.problem import Evaluation, Unphysical
+from vehicle_sysid.core.step_rules import (
+    ColumnBlocks,
+    LMSettings,
+    _AugmentedSolver,
+    _BlockSolver,
+    _kept_inside,
+    gauss_newton_gap,
+    levenberg_marquardt,
+)
 
 DEAD = 3  # a parameter the residuals do not depend on
 
@@ -85,3 +93,50 @@ def test_a_segmented_fit_ends_where_it_does_without_the_block_elimination(monkey
     assert blocked.converged and plain.converged
     assert np.max(np.abs(blocked.values / plain.values - 1)) < 1e-6
     assert blocked.cost == pytest.approx(plain.cost, rel=1e-9)
+
+
+def _disc_problem(target: np.ndarray):
+    """Residuals ``theta - target`` (two rows) on the unit disc: a trial outside raises
+    :class:`Unphysical`, as a mass matrix no vehicle has does; ``boundary`` is the
+    disc's margin ``1 - |theta|^2`` and its gradient."""
+    def evaluate(theta, jacobian=False):
+        if 1.0 - theta @ theta < 0:
+            raise Unphysical('outside the disc')
+        return Evaluation(theta - target, np.eye(2) if jacobian else None, [])
+
+    def boundary(theta, gradient):
+        return 1.0 - float(theta @ theta), (-2.0 * theta if gradient else None)
+    return evaluate, boundary
+
+
+def test_a_fit_whose_optimum_lies_outside_the_physical_set_slides_along_its_edge():
+    # the unconstrained optimum (2, 1) is outside; the constrained one is (2, 1) / sqrt(5)
+    target = np.array([2.0, 1.0])
+    evaluate, boundary = _disc_problem(target)
+    start = np.array([0.0, 0.999])  # on the edge, far from the constrained optimum
+    settings = LMSettings(max_iterations=200, chi2_tol=None, initial_damping=1e-3)
+    infinite = np.full(2, np.inf)
+    args = (evaluate, start, evaluate(start, True), -infinite, infinite, settings, 100, 10.0)
+    bent = levenberg_marquardt(*args, boundary=boundary)
+    walled = levenberg_marquardt(*args)
+    optimum = target / np.linalg.norm(target)
+    assert np.linalg.norm(bent.theta - optimum) < 0.02
+    assert 1.0 - bent.theta @ bent.theta >= 0  # never left the set
+    # without the edge's direction every step that helps leaves the set: it stops far away
+    assert np.linalg.norm(walled.theta - optimum) > 0.3
+    assert bent.evaluation.cost < walled.evaluation.cost - 0.5
+
+
+def test_a_trial_inside_the_physical_set_is_kept_and_one_outside_is_projected_back():
+    _, boundary = _disc_problem(np.zeros(2))
+    theta, scale, lo, hi = np.array([0.0, 0.5]), np.ones(2), np.full(2, -np.inf), np.full(2, np.inf)
+    trial = np.array([0.2, 0.6])
+    assert np.array_equal(_kept_inside(theta, trial, boundary, scale, lo, hi), trial)
+    # outside: moved along the normal (radially, for a disc) to between a quarter of the
+    # start's margin and all of it
+    moved = _kept_inside(theta, np.array([0.0, 1.5]), boundary, scale, lo, hi)
+    assert moved[0] == pytest.approx(0.0, abs=1e-12)
+    assert 0.25 * boundary(theta, False)[0] <= boundary(moved, False)[0] <= boundary(theta, False)[0]
+    # a start already outside is not the rule's to mend
+    far = np.array([0.0, 2.0])
+    assert np.array_equal(_kept_inside(np.array([0.0, 1.2]), far, boundary, scale, lo, hi), far)

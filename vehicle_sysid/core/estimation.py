@@ -629,8 +629,9 @@ class OutputErrorEstimator:
         if self.step_rule == 'paper':
             outcome = paper_rule(problem.evaluate, theta0, ev0, lo, hi, self.max_iterations, self.paper_gtol, progress)
         else:
+            boundary = problem.physical_margin if problem.physical_only else None
             outcome = levenberg_marquardt(problem.evaluate, theta0, ev0, lo, hi, self._settings(last), problem.dof,
-                                          problem.data_energy, progress, _blocks(problem))
+                                          problem.data_energy, progress, _blocks(problem), boundary)
         return _Solution(problem, outcome, ev0.cost)
 
     def _settings(self, last: bool) -> LMSettings:

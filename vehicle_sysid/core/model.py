@@ -174,22 +174,33 @@ class PitchPlaneModel:
         Z_qdot and M_wdot separately), so only positive definiteness of its symmetric
         part and a positive determinant are required.
         """
+        entries = self._mass_entries(p)
+        if entries is None:
+            return "M' is singular"
+        if not _mass_margin(*entries) > 0:
+            return 'mass matrix not positive definite'
+        return None
+
+    def physical_margin(self, p: np.ndarray) -> float:
+        """How far ``p`` is inside the physical set: the least of ``m11``, the symmetric
+        part's determinant and the determinant of the mass matrix (positive inside, kg or
+        kg^2 in the model's units; -inf where ``M'`` is singular)."""
+        entries = self._mass_entries(p)
+        return -math.inf if entries is None else _mass_margin(*entries)
+
+    def _mass_entries(self, p: np.ndarray) -> tuple[float, float, float, float] | None:
+        """``(m11, m12, m21, m22)`` of the mass matrix at ``p`` (None: ``M'`` singular)."""
         if self.parametrisation == 'coefficients':
             # mass_matrix's entries in floats (a fit asks at every trial point; the same bits)
             v = self.vehicle
             z_wdot, z_qdot, m_wdot, m_qdot = p[:4].tolist()  # COEFFICIENT_NAMES' order
-            m11, m12 = v.m - z_wdot / 2, -(v.m * v.xg + z_qdot / 2)
-            m21, m22 = -(v.m * v.xg + m_wdot / 2), v.Iy - m_qdot / 2
-        else:
-            n = np.array([[p[6], p[7]], [p[8], p[9]]])
-            det = n[0, 0] * n[1, 1] - n[0, 1] * n[1, 0]
-            if det == 0 or not np.isfinite(det):
-                return "M' is singular"
-            (m11, m12), (m21, m22) = np.linalg.inv(n).tolist()
-        off_diagonal = (m12 + m21) / 2  # of the symmetric part
-        if not (m11 > 0 and m11 * m22 - off_diagonal * off_diagonal > 0 and m11 * m22 - m12 * m21 > 0):
-            return 'mass matrix not positive definite'
-        return None
+            return v.m - z_wdot / 2, -(v.m * v.xg + z_qdot / 2), -(v.m * v.xg + m_wdot / 2), v.Iy - m_qdot / 2
+        n = np.array([[p[6], p[7]], [p[8], p[9]]])
+        det = n[0, 0] * n[1, 1] - n[0, 1] * n[1, 0]
+        if det == 0 or not np.isfinite(det):
+            return None
+        (m11, m12), (m21, m22) = np.linalg.inv(n).tolist()
+        return m11, m12, m21, m22
 
     def coefficients_from_eq17(self, eq17: Sequence[float]) -> dict[str, float]:
         """Inverse of :meth:`eq17_from_coefficients`."""
@@ -603,3 +614,11 @@ class ModelAtParameters:
         else:
             dfdu[:, 0], dfdu[:, 2] = ad1, ad2
         return f, dfdx, dfdp, dfdu
+
+
+def _mass_margin(m11: float, m12: float, m21: float, m22: float) -> float:
+    """The least of ``m11``, the symmetric part's determinant and the determinant (all
+    positive exactly when the symmetric part is positive definite and ``det M > 0``)."""
+    off_diagonal = (m12 + m21) / 2  # of the symmetric part
+    values = (m11, m11 * m22 - off_diagonal * off_diagonal, m11 * m22 - m12 * m21)
+    return math.nan if any(math.isnan(v) for v in values) else min(values)

@@ -239,6 +239,24 @@ class OutputErrorProblem:
         """Measured cells plus prior rows, minus estimated numbers."""
         return self.n_cells + self._prior_root.shape[0] - self.layout.size
 
+    def physical_margin(self, theta: np.ndarray, gradient: bool = False) -> tuple[float, np.ndarray | None]:
+        """The model's :meth:`~vehicle_sysid.core.model.PitchPlaneModel.physical_margin` at
+        ``theta`` and (``gradient``) its gradient in ``theta`` (central differences: the
+        margin is a polynomial of the inertia coefficients and costs no simulation), for a
+        step rule to keep its steps inside the physical set."""
+        model, layout = self.model, self.layout
+        margin = model.physical_margin(layout.unpack(theta)[0])
+        if not gradient:
+            return margin, None
+        slope = np.zeros(theta.size)
+        for j in range(layout.n_model):
+            h = 1e-6 * max(abs(theta[j]), 1e-3)
+            up, down = theta.copy(), theta.copy()
+            up[j] += h
+            down[j] -= h
+            slope[j] = (model.physical_margin(layout.unpack(up)[0]) - model.physical_margin(layout.unpack(down)[0])) / (2 * h)
+        return margin, slope
+
     def evaluate(self, theta: np.ndarray, jacobian: bool = False) -> Evaluation:
         """Residuals (and Jacobian) at ``theta``.
 

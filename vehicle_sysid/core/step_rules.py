@@ -43,6 +43,8 @@ def stopped_by_iteration_limit(message: str) -> bool:
 
 Evaluate = Callable[[np.ndarray, bool], Evaluation]
 Progress = Callable[[int, float, float], None]
+#: ``boundary(theta, gradient)``: the physical margin at theta (positive inside) and, asked, its gradient
+Boundary = Callable[[np.ndarray, bool], tuple[float, 'np.ndarray | None']]
 _REJECTED = (SimulationDiverged, ModelError)
 
 
@@ -198,13 +200,15 @@ def _at_working_precision(ev: Evaluation, dof: int, data_energy: float, blocks: 
 
 def levenberg_marquardt(evaluate: Evaluate, theta: np.ndarray, ev: Evaluation, lo: np.ndarray, hi: np.ndarray,
                         settings: LMSettings, dof: int, data_energy: float, progress: Progress | None = None,
-                        blocks: ColumnBlocks | None = None) -> StepOutcome:
+                        blocks: ColumnBlocks | None = None, boundary: Boundary | None = None) -> StepOutcome:
     """Scaled LM with Nielsen's damping update, steps from the augmented least-squares system.
 
     ``D = sqrt(max diag J^T J)`` (Marquardt/More scaling); the step solves
     ``[J; sqrt(lambda) D] d = [-r; 0]`` (no normal equations: the information matrix has
     condition numbers near 1e8, whose square would lose every digit; :class:`_AugmentedSolver`),
     or, given the Jacobian's ``blocks``, by eliminating them (:class:`_BlockSolver`).
+    With ``boundary`` (the physical set's margin, :func:`_kept_inside`), a trial that
+    leaves the set is first projected back into it.
     """
     s = settings
     history = [ev.cost]
@@ -224,6 +228,8 @@ def levenberg_marquardt(evaluate: Evaluate, theta: np.ndarray, ev: Evaluation, l
         while True:
             step = _damped_step(evaluate, theta, r, jac, solver, lam, scale, s.geodesic)
             trial = np.clip(theta + step, lo, hi)
+            if boundary is not None:
+                trial = _kept_inside(theta, trial, boundary, scale, lo, hi)
             step = trial - theta
             predicted = cost - float(np.sum((r + jac @ step) ** 2))
             small_step = np.linalg.norm(scale * step) <= s.xtol * (np.linalg.norm(scale * theta) + s.xtol)
@@ -405,6 +411,44 @@ class _BlockSolver:
         d = z / self.scale
         d[self.dead] = 0.0
         return d
+
+
+def _kept_inside(theta: np.ndarray, trial: np.ndarray, boundary: Boundary, scale: np.ndarray,
+                 lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """``trial``, or where it leaves the physical set, that point moved back inside.
+
+    A fit of all ten coefficients often ends on the edge of the physical set (the mass
+    matrix nearly singular: the added mass bent to mimic an effect the model lacks), where
+    a refit with that effect added wants the added mass back inside and the effect's own
+    parameters out of zero at once; its steps leave the set and were rejected until the
+    damping left no step at all (held-out 24369, 38 s: a quadratic drag stood at LR 0.4).
+    The trial is projected, least in the scaled norm (Newton steps on the margin linearised
+    where the trial stands, aiming at half the start's margin, stopping past a quarter of
+    it: the curved edge is then not hugged ever closer), back inside: the step's part along the edge
+    stays, and a fit can slide along it.  Where that does not reach the set in
+    :data:`INSIDE_STEPS` steps the trial is left to be rejected, as before.
+    """
+    value, _ = boundary(trial, False)
+    if not value < 0:
+        return trial  # inside (or a NaN the evaluation rejects anyway)
+    margin, _ = boundary(theta, False)
+    if not margin > 0:
+        return trial  # the start itself is outside: nothing to keep
+    goal, moved = 0.5 * margin, trial
+    for _ in range(INSIDE_STEPS):
+        value, slope = boundary(moved, True)
+        if value >= 0.5 * goal:
+            return moved
+        direction = slope / scale**2  # the least change in the scaled norm that moves the margin
+        reach = float(slope @ direction)
+        if not reach > 0:
+            break
+        moved = np.clip(moved + direction * ((goal - value) / reach), lo, hi)
+    return moved if boundary(moved, False)[0] > 0 else trial
+
+
+#: Newton steps :func:`_kept_inside` takes to bring a trial back into the physical set
+INSIDE_STEPS = 4
 
 
 def _damped_step(evaluate: Evaluate, theta: np.ndarray, r: np.ndarray, jac: np.ndarray,
