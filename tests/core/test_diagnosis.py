@@ -36,6 +36,7 @@ from vehicle_sysid.core.diagnosis import (
 from vehicle_sysid.core.effect_base import Effect
 from vehicle_sysid.core.effects import EFFECT_LIBRARY, VISIBLE_EXAMPLES, ElevatorBias
 from vehicle_sysid.core.errors import DataError, ModelError, SimulationDiverged, SysidError
+from vehicle_sysid.core.evidence import likelihood_ratio
 from vehicle_sysid.core.excitation import make_excitation
 from vehicle_sysid.core.model import PitchPlaneModel
 from vehicle_sysid.core.record import split_record
@@ -336,11 +337,11 @@ def test_held_out_23534_retries_a_four_parameter_drag_whose_screen_moved_by_a_tw
     # held-out 23534 (71.6 s at 5 Hz, autopilot only, ten free, read in the twenty-fourth
     # session): a quadratic drag at LR 923 whose screen from the base fit moved by LR 0.05,
     # above the one-parameter threshold of 0.01, so it was never retried and the verdict
-    # was "unexplained" with nothing named
+    # was "unexplained" with nothing named.  Since the fits slide along the physical set's
+    # edge (twenty-seventh session) its screen moves by itself; either way it must be found
     case, d = _diagnosed_case(23534)
     assert [e.name for e in d.effects] == ['quadratic_drag'] and d.verdict == 'explained'
-    drag = next(c for c in d.candidates if c.round == 1 and c.name == 'quadratic_drag')
-    assert drag.stuck and drag.retried and drag.statistic > 900
+    assert likelihood_ratio(d.base, d.final, d.records, 4).statistic > 900
     # ten free at 5 Hz: the drag's four coefficients are not determined one by one
     # (Z_w|w| -0.29 +- 27 for -0.48), so each is asserted within two of its standard errors
     for name, truth in dict(case.scenario.effects)['quadratic_drag'].items():
@@ -924,12 +925,14 @@ def test_a_servo_lag_whose_own_screen_ends_in_the_delays_valley_is_refitted_from
     assert abs(d.final.values[k] - true_tau) <= 3 * d.final.std[k], (d.final.values[k], d.final.std[k], true_tau)
 
 
-@pytest.mark.parametrize('seed', [20037, 20033])
+@pytest.mark.parametrize('seed', [20033])
 def test_a_wave_fitted_to_clean_noise_is_judged_by_the_tries_its_search_is_worth(seed):
-    # clean logs of the randomised benchmark (11.3 and 32.8 s, ten and six free) on which
-    # the periodic disturbance's best fit would pass the library's alpha / 7 had its
-    # frequency search counted T / (2 dt) tries (benchmarks/bench_wave_null.py): measured
-    # by the scan's white-noise draws, it does not
+    # a clean log of the randomised benchmark (32.8 s, six free) on which the periodic
+    # disturbance's best fit would pass the library's alpha / 7 had its frequency search
+    # counted T / (2 dt) tries (benchmarks/bench_wave_null.py): measured by the scan's
+    # white-noise draws, it does not.  (20037, 11.3 s, ten free, was the second such log
+    # until its base fit could slide along the physical set's edge: its wave fell to LR
+    # 8.6, which no count of tries lets pass.)
     from vehicle_sysid.core.evidence import frequency_trials, scanned_p_value
     from vehicle_sysid.testing.diagnosis_cases import random_case
 

@@ -634,11 +634,16 @@ def _retry_failed(ctx: _Context, state: _Selection, screened: list[Candidate], f
                    for (c, start), w in zip(jobs, warm) if not isinstance(w, FitResult)]
     shrunk = ctx.submit(_warm_refit, [(c.effect, state.current, state.model, ctx.records, longer, frees[c.name], ctx.weights,
                                        start) for c, start in shrunk_jobs])
-    # from the user's start where the warm retry failed, and always for the fin's timing: the
-    # current fit bent its coefficients to mimic it (pool case 15080, 103 s: a servo lag at
-    # LR 295 from the user's start, at LR 0 from the current fit whatever tau it started at)
+    # from the user's start where the warm retry failed or gained nothing, and always for the
+    # fin's timing: the current fit bent its coefficients to mimic the effect (pool case 15080,
+    # 103 s: a servo lag at LR 295 from the user's start, at LR 0 from the current fit whatever
+    # tau it started at; held-out 24369, 38 s, ten free: a quadratic drag whose retry from the
+    # base fit ended 7800 above it, the added mass held on the physical set's edge, LR 676 in
+    # 15 iterations from the user's start)
     cold_jobs = [] if ctx.cold_start is None else [
-        (c, start) for (c, start), w in zip(jobs, warm) if c.name in TIMING_EFFECTS or not isinstance(w, FitResult)]
+        (c, start) for (c, start), w in zip(jobs, warm)
+        if c.name in TIMING_EFFECTS or not isinstance(w, FitResult)
+        or _unmoved(c.effect, likelihood_ratio(state.current, w, ctx.records, 1).statistic)]
     cold = ctx.submit(_cold_refit, [(c.effect, state.model, {**state.earlier, **start}, ctx.records, longer, frees[c.name],
                                      ctx.cold_start) for c, start in cold_jobs])
     shrunk = [_result(w)[1] for w in shrunk]
@@ -953,18 +958,25 @@ def _rebase(ctx: _Context, state: _Selection, best: Candidate, n_candidates: int
 
 
 def _finish_chosen(ctx: _Context, state: _Selection, best: Candidate) -> None:
-    """The chosen effect's fit, stopped by its iteration cap, continued with
-    :data:`FINISH_CHOSEN` times as many iterations (kept where it lowers the cost)."""
-    # only a fit cut off by its cap: a stalled one would not move further
-    if best.fit is None or best.fit.converged or not stopped_by_iteration_limit(best.fit.message):
+    """The chosen effect's fit, stopped by its iteration cap, continued (:func:`_continued`)."""
+    if best.fit is None:
         return
-    try:
-        fit = _refit_within(state.model.with_effects([best.effect]), best.fit, ctx.records, ctx.options,
-                            max_iterations=FINISH_CHOSEN * ctx.candidate_iterations)
-    except SysidError:
-        return
-    if fit.cost <= best.cost:
+    fit = _continued(ctx, state.model.with_effects([best.effect]), best.fit)
+    if fit is not best.fit:
         _judge(best, fit, state.current, ctx.records, state.scan_trials)
+
+
+def _continued(ctx: _Context, model: PitchPlaneModel, fit: FitResult) -> FitResult:
+    """``fit`` of ``model``, where its iteration cap stopped it, continued with
+    :data:`FINISH_CHOSEN` times as many iterations (the continuation where it lowers the cost)."""
+    # only a fit cut off by its cap: a stalled one would not move further
+    if fit.converged or not stopped_by_iteration_limit(fit.message):
+        return fit
+    try:
+        longer = _refit_within(model, fit, ctx.records, ctx.options, max_iterations=FINISH_CHOSEN * ctx.candidate_iterations)
+    except SysidError:
+        return fit
+    return longer if longer.cost <= fit.cost else fit
 
 
 def _accept(ctx: _Context, state: _Selection, best: Candidate, significant: list[Candidate],
@@ -1046,6 +1058,9 @@ def _eliminate(ctx: _Context, state: _Selection) -> None:
         p_value, weakest, model, fit = max(tests, key=lambda t: t[0])
         if p_value < threshold:
             return
+        # the fit left is the one reported: not one its cap cut short (held-out 23534, 72 s at
+        # 5 Hz: the drag's fit from the user's start still falling after 100 iterations)
+        fit = _continued(ctx, model, fit)
         state.chosen.remove(weakest)
         state.alternatives.pop(weakest.name, None)
         state.current, state.model, state.summary = fit, model, ctx.summary(fit)
