@@ -27,10 +27,18 @@ def test_eq17_determines_what_the_coefficient_form_cannot(table1_rounded):
     assert coefficient_fit.determination.count(',') >= 5 and 'not at all' in coefficient_fit.determination
 
 
-def test_eq17_without_continuation_finds_the_minimum_the_coefficient_form_misses(table1_rounded):
+def test_without_continuation_the_coefficient_form_fits_as_well_with_coefficients_far_from_the_truth(table1_rounded):
+    # the paper's identifiability problem: the ten coefficients reach the noise floor too
+    # (sliding along the physical set's edge, they no longer stall against it), but in a
+    # valley of equal cost, M_wdot off by a factor of several and nothing determined;
+    # Eq. 17 with the inertia given lands on the truth
     coefficient_fit = OutputErrorEstimator(horizons=None, segments=None).fit(table1_rounded, SEED_INITIAL)
     eq17 = fit_eq17(table1_rounded, inertia=SEED_TRUE, initial=SEED_INITIAL, horizons=None)
-    assert eq17.result.cost < 1e-6 < 1e-3 < coefficient_fit.cost
+    assert eq17.result.cost < 1e-6 and coefficient_fit.cost < 1e-6
+    assert abs(coefficient_fit.value('M_wdot') / SEED_TRUE['M_wdot'] - 1) > 1
+    assert coefficient_fit.determination.startswith('not at all: ')
+    for name in COEFFICIENT_NAMES:
+        assert abs(eq17.coefficients[name] / SEED_TRUE[name] - 1) < 2e-3, name
 
 
 def test_eq17_recovers_damping_and_control(table1_rounded):

@@ -114,7 +114,7 @@ def test_a_fit_whose_optimum_lies_outside_the_physical_set_slides_along_its_edge
     target = np.array([2.0, 1.0])
     evaluate, boundary = _disc_problem(target)
     start = np.array([0.0, 0.999])  # on the edge, far from the constrained optimum
-    settings = LMSettings(max_iterations=200, chi2_tol=None, initial_damping=1e-3)
+    settings = LMSettings(max_iterations=200, chi2_tol=0.01, initial_damping=1e-3)
     infinite = np.full(2, np.inf)
     args = (evaluate, start, evaluate(start, True), -infinite, infinite, settings, 100, 10.0)
     bent = levenberg_marquardt(*args, boundary=boundary)
@@ -122,6 +122,9 @@ def test_a_fit_whose_optimum_lies_outside_the_physical_set_slides_along_its_edge
     optimum = target / np.linalg.norm(target)
     assert np.linalg.norm(bent.theta - optimum) < 0.02
     assert 1.0 - bent.theta @ bent.theta >= 0  # never left the set
+    # judged by the steps along the edge, where the gradient vanishes: converged, and said so
+    assert bent.converged and 'on the edge of the physical set' in bent.message, bent.message
+    assert bent.iterations < 100
     # without the edge's direction every step that helps leaves the set: it stops far away
     assert np.linalg.norm(walled.theta - optimum) > 0.3
     assert bent.evaluation.cost < walled.evaluation.cost - 0.5

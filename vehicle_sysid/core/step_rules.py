@@ -215,8 +215,10 @@ def levenberg_marquardt(evaluate: Evaluate, theta: np.ndarray, ev: Evaluation, l
     scale = np.sqrt(np.maximum(np.sum(ev.jacobian**2, axis=0), 1e-300))
     lam, nu = s.initial_damping, 2.0
 
+    judged = ev  # ev, or on the physical set's edge its Jacobian along the edge (_along_edge)
+
     def done(iteration: int, converged: bool, message: str) -> StepOutcome:
-        return StepOutcome(theta, ev, history, iteration, converged, message, gauss_newton_gap(ev, dof, blocks))
+        return StepOutcome(theta, ev, history, iteration, converged, message, gauss_newton_gap(judged, dof, blocks))
 
     for iteration in range(1, s.max_iterations + 1):
         r, jac, cost = ev.residuals, ev.jacobian, ev.cost
@@ -228,6 +230,7 @@ def levenberg_marquardt(evaluate: Evaluate, theta: np.ndarray, ev: Evaluation, l
         while True:
             step = _damped_step(evaluate, theta, r, jac, solver, lam, scale, s.geodesic)
             trial = np.clip(theta + step, lo, hi)
+            unbent = trial
             if boundary is not None:
                 trial = _kept_inside(theta, trial, boundary, scale, lo, hi)
             step = trial - theta
@@ -263,24 +266,29 @@ def levenberg_marquardt(evaluate: Evaluate, theta: np.ndarray, ev: Evaluation, l
         theta = trial
         ev = evaluate(theta, True)
         scale = np.maximum(scale, np.sqrt(np.sum(ev.jacobian**2, axis=0)))
+        # a point the edge of the physical set stopped is judged by the steps along the edge
+        edge = None if trial is unbent else boundary(theta, True)[1]
+        judged = ev if edge is None else _along_edge(ev, edge, scale)
         reduction = cost - cost_new
         history.append(ev.cost)
         if progress is not None:
             progress(iteration, ev.cost, lam)
+        on_edge = '' if edge is None else ON_EDGE
         if s.chi2_tol is not None:
             if reduction * dof <= s.chi2_tol * ev.cost and predicted * dof <= s.chi2_tol * ev.cost:
-                if steepest_descent_gap(ev, dof) <= GAP_LIMIT:
-                    return done(iteration, True, f'cost change below {s.chi2_tol:g} chi-square units')
-                if _at_working_precision(ev, dof, data_energy, blocks):
-                    return done(iteration, True, 'optimum reached at working precision')
+                if steepest_descent_gap(judged, dof) <= GAP_LIMIT:
+                    return done(iteration, True, f'cost change below {s.chi2_tol:g} chi-square units{on_edge}')
+                if _at_working_precision(judged, dof, data_energy, blocks):
+                    return done(iteration, True, f'optimum reached at working precision{on_edge}')
         elif reduction <= s.ftol * ev.cost and predicted <= s.ftol * ev.cost:
-            return done(iteration, True, 'relative cost reduction below ftol')
+            return done(iteration, True, f'relative cost reduction below ftol{on_edge}')
         if small_step:
-            if s.chi2_tol is not None and not (_stationary(ev, dof, s.chi2_tol) or _at_working_precision(ev, dof, data_energy, blocks)):
+            if s.chi2_tol is not None and not (_stationary(judged, dof, s.chi2_tol)
+                                               or _at_working_precision(judged, dof, data_energy, blocks)):
                 return done(iteration, False, 'stalled: steps below xtol while the gradient still promises a decrease')
-            return done(iteration, True, 'step below xtol')
+            return done(iteration, True, f'step below xtol{on_edge}')
     out = done(s.max_iterations, False, iteration_limit_message(s.max_iterations))
-    if s.chi2_tol is not None and _at_working_precision(ev, dof, data_energy, blocks):
+    if s.chi2_tol is not None and _at_working_precision(judged, dof, data_energy, blocks):
         out.converged, out.message = True, 'optimum reached at working precision'
     elif s.chi2_tol is not None and out.gap_chi2 <= s.chi2_tol:
         out.converged, out.message = True, f'Gauss-Newton promises less than {s.chi2_tol:g} chi-square units more'
@@ -449,6 +457,23 @@ def _kept_inside(theta: np.ndarray, trial: np.ndarray, boundary: Boundary, scale
 
 #: Newton steps :func:`_kept_inside` takes to bring a trial back into the physical set
 INSIDE_STEPS = 4
+#: said after a converged fit's reason where the physical set's edge stopped its last step
+ON_EDGE = ' (on the edge of the physical set: the mass matrix nearly singular)'
+
+
+def _along_edge(ev: Evaluation, slope: np.ndarray, scale: np.ndarray) -> Evaluation:
+    """``ev`` with its Jacobian restricted to steps along the physical set's edge (those
+    that leave the margin's linearisation unchanged, ``slope . d = 0``): ``J P`` with the
+    projection ``P = I - w slope^T / (slope . w)``, ``w = slope / scale^2`` (least change in
+    the scaled norm, as :func:`_kept_inside` moves).  At an optimum on the edge the gradient
+    points out of the set and never vanishes; along the edge it does, and the convergence
+    tests ask that."""
+    direction = slope / scale**2
+    reach = float(slope @ direction)
+    if not reach > 0:
+        return ev
+    jac = ev.jacobian - np.outer(ev.jacobian @ direction, slope / reach)
+    return Evaluation(ev.residuals, jac, ev.trajectories)
 
 
 def _damped_step(evaluate: Evaluate, theta: np.ndarray, r: np.ndarray, jac: np.ndarray,
