@@ -216,6 +216,7 @@ def levenberg_marquardt(evaluate: Evaluate, theta: np.ndarray, ev: Evaluation, l
     lam, nu = s.initial_damping, 2.0
 
     judged = ev  # ev, or on the physical set's edge its Jacobian along the edge (_along_edge)
+    on_edge = ''  # said after a converged fit's reason where the edge bent its last step
 
     def done(iteration: int, converged: bool, message: str) -> StepOutcome:
         return StepOutcome(theta, ev, history, iteration, converged, message, gauss_newton_gap(judged, dof, blocks))
@@ -246,17 +247,18 @@ def levenberg_marquardt(evaluate: Evaluate, theta: np.ndarray, ev: Evaluation, l
             if small_step:
                 # Nothing lowers the cost.  If even the undamped Gauss-Newton step promises
                 # nothing measurable, this is the optimum at working precision; otherwise it
-                # is a stall (e.g. against the physical boundary).
-                if _at_working_precision(ev, dof, data_energy, blocks):
-                    return done(iteration - 1, True, 'optimum reached at working precision')
-                if _stationary(ev, dof, s.chi2_tol):
+                # is a stall (e.g. against the physical boundary; a point the edge stopped
+                # is judged along it).
+                if _at_working_precision(judged, dof, data_energy, blocks):
+                    return done(iteration - 1, True, f'optimum reached at working precision{on_edge}')
+                if _stationary(judged, dof, s.chi2_tol):
                     return done(iteration - 1, True, 'no step lowers the cost and the gradient promises '
-                                                     f'less than {s.chi2_tol:g} chi-square units')
+                                                     f'less than {s.chi2_tol:g} chi-square units{on_edge}')
                 return done(iteration - 1, False, 'stalled: no step of any size lowers the cost')
             lam *= nu
             nu *= 2
             if lam > 1e16:
-                converged = _stationary(ev, dof, s.chi2_tol) or _at_working_precision(ev, dof, data_energy, blocks)
+                converged = _stationary(judged, dof, s.chi2_tol) or _at_working_precision(judged, dof, data_energy, blocks)
                 return done(iteration - 1, converged, 'no step lowers the cost (damping exhausted)')
         # Nielsen's update, but leaving damping fast when the quadratic model is good: near
         # the optimum of this ill-conditioned problem a slow decrease costs tens of
@@ -289,7 +291,7 @@ def levenberg_marquardt(evaluate: Evaluate, theta: np.ndarray, ev: Evaluation, l
             return done(iteration, True, f'step below xtol{on_edge}')
     out = done(s.max_iterations, False, iteration_limit_message(s.max_iterations))
     if s.chi2_tol is not None and _at_working_precision(judged, dof, data_energy, blocks):
-        out.converged, out.message = True, 'optimum reached at working precision'
+        out.converged, out.message = True, f'optimum reached at working precision{on_edge}'
     elif s.chi2_tol is not None and out.gap_chi2 <= s.chi2_tol:
         out.converged, out.message = True, f'Gauss-Newton promises less than {s.chi2_tol:g} chi-square units more'
     return out
@@ -430,11 +432,11 @@ def _kept_inside(theta: np.ndarray, trial: np.ndarray, boundary: Boundary, scale
     a refit with that effect added wants the added mass back inside and the effect's own
     parameters out of zero at once; its steps leave the set and were rejected until the
     damping left no step at all (held-out 24369, 38 s: a quadratic drag stood at LR 0.4).
-    The trial is projected, least in the scaled norm (Newton steps on the margin linearised
-    where the trial stands, aiming at half the start's margin, stopping past a quarter of
-    it: the curved edge is then not hugged ever closer), back inside: the step's part along the edge
-    stays, and a fit can slide along it.  Where that does not reach the set in
-    :data:`INSIDE_STEPS` steps the trial is left to be rejected, as before.
+    The trial is projected back inside, least in the scaled norm (Newton steps on the
+    margin linearised where the trial stands, aiming at half the start's margin, stopping
+    past a quarter of it: the curved edge is then not hugged ever closer): the step's part
+    along the edge stays, and a fit can slide along it.  Where that does not reach the set
+    in :data:`INSIDE_STEPS` steps the trial is left to be rejected, as before.
     """
     value, _ = boundary(trial, False)
     if not value < 0:
