@@ -53,7 +53,7 @@ def test_the_ten_free_row_is_the_recorded_coverage_run():
 
 def test_the_status_lines_are_the_recorded_diagnosis_running_and_bound_results():
     firsts = (2000, 3000, 5000, 6000, 7000, 8000, 9000, 10000, 11000, 12000, 13000, 14000, 15000, 16000, 17000, 18000, 19000,
-              21000, 22000, 23000, 23400, 23600, 24000)
+              21000, 22000, 23000, 23400, 23600, 24000, 24400)
     sets = [_docs(f"diagnosis_heldout_{first}.json") for first in firsts]
     text = ' '.join(README.split())
 
@@ -66,7 +66,7 @@ def test_the_status_lines_are_the_recorded_diagnosis_running_and_bound_results()
             f"{newest['counts']['false_alarm']} of {clean(newest)} clean logs") in text
     correct, wrong = ([100 * s['rates'][key] for s in sets] for key in ('correct_of_visible', 'wrong_of_visible'))
     count = {17: 'seventeen', 18: 'eighteen', 19: 'nineteen', 20: 'twenty', 21: 'twenty-one', 22: 'twenty-two', 23: 'twenty-three',
-             24: 'twenty-four'}[len(sets)]
+             24: 'twenty-four', 25: 'twenty-five'}[len(sets)]
     assert f"over all {count} held-out sets" in text
     assert (f"{min(correct):.1f}-{max(correct):.1f} % correct, {min(wrong):.1f}-{max(wrong):.1f} % wrongly, an effect "
             f"named on {sum(s['counts']['false_alarm'] for s in sets)} of {sum(clean(s) for s in sets)} clean logs") in text
