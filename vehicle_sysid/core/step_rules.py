@@ -449,8 +449,7 @@ def _kept_inside(theta: np.ndarray, trial: np.ndarray, boundary: Boundary, scale
         value, slope = boundary(moved, True)
         if value >= 0.5 * goal:
             return moved
-        direction = slope / scale**2  # the least change in the scaled norm that moves the margin
-        reach = float(slope @ direction)
+        direction, reach = _across_edge(slope, scale)
         if not reach > 0:
             break
         moved = np.clip(moved + direction * ((goal - value) / reach), lo, hi)
@@ -463,6 +462,14 @@ INSIDE_STEPS = 4
 ON_EDGE = ' (on the edge of the physical set: the mass matrix nearly singular)'
 
 
+def _across_edge(slope: np.ndarray, scale: np.ndarray) -> tuple[np.ndarray, float]:
+    """The step across the edge that changes the scaled norm least per unit of margin,
+    ``w = slope / scale^2``, and the margin one ``w`` gains to first order, ``slope . w``
+    (the projection both :func:`_kept_inside` and :func:`_along_edge` use)."""
+    direction = slope / scale**2
+    return direction, float(slope @ direction)
+
+
 def _along_edge(ev: Evaluation, slope: np.ndarray, scale: np.ndarray) -> Evaluation:
     """``ev`` with its Jacobian restricted to steps along the physical set's edge (those
     that leave the margin's linearisation unchanged, ``slope . d = 0``): ``J P`` with the
@@ -470,8 +477,7 @@ def _along_edge(ev: Evaluation, slope: np.ndarray, scale: np.ndarray) -> Evaluat
     the scaled norm, as :func:`_kept_inside` moves).  At an optimum on the edge the gradient
     points out of the set and never vanishes; along the edge it does, and the convergence
     tests ask that."""
-    direction = slope / scale**2
-    reach = float(slope @ direction)
+    direction, reach = _across_edge(slope, scale)
     if not reach > 0:
         return ev
     jac = ev.jacobian - np.outer(ev.jacobian @ direction, slope / reach)
